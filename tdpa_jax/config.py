@@ -1,0 +1,307 @@
+"""Study configuration: TOML -> validated case specifications, before anything is compiled.
+
+A study file has four tables:
+
+```toml
+name = "ch3-1dof-wall"            # required
+description = "..."
+[sim]                             # static structure (one compilation): dt, duration, dof, pc, ...
+[defaults]                        # case parameters shared by every case
+[grid]                            # optional: cartesian product, dotted keys allowed ("wall.stiffness")
+[[cases]]                         # optional: explicit cases (each also crossed with the grid)
+```
+
+Validation (pydantic, ``extra="forbid"``, no NaN/inf) rejects unknown keys and out-of-range values
+with the dotted field path and the allowed range; ``StudyError`` carries one message per problem.
+"""
+from __future__ import annotations
+
+import copy
+import itertools
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+NonNeg = Annotated[float, Field(ge=0.0)]
+Pos = Annotated[float, Field(gt=0.0)]
+Prob = Annotated[float, Field(ge=0.0, le=1.0)]
+
+
+class StudyError(ValueError):
+    """A configuration error; the message names the offending field and the allowed range."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+
+
+class SimSpec(_Strict):
+    dt: Pos = 0.001
+    duration: Pos = 10.0
+    dof: Literal[1, 3] = 1
+    pc: Literal["coupled", "concatenated"] = "coupled"
+    record_every: Annotated[int, Field(ge=0)] = 10
+    max_delay_ms: NonNeg | None = None  # ring size; default: the largest delay any case can draw
+    drift_from_slave_velocity: bool = False
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+
+class ChannelSpec(_Strict):
+    """One direction. ``delay_ms`` defaults to half the case's ``rtt_ms``."""
+
+    delay_ms: NonNeg | None = None
+    jitter_ms: NonNeg = 0.0  # extra delay, uniform in [0, jitter_ms]
+    delay_trace_ms: list[NonNeg] = []  # extra delay over time, zero-order hold at trace_dt
+    trace_dt: Pos = 0.001
+    loss: Prob = 0.0  # Bernoulli loss probability (the good state's loss for Gilbert-Elliott)
+    loss_model: Literal["bernoulli", "gilbert_elliott"] = "bernoulli"
+    p_good_to_bad: Prob = 0.0
+    p_bad_to_good: Prob = 1.0
+    loss_bad: Prob = 1.0
+
+
+class ChannelsSpec(_Strict):
+    forward: ChannelSpec = ChannelSpec()
+    backward: ChannelSpec = ChannelSpec()
+
+
+class DeviceSpec(_Strict):
+    mass: Pos | list[Pos] = 0.02
+    damping: NonNeg | list[NonNeg] = 0.05
+
+
+class OperatorSpec(_Strict):
+    stiffness: NonNeg | list[NonNeg] = 5.0
+    damping: NonNeg | list[NonNeg] = 0.2
+    offset: float | list[float] = 0.0
+    amplitude: float | list[float] = 0.0
+    frequency: NonNeg | list[NonNeg] = 0.0
+    phase: float | list[float] = 0.0
+    waypoints: list[list[float]] = []  # [[t, x_1..x_n], ...], t increasing
+
+    @field_validator("waypoints")
+    @classmethod
+    def _increasing(cls, v):
+        times = [w[0] for w in v]
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise ValueError("waypoint times must be strictly increasing")
+        return v
+
+
+class WallSpec(_Strict):
+    position: float = 1.5
+    normal: list[float] | None = None  # unit normal (dof > 1); default +x
+    stiffness: NonNeg = 0.0  # 0: no wall
+    damping: NonNeg = 0.0
+
+
+class PDSpec(_Strict):
+    stiffness: NonNeg | list[NonNeg] = 10.0
+    damping: NonNeg | list[NonNeg] = 0.3
+
+
+class CaseSpec(_Strict):
+    name: str = ""
+    rtt_ms: NonNeg = 0.0
+    compensator: Literal["none", "accumulator", "gain"] = "none"
+    K: float | list[float] | list[list[float]] = 0.0025  # gain-K (3.32) / K_T (3.39): eig in (0, 2)
+    x0: float | list[float] = 0.0
+    seed: Annotated[int, Field(ge=0)] = 0
+    channel: ChannelsSpec = ChannelsSpec()
+    master: DeviceSpec = DeviceSpec()
+    slave: DeviceSpec = DeviceSpec()
+    operator: OperatorSpec = OperatorSpec()
+    wall: WallSpec = WallSpec()
+    slave_pd: PDSpec = PDSpec()
+
+
+class StudySpec(_Strict):
+    name: str
+    description: str = ""
+    sim: SimSpec = SimSpec()
+    cases: list[CaseSpec]
+
+    @property
+    def one_way_delays_ms(self) -> list[float]:
+        return [max(_max_delay_ms(c, "forward"), _max_delay_ms(c, "backward")) for c in self.cases]
+
+
+def gain_matrix(K, n: int) -> np.ndarray:
+    """K as an (n, n) symmetric matrix with eigenvalues in (0, 2) (3.49); else StudyError."""
+    arr = np.asarray(K, dtype=float)
+    if arr.ndim == 0:
+        mat = arr * np.eye(n)
+    elif arr.ndim == 1:
+        mat = np.diag(arr)
+    else:
+        mat = arr
+    if mat.shape != (n, n):
+        raise StudyError(f"field 'K': expected a scalar, {n} diagonal values or an {n}x{n} matrix, got shape {arr.shape}")
+    if not np.allclose(mat, mat.T):
+        raise StudyError("field 'K': the gain matrix must be symmetric (its eigenvalues must be real)")
+    eig = np.linalg.eigvalsh(mat)
+    if not np.all((eig > 0.0) & (eig < 2.0)):
+        raise StudyError(f"field 'K': eigenvalues must lie in the open interval (0, 2) for convergence (3.49), got {eig.tolist()}")
+    return mat
+
+
+def _max_delay_ms(case: CaseSpec, direction: str) -> float:
+    ch: ChannelSpec = getattr(case.channel, direction)
+    base = case.rtt_ms / 2.0 if ch.delay_ms is None else ch.delay_ms
+    return base + ch.jitter_ms + max(ch.delay_trace_ms, default=0.0)
+
+
+def _deep_merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for key, val in over.items():
+        if isinstance(val, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], val)
+        else:
+            out[key] = copy.deepcopy(val)
+    return out
+
+
+def _dotted(key: str, val) -> dict:
+    for part in reversed(key.split(".")):
+        val = {part: val}
+    return val
+
+
+def _format(err: ValidationError, where: str) -> list[str]:
+    msgs = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"] if not str(p).startswith(("float", "list", "int")))
+        msg = e["msg"]
+        msgs.append(f"{where}field '{loc}': {msg} (got {e.get('input')!r})")
+    return msgs
+
+
+def _reject_nonfinite(obj, path=""):
+    """TOML allows nan/inf literals; reject them anywhere with the key path."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        raise StudyError(f"field '{path.lstrip('.')}': NaN and infinite values are not allowed (got {obj})")
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _reject_nonfinite(v, f"{path}.{k}")
+    if isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _reject_nonfinite(v, f"{path}[{i}]")
+
+
+def _grid_label(key: str, val) -> str:
+    """'rtt_ms', 100 -> 'rtt100'; 'compensator', 'gain' -> 'gain'."""
+    if isinstance(val, str):
+        return val
+    short = key.split(".")[-1].removesuffix("_ms")
+    return f"{short}{val:g}" if isinstance(val, (int, float)) else f"{short}{val}"
+
+
+TOP_KEYS = {"name", "description", "sim", "defaults", "grid", "cases"}
+
+
+def parse_study(raw: dict) -> StudySpec:
+    """Expand defaults x cases x grid and validate everything; raises StudyError."""
+    _reject_nonfinite(raw)
+    unknown = sorted(set(raw) - TOP_KEYS)
+    if unknown:
+        raise StudyError(f"unknown top-level key(s) {unknown}; allowed: {sorted(TOP_KEYS)}")
+    if not raw.get("name"):
+        raise StudyError("field 'name': a study needs a name")
+    grid = raw.get("grid", {})
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise StudyError(f"field 'grid.{key}': a grid axis needs a non-empty list of values")
+    defaults = raw.get("defaults", {})
+    explicit = raw.get("cases") or [{}]
+    errors, cases = [], []
+    for i, case in enumerate(explicit):
+        for combo in itertools.product(*grid.values()):
+            merged = _deep_merge(defaults, case)
+            for key, val in zip(grid, combo):
+                merged = _deep_merge(merged, _dotted(key, val))
+            suffix = "-".join(_grid_label(k, v) for k, v in zip(grid, combo))
+            merged["name"] = "-".join(filter(None, [merged.get("name", ""), suffix])) or f"case{i}"
+            try:
+                cases.append(CaseSpec.model_validate(merged))
+            except ValidationError as err:
+                errors += _format(err, f"case '{merged['name']}': ")
+            except StudyError as err:
+                errors.append(f"case '{merged['name']}': {err}")
+    try:
+        sim = SimSpec.model_validate(raw.get("sim", {}))
+    except ValidationError as err:
+        errors += _format(err, "sim: ")
+        sim = None
+    if errors:
+        raise StudyError("invalid study:\n  " + "\n  ".join(errors))
+    study = StudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
+    _check_dimensions(study)
+    if sim.max_delay_ms is not None:
+        for case, d in zip(study.cases, study.one_way_delays_ms):
+            if d > sim.max_delay_ms + 1e-9:
+                raise StudyError(
+                    f"case '{case.name}': a one-way delay of up to {d} ms (delay + jitter + trace) exceeds "
+                    f"the channel buffer: 'sim.max_delay_ms' = {sim.max_delay_ms}; allowed range [0, {sim.max_delay_ms}]"
+                )
+    return study
+
+
+def _check_dimensions(study: StudySpec):
+    n = study.sim.dof
+    for case in study.cases:
+        for path, val in [
+            ("x0", case.x0), ("master.mass", case.master.mass), ("slave.mass", case.slave.mass),
+            ("operator.offset", case.operator.offset), ("operator.amplitude", case.operator.amplitude),
+            ("slave_pd.stiffness", case.slave_pd.stiffness), ("wall.normal", case.wall.normal),
+        ]:
+            if isinstance(val, list) and len(val) != n:
+                raise StudyError(f"case '{case.name}': field '{path}' has {len(val)} values, the study has dof = {n}")
+        for w in case.operator.waypoints:
+            if len(w) != n + 1:
+                raise StudyError(f"case '{case.name}': field 'operator.waypoints' rows must be [t, x_1..x_{n}]")
+        if case.compensator == "gain":
+            try:
+                gain_matrix(case.K, n)
+            except StudyError as err:
+                raise StudyError(f"case '{case.name}': {err}") from None
+        if case.wall.normal is not None and not np.isclose(np.linalg.norm(case.wall.normal), 1.0, atol=1e-6):
+            raise StudyError(f"case '{case.name}': field 'wall.normal' must be a unit vector")
+
+
+def load_study(path: str | Path) -> StudySpec:
+    """Read and validate a study TOML; every failure is a StudyError naming the file."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise StudyError(f"study file not found: {path}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise StudyError(f"{path}: not valid TOML: {err}") from None
+    try:
+        return parse_study(raw)
+    except StudyError as err:
+        raise StudyError(f"{path}: {err}") from None
+
+
+BUILTIN_DIR = Path(__file__).parent / "studies"
+
+
+def builtin_studies() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
+
+
+def resolve_study(name_or_path: str) -> StudySpec:
+    """A built-in study name or a TOML path."""
+    builtins = builtin_studies()
+    if name_or_path in builtins:
+        return load_study(builtins[name_or_path])
+    if Path(name_or_path).suffix == ".toml" or Path(name_or_path).exists():
+        return load_study(name_or_path)
+    raise StudyError(f"unknown study '{name_or_path}': not a TOML file and not a built-in ({', '.join(builtins)})")

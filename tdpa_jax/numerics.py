@@ -1,0 +1,48 @@
+"""Numerical guards shared by every module: safe division and norms (double-where), and
+Taylor-branch helpers, so that values AND gradients stay finite at 0/0 points.
+
+The double-where pattern: ``where(ok, f(where(ok, x, safe)), fallback)``. The inner ``where``
+keeps the untaken branch's input finite, so its (discarded) derivative is finite too and does
+not poison the gradient with ``0 * inf = nan``.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def tiny(dtype) -> float:
+    """A dtype-aware threshold below which a squared norm is treated as zero."""
+    return float(jnp.finfo(dtype).tiny) ** 0.5
+
+
+def safe_div(num, den, fallback=0.0, threshold=None):
+    """num / den where |den| > threshold, else ``fallback``; gradients finite everywhere."""
+    den = jnp.asarray(den)
+    if threshold is None:
+        threshold = tiny(den.dtype)
+    ok = jnp.abs(den) > threshold
+    safe_den = jnp.where(ok, den, jnp.ones_like(den))
+    return jnp.where(ok, num / safe_den, fallback)
+
+
+def safe_norm(x, axis=-1, keepdims=False):
+    """Euclidean norm with a zero (not NaN) gradient at x = 0."""
+    sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)
+    ok = sq > tiny(sq.dtype) ** 2
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+
+
+def taylor_switch(theta_sq, exact_fn, series_fn, threshold):
+    """``exact_fn(theta_sq)`` away from 0 and ``series_fn(theta_sq)`` below ``threshold``.
+
+    Both branches receive finite inputs (double-where), so the gradient is finite at 0.
+    """
+    small = theta_sq < threshold
+    safe = jnp.where(small, jnp.ones_like(theta_sq), theta_sq)
+    return jnp.where(small, series_fn(theta_sq), exact_fn(safe))
+
+
+def series_threshold(dtype) -> float:
+    """theta^2 below which a 4-term Taylor series is exact to machine precision."""
+    # 4-term series: truncation ~theta^8/1e6; exact branch loses ~eps/theta^2 to cancellation.
+    return 1e-3 if jnp.finfo(dtype).bits >= 64 else 1e-1

@@ -1,0 +1,101 @@
+"""Passivity observers and controllers of the Time Domain Passivity Approach (section 3.3).
+
+Symbols -> code names:
+  E_in, E_out (3.6)-(3.8)      -> ``PortEnergy.energy_in``, ``.energy_out``
+  E_PC (3.15)/(3.16)/(3.20)/(3.24) -> ``PortEnergy.energy_pc`` (here with the factor Delta T, so
+                                   that it is an energy in J; the thesis drops it in (3.15)-(3.16))
+  W_M, W_S (3.11)-(3.12)       -> ``observed``; after the PC acts, ``observed + dissipated`` >= 0
+  alpha, beta (3.13)-(3.14)    -> per-DoF gains (concatenated); d_x, d_f (3.18), (3.22) (coupled)
+
+Port conventions (see ``teleop``): the master port has flow V_m and effort F_hat = -F_m (the slave
+force as the master feels it); the slave port has flow V_sd and effort F_s. Power into the channel
+at the master is F_hat . V_m; power out of the channel at the slave is F_s . V_sd.
+
+Constructions:
+- concatenated (3.13)-(3.16): one PO/PC per DoF, energies of shape (n,);
+- coupled (3.17)-(3.24): one PO, energies of shape (1,), the PC acts along the inertia metric:
+  impedance F_pc = d_x Lambda V_m, admittance V_pc = d_f Lambda^-1 F_s.
+For one DoF the two coincide. Both are one function, ``pc_correction``.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .numerics import tiny
+
+
+class PortEnergy(NamedTuple):
+    """Cumulative energies at one port of the TDPN (each (energy_dim,))."""
+
+    energy_in: jnp.ndarray  # into the channel from this side
+    energy_out: jnp.ndarray  # out of the channel into this side (before the PC)
+    energy_pc: jnp.ndarray  # dissipated by this side's PC
+
+
+def init_port(energy_dim: int, dtype=jnp.float64) -> PortEnergy:
+    z = jnp.zeros((energy_dim,), dtype)
+    return PortEnergy(z, z, z)
+
+
+def port_power(effort, flow, coupled: bool):
+    """Power effort . flow: the total (1,) for coupled, per DoF (n,) for concatenated."""
+    prod = effort * flow
+    return jnp.sum(prod, axis=-1, keepdims=True) if coupled else prod
+
+
+def split_energy(power, dt):
+    """Energy increments into and out of the channel over one step (3.6)-(3.8)."""
+    return dt * jnp.maximum(power, 0.0), dt * jnp.maximum(-power, 0.0)
+
+
+def update_port(port: PortEnergy, power_in, dt) -> PortEnergy:
+    """Accumulate E_in and E_out from the power flowing into the channel at this port."""
+    d_in, d_out = split_energy(power_in, dt)
+    return port._replace(energy_in=port.energy_in + d_in, energy_out=port.energy_out + d_out)
+
+
+def observe(port: PortEnergy, energy_in_remote):
+    """Passivity observer (3.11)/(3.12): W = E_in^remote(k - T) - E_out(k) + E_PC(k-1)."""
+    return energy_in_remote - port.energy_out + port.energy_pc
+
+
+def pc_gain(observed, norm_sq, dt):
+    """The PC damping (3.13)/(3.14)/(3.18)/(3.22): 0 if W >= 0, else -W / (dT |x|^2).
+
+    Guarded by a double-where, so value and gradient are finite at |x| = 0 (where, in exact
+    arithmetic, W < 0 cannot newly occur: the port power there is 0).
+    """
+    active = (observed < 0) & (norm_sq > tiny(norm_sq.dtype))
+    safe = jnp.where(active, norm_sq, 1.0)
+    return jnp.where(active, -observed / (dt * safe), 0.0), active
+
+
+class PCResult(NamedTuple):
+    correction: jnp.ndarray  # (n,) F_pc (3.25) or V_pc (3.27), to be subtracted
+    dissipated: jnp.ndarray  # (energy_dim,) energy removed this step
+    gain: jnp.ndarray  # (energy_dim,) alpha_i / beta_i or d_x / d_f
+    active: jnp.ndarray  # (energy_dim,) bool
+
+
+def pc_correction(observed, x, metric, dt, coupled: bool) -> PCResult:
+    """Impedance (x = V_m, metric = Lambda) or admittance (x = F_s, metric = Lambda^-1) PC.
+
+    Coupled (3.17)-(3.24): correction = d metric x with d from W and |x|^2_metric = x^T metric x.
+    Concatenated (3.13)-(3.16): per DoF, correction_i = g_i m_i x_i with g_i from W_i and
+    m_i x_i^2 (m_i = metric_ii). This is (3.13)-(3.14) exactly (alpha_i = g_i m_i = -W_i/(dT x_i^2)),
+    written so that for one DoF both constructions perform the same floating-point operations.
+    The dissipated energy is exactly -W when the PC acts, so W + dissipated = max(W, 0).
+    """
+    if coupled:
+        mx = metric @ x
+        norm_sq = jnp.dot(x, mx)[None]
+        gain, active = pc_gain(observed, norm_sq, dt)
+        correction = gain[0] * mx
+    else:
+        mx = jnp.diagonal(metric) * x
+        norm_sq = x * mx
+        gain, active = pc_gain(observed, norm_sq, dt)
+        correction = gain * mx
+    return PCResult(correction, dt * gain * norm_sq, gain, active)

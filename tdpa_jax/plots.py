@@ -1,0 +1,85 @@
+"""Figures in the style of the thesis (Figs. 3.7-3.22): positions, forces/torques, energies per side.
+
+matplotlib with the Agg backend (no display needed); one PNG per case.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def euclidean_case_figure(traj: dict, title: str, path: Path, rotary: bool):
+    """Four panels per axis as in Figs. 3.7-3.15: (a) positions, (b) forces, (c) energies at the
+    master (E_in^S received vs E_out^M), (d) energies at the slave (E_in^M vs E_out^S, E_ad)."""
+    plt = _plt()
+    t = traj["t"]
+    n = traj["x_master"].shape[-1]
+    unit_x, unit_f = ("rad", "N m") if rotary else ("m", "N")
+    fig, axes = plt.subplots(4, n, figsize=(6 * n, 10), sharex=True, squeeze=False)
+    for i in range(n):
+        ax = axes[0, i]
+        ax.plot(t, traj["x_master"][:, i], label="master $x_m$")
+        ax.plot(t, traj["x_slave"][:, i], label="slave $x_s$")
+        ax.plot(t, traj["x_delayed"][:, i], "--", lw=0.8, label=r"delayed master $\tilde x_{sd}$")
+        ax.set_ylabel(f"(a) position [{unit_x}]")
+        ax = axes[1, i]
+        ax.plot(t, traj["force_master"][:, i], label="master $F_m$")
+        ax.plot(t, traj["force_slave"][:, i], label="slave $F_s$")
+        ax.set_ylabel(f"(b) {'torque' if rotary else 'force'} [{unit_f}]")
+        j = i if traj["energy_in_slave"].shape[-1] > 1 else 0
+        ax = axes[2, i]
+        ax.plot(t, traj["energy_in_slave"][:, j], label=r"$E_{in}^S$")
+        ax.plot(t, traj["energy_out_master"][:, j] - traj["energy_pc_master"][:, j], label=r"$E_{out}^M - E_{PC}^M$")
+        ax.set_ylabel("(c) master side [J]")
+        ax = axes[3, i]
+        ax.plot(t, traj["energy_in_master"][:, j], label=r"$E_{in}^M$")
+        ax.plot(t, traj["energy_out_slave"][:, j] - traj["energy_pc_slave"][:, j], label=r"$E_{out}^S - E_{PC}^S$")
+        if np.any(traj["energy_drift_comp"] > 0):
+            ax.plot(t, traj["energy_drift_comp"], label=r"$E_{ad}$")
+        ax.set_ylabel("(d) slave side [J]")
+        ax.set_xlabel("time [s]")
+        for ax in axes[:, i]:
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper left", fontsize=7)
+        if n > 1:
+            axes[0, i].set_title("xyz"[i])
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def overview_figure(traj: dict, rows: list[dict], path: Path):
+    """Drift |x_err| over time for every case, and peak slave force / final drift per case."""
+    plt = _plt()
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(10, 8))
+    for i, row in enumerate(rows):
+        ax0.plot(traj["t"][i], np.linalg.norm(traj["drift"][i], axis=-1), label=row["name"], lw=1)
+    ax0.set_xlabel("time [s]")
+    ax0.set_ylabel(r"drift $|x_{err}|$")
+    ax0.grid(alpha=0.3)
+    ax0.legend(fontsize=7, ncol=2)
+    names = [r["name"] for r in rows]
+    x = np.arange(len(rows))
+    ax1.bar(x - 0.2, [r["peak_slave_force"] for r in rows], 0.4, label="peak slave force")
+    ax1.set_yscale("log")
+    ax1.set_ylabel("peak slave force / torque")
+    ax2 = ax1.twinx()
+    ax2.bar(x + 0.2, [r["drift_rms"] for r in rows], 0.4, color="C1", label="drift RMS")
+    ax2.set_ylabel("drift RMS")
+    ax1.set_xticks(x, names, rotation=30, ha="right", fontsize=7)
+    ax1.legend(loc="upper left")
+    ax2.legend(loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -1,0 +1,123 @@
+"""Running a study: validate, build the batch, one vmapped rollout, write summary.json, metrics.csv
+and figures into DIR atomically (a failed run leaves DIR as it was)."""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from . import plots, scenario, teleop
+from .config import StudyError, StudySpec
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {}
+    for pkg in ("tdpa_jax", "jax", "jaxlib", "numpy"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
+    """One dict per case: the summary keys of the issue plus diagnostics."""
+    s = {k: np.asarray(v) for k, v in summary._asdict().items()}
+    dtype = np.asarray(summary.min_passivity_margin).dtype
+    tol = np.asarray(teleop.passivity_tolerance(s["energy_throughput"], dtype))
+    rows = []
+    for i, case in enumerate(study.cases):
+        rows.append(
+            {
+                "name": case.name,
+                "rtt_ms": case.rtt_ms,
+                "compensator": case.compensator,
+                "K": case.K if case.compensator == "gain" else (1.0 if case.compensator == "accumulator" else 0.0),
+                "drift_final": float(s["drift_final"][i]),
+                "drift_max": float(s["drift_max"][i]),
+                "drift_rms": float(s["drift_rms"][i]),
+                "tracking_rms": float(s["tracking_rms"][i]),
+                "peak_slave_force": float(s["peak_slave_force"][i]),
+                "peak_master_force": float(s["peak_master_force"][i]),
+                "energy_injected": float(s["energy_injected"][i]),
+                "min_passivity_margin": float(s["min_passivity_margin"][i]),
+                "passivity_tolerance": float(tol[i]),
+                "passive": bool(s["min_passivity_margin"][i] >= -tol[i]),
+                "pc_fraction_master": float(s["pc_fraction_master"][i]),
+                "pc_fraction_slave": float(s["pc_fraction_slave"][i]),
+                "finite": bool(s["finite"][i]),
+            }
+        )
+    return rows
+
+
+def _write_atomic(out_dir: Path, files: dict[str, bytes]):
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out_dir))
+    try:
+        for name, data in files.items():
+            (tmp / name).write_bytes(data)
+        for name in files:
+            os.replace(tmp / name, out_dir / name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def check_out_dir(out_dir: Path):
+    if out_dir.exists() and not out_dir.is_dir():
+        raise StudyError(f"--out {out_dir}: exists and is not a directory")
+
+
+def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, progress=print) -> dict:
+    """Run every case of ``study`` as one batch; write results to ``out_dir`` (if given)."""
+    if out_dir is not None:
+        check_out_dir(Path(out_dir))
+    cfg = scenario.loop_config(study)
+    params, in_axes = scenario.study_params(study)
+    batch = len(study.cases)
+    progress(f"study {study.name}: {batch} cases x {cfg.steps} steps (dof {cfg.dof}, {'coupled' if cfg.coupled else 'concatenated'} PC)")
+    t0 = time.perf_counter()
+    compiled = teleop.batched_rollout.lower(cfg, params, in_axes).compile()
+    t1 = time.perf_counter()
+    summary, trajectory = jax.block_until_ready(compiled(params))
+    t2 = time.perf_counter()
+    rows = case_rows(study, summary)
+    timing = {
+        "compile_s": t1 - t0,
+        "run_s": t2 - t1,
+        "instance_steps_per_s": batch * cfg.steps / max(t2 - t1, 1e-12),
+        "backend": jax.default_backend(),
+    }
+    result = {"study": study.name, "description": study.description, "cases": rows, "timing": timing, "versions": _versions()}
+    progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s)")
+    if out_dir is None:
+        return result
+    files = {"summary.json": json.dumps(result, indent=2).encode()}
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    files["metrics.csv"] = buf.getvalue().encode()
+    if figures and trajectory is not None:
+        traj = {k: np.asarray(v) for k, v in trajectory._asdict().items()}
+        with tempfile.TemporaryDirectory() as figdir:
+            for i, case in enumerate(study.cases):
+                path = Path(figdir) / f"case-{case.name}.png"
+                plots.euclidean_case_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}", path, rotary=cfg.dof == 1)
+                files[path.name] = path.read_bytes()
+            path = Path(figdir) / "overview.png"
+            plots.overview_figure(traj, rows, path)
+            files[path.name] = path.read_bytes()
+    _write_atomic(Path(out_dir), files)
+    progress(f"wrote {len(files)} files to {out_dir}")
+    return result

@@ -1,0 +1,291 @@
+"""The position-force (P-F) architecture (Figs. 3.1, 3.4, 3.5) for Euclidean devices, as one scan step.
+
+One step k, in this order (see ``channel`` for why samples and energies travel in two phases):
+
+1. samples: the slave controller force F_s(k) from the slave state and the reference of step
+   k-1; the master velocity V_m(k); both sent, both received (V~_sd, F_hat);
+2. ports: the master port power F_hat . V_m flows into the channel; the compensator adds
+   V_ad = K x_err(k-1)/dT; the slave port power F_s . (V~_sd + V_ad) flows out of it (3.6)-(3.8);
+3. energies: each side's E_in travels with its sample; the POs (3.11)-(3.12) read the delayed one;
+4. PCs: impedance on the master, F_m = -F_hat - F_pc (3.25)-(3.26); admittance on the slave,
+   V_sd = V~_sd + V_ad - V_pc (3.27)-(3.28);
+5. references: x_sd += dT V_sd (3.29), x~_sd += dT V~_sd, x_err += dT (V~_sd - V_sd) (3.30);
+6. physics: the operator force and F_m drive the master, F_s and the wall force drive the slave.
+
+Symbols -> names: V_m ``master.velocity``, F_h ``force_operator``, F_m ``force_master`` (acting on
+the master), F_s ``force_slave``, F_e ``force_env``, V~_sd ``v_delayed``, V_sd ``v_ref``,
+x_sd ``x_ref``, x~_sd ``x_delayed``, x_err ``drift``, V_ad ``v_drift_comp``, E_ad
+``energy_drift_comp`` (energy the V_ad source delivered: dT sum max(F_s . V_ad, 0)).
+
+Everything that can be swept is in ``Params`` (arrays); ``LoopConfig`` holds the static structure.
+"""
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import channel, devices, drift, passivity
+
+
+class LoopConfig(NamedTuple):
+    """Static structure of a rollout: one compilation per distinct LoopConfig."""
+
+    dof: int = 1
+    coupled: bool = True  # coupled (3.17)-(3.24) or concatenated (3.13)-(3.16) PO-PC
+    max_delay_steps: int = 512
+    steps: int = 1000
+    record_every: int = 10  # trajectory decimation; 0 records nothing
+    drift_from_slave_velocity: bool = False  # (3.32) as printed (V_s) instead of (3.30) (V_sd)
+
+    @property
+    def energy_dim(self) -> int:
+        return 1 if self.coupled else self.dof
+
+
+class Params(NamedTuple):
+    dt: jnp.ndarray  # () s
+    x0: jnp.ndarray  # (n,) initial position of both devices
+    master: devices.DeviceParams
+    slave: devices.DeviceParams
+    operator: devices.OperatorParams
+    wall: devices.WallParams
+    slave_pd: devices.PDParams
+    comp_gain: jnp.ndarray  # (n, n) K of V_ad = K x_err / dT: 0 none, I accumulator, k I gain-K
+    forward: channel.ChannelParams  # master -> slave (T_f)
+    backward: channel.ChannelParams  # slave -> master (T_b)
+
+
+class Metrics(NamedTuple):
+    """Summary metrics, accumulated on the fly (no trajectory needed)."""
+
+    min_passivity_margin: jnp.ndarray  # min over time, sides and DoFs of W + dissipated (J)
+    drift_max: jnp.ndarray  # max |x_err|
+    drift_sq_sum: jnp.ndarray  # sum |x_err|^2
+    tracking_sq_sum: jnp.ndarray  # sum |x~_sd - x_s|^2
+    peak_slave_force: jnp.ndarray
+    peak_master_force: jnp.ndarray
+    energy_drift_comp: jnp.ndarray
+    pc_steps_master: jnp.ndarray  # number of steps the master PC acted
+    pc_steps_slave: jnp.ndarray
+    finite: jnp.ndarray  # bool, the state stayed finite
+
+
+class LoopState(NamedTuple):
+    k: jnp.ndarray
+    master: devices.DeviceState
+    slave: devices.DeviceState
+    x_ref: jnp.ndarray
+    v_ref: jnp.ndarray
+    x_delayed: jnp.ndarray
+    drift: jnp.ndarray
+    forward: channel.ChannelState
+    backward: channel.ChannelState
+    port_master: passivity.PortEnergy
+    port_slave: passivity.PortEnergy
+    metrics: Metrics
+
+
+class StepOutput(NamedTuple):
+    t: jnp.ndarray
+    x_master: jnp.ndarray
+    x_slave: jnp.ndarray
+    x_ref: jnp.ndarray
+    x_delayed: jnp.ndarray
+    v_master: jnp.ndarray
+    v_slave: jnp.ndarray
+    force_operator: jnp.ndarray
+    force_master: jnp.ndarray
+    force_slave: jnp.ndarray
+    force_env: jnp.ndarray
+    energy_in_master: jnp.ndarray
+    energy_out_master: jnp.ndarray
+    energy_pc_master: jnp.ndarray
+    energy_in_slave: jnp.ndarray
+    energy_out_slave: jnp.ndarray
+    energy_pc_slave: jnp.ndarray
+    margin_master: jnp.ndarray
+    margin_slave: jnp.ndarray
+    drift: jnp.ndarray
+    v_drift_comp: jnp.ndarray
+    pc_active_master: jnp.ndarray
+    pc_active_slave: jnp.ndarray
+    energy_drift_comp: jnp.ndarray
+
+
+def init(config: LoopConfig, params: Params) -> LoopState:
+    n, dtype = config.dof, params.x0.dtype
+    zero = jnp.zeros((), dtype)
+    at_rest = devices.DeviceState(params.x0, jnp.zeros_like(params.x0))
+    ch = functools.partial(channel.init, n, config.energy_dim, config.max_delay_steps, dtype)
+    return LoopState(
+        k=jnp.array(0, jnp.int32),
+        master=at_rest,
+        slave=at_rest,
+        x_ref=params.x0,
+        v_ref=jnp.zeros_like(params.x0),
+        x_delayed=params.x0,
+        drift=jnp.zeros_like(params.x0),
+        forward=ch(),
+        backward=ch(),
+        port_master=passivity.init_port(config.energy_dim, dtype),
+        port_slave=passivity.init_port(config.energy_dim, dtype),
+        metrics=Metrics(
+            jnp.array(jnp.inf, dtype), zero, zero, zero, zero, zero, zero,
+            jnp.array(0, jnp.int32), jnp.array(0, jnp.int32), jnp.array(True),
+        ),
+    )
+
+
+def step(config: LoopConfig, state: LoopState, params: Params):
+    """One P-F step (see the module docstring). Returns (state, StepOutput)."""
+    k, dt, coupled = state.k, params.dt, config.coupled
+    # 1. samples
+    force_slave = devices.pd_force(state.x_ref, state.v_ref, state.slave, params.slave_pd)
+    v_master = state.master.velocity
+    fwd = channel.send_sample(state.forward, v_master, k, params.forward)
+    bwd = channel.send_sample(state.backward, force_slave, k, params.backward)
+    fwd, v_delayed = channel.receive_sample(fwd, k)
+    bwd, force_hat = channel.receive_sample(bwd, k)
+    # 2. ports
+    port_m = passivity.update_port(state.port_master, passivity.port_power(force_hat, v_master, coupled), dt)
+    v_drift_comp = drift.euclidean_velocity(state.drift, params.comp_gain, dt)
+    v_in = v_delayed + v_drift_comp
+    port_s = passivity.update_port(state.port_slave, -passivity.port_power(force_slave, v_in, coupled), dt)
+    # 3. energies
+    fwd = channel.send_energy(fwd, port_m.energy_in)
+    bwd = channel.send_energy(bwd, port_s.energy_in)
+    fwd, energy_in_master_rx = channel.receive_energy(fwd)
+    bwd, energy_in_slave_rx = channel.receive_energy(bwd)
+    # 4. passivity observers and controllers
+    observed_m = passivity.observe(port_m, energy_in_slave_rx)
+    pc_m = passivity.pc_correction(observed_m, v_master, devices.device_metric(params.master), dt, coupled)
+    force_master = -force_hat - pc_m.correction
+    observed_s = passivity.observe(port_s, energy_in_master_rx)
+    metric_s_inv = jnp.diag(1.0 / params.slave.mass)
+    pc_s = passivity.pc_correction(observed_s, force_slave, metric_s_inv, dt, coupled)
+    v_ref = v_in - pc_s.correction
+    port_m = port_m._replace(energy_pc=port_m.energy_pc + pc_m.dissipated)
+    port_s = port_s._replace(energy_pc=port_s.energy_pc + pc_s.dissipated)
+    margin_m = observed_m + pc_m.dissipated
+    margin_s = observed_s + pc_s.dissipated
+    # 5. references and drift
+    x_ref = state.x_ref + dt * v_ref
+    x_delayed = state.x_delayed + dt * v_delayed
+    v_used = state.slave.velocity if config.drift_from_slave_velocity else v_ref
+    new_drift = drift.update_drift(state.drift, v_delayed, v_used, dt)
+    # 6. physics
+    t = k.astype(dt.dtype) * dt
+    force_operator = devices.operator_force(t, state.master, params.operator)
+    master = devices.device_step(state.master, force_operator + force_master, params.master, dt)
+    force_env = devices.wall_force(state.slave, params.wall)
+    slave = devices.device_step(state.slave, force_slave + force_env, params.slave, dt)
+
+    m = state.metrics
+    energy_drift_comp = m.energy_drift_comp + dt * jnp.maximum(jnp.dot(force_slave, v_drift_comp), 0.0)
+    tracking = x_delayed - slave.position
+    metrics = Metrics(
+        min_passivity_margin=jnp.minimum(m.min_passivity_margin, jnp.minimum(margin_m.min(), margin_s.min())),
+        drift_max=jnp.maximum(m.drift_max, jnp.linalg.norm(new_drift)),
+        drift_sq_sum=m.drift_sq_sum + jnp.dot(new_drift, new_drift),
+        tracking_sq_sum=m.tracking_sq_sum + jnp.dot(tracking, tracking),
+        peak_slave_force=jnp.maximum(m.peak_slave_force, jnp.max(jnp.abs(force_slave))),
+        peak_master_force=jnp.maximum(m.peak_master_force, jnp.max(jnp.abs(force_master))),
+        energy_drift_comp=energy_drift_comp,
+        pc_steps_master=m.pc_steps_master + jnp.any(pc_m.active).astype(jnp.int32),
+        pc_steps_slave=m.pc_steps_slave + jnp.any(pc_s.active).astype(jnp.int32),
+        finite=m.finite & jnp.all(jnp.isfinite(master.position)) & jnp.all(jnp.isfinite(slave.position)),
+    )
+    new_state = LoopState(
+        k=k + 1, master=master, slave=slave, x_ref=x_ref, v_ref=v_ref, x_delayed=x_delayed, drift=new_drift,
+        forward=fwd, backward=bwd, port_master=port_m, port_slave=port_s, metrics=metrics,
+    )
+    out = StepOutput(
+        t=t + dt, x_master=master.position, x_slave=slave.position, x_ref=x_ref, x_delayed=x_delayed,
+        v_master=master.velocity, v_slave=slave.velocity, force_operator=force_operator,
+        force_master=force_master, force_slave=force_slave, force_env=force_env,
+        energy_in_master=port_m.energy_in, energy_out_master=port_m.energy_out, energy_pc_master=port_m.energy_pc,
+        energy_in_slave=port_s.energy_in, energy_out_slave=port_s.energy_out, energy_pc_slave=port_s.energy_pc,
+        margin_master=margin_m, margin_slave=margin_s, drift=new_drift, v_drift_comp=v_drift_comp,
+        pc_active_master=jnp.any(pc_m.active), pc_active_slave=jnp.any(pc_s.active),
+        energy_drift_comp=energy_drift_comp,
+    )
+    return new_state, out
+
+
+class Summary(NamedTuple):
+    drift_final: jnp.ndarray
+    drift_max: jnp.ndarray
+    drift_rms: jnp.ndarray
+    tracking_rms: jnp.ndarray
+    peak_slave_force: jnp.ndarray
+    peak_master_force: jnp.ndarray
+    energy_injected: jnp.ndarray
+    min_passivity_margin: jnp.ndarray
+    pc_fraction_master: jnp.ndarray
+    pc_fraction_slave: jnp.ndarray
+    energy_throughput: jnp.ndarray  # E_in^M + E_in^S at the end: the scale of rounding in the margin
+    finite: jnp.ndarray
+
+
+def passivity_tolerance(energy_throughput, dtype):
+    """The margin below which a run counts as not passive: 1e-9 J, or 64 ulp of the energies handled
+    (the float32 case), whichever is larger."""
+    return jnp.maximum(1e-9, 64.0 * jnp.finfo(dtype).eps * energy_throughput)
+
+
+def summarize(state: LoopState) -> Summary:
+    m, steps = state.metrics, jnp.maximum(state.k, 1).astype(state.drift.dtype)
+    return Summary(
+        drift_final=jnp.linalg.norm(state.drift),
+        drift_max=m.drift_max,
+        drift_rms=jnp.sqrt(m.drift_sq_sum / steps),
+        tracking_rms=jnp.sqrt(m.tracking_sq_sum / steps),
+        peak_slave_force=m.peak_slave_force,
+        peak_master_force=m.peak_master_force,
+        energy_injected=m.energy_drift_comp,
+        min_passivity_margin=m.min_passivity_margin,
+        pc_fraction_master=m.pc_steps_master / steps,
+        pc_fraction_slave=m.pc_steps_slave / steps,
+        energy_throughput=jnp.sum(state.port_master.energy_in) + jnp.sum(state.port_slave.energy_in),
+        finite=m.finite,
+    )
+
+
+def rollout(config: LoopConfig, params: Params):
+    """The whole run as one lax.scan. Returns (final LoopState, Summary, trajectory).
+
+    The trajectory is a StepOutput with a leading time axis of steps // record_every samples
+    (every record_every-th step), or None when record_every == 0.
+    """
+    body = functools.partial(step, config)
+
+    def no_record(state, _):
+        return body(state, params)[0], None
+
+    state = init(config, params)
+    if config.record_every <= 0:
+        state, _ = jax.lax.scan(no_record, state, None, length=config.steps)
+        return state, summarize(state), None
+
+    def block(state, _):
+        state = jax.lax.scan(no_record, state, None, length=config.record_every - 1)[0]
+        return body(state, params)
+
+    blocks, tail = divmod(config.steps, config.record_every)
+    state, trajectory = jax.lax.scan(block, state, None, length=blocks)
+    if tail:
+        state, _ = jax.lax.scan(no_record, state, None, length=tail)
+    return state, summarize(state), trajectory
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2))
+def batched_rollout(config: LoopConfig, params: Params, in_axes: Params):
+    """``rollout`` vmapped over the leaves whose ``in_axes`` entry is 0; returns (Summary, trajectory).
+
+    ``in_axes`` is a Params tree of 0 / None (hashable, so static), as made by ``scenario.stack``.
+    """
+    _, summary, trajectory = jax.vmap(functools.partial(rollout, config), in_axes=(in_axes,))(params)
+    return summary, trajectory

@@ -1,0 +1,101 @@
+"""Bad input is rejected before compilation with a message naming the field and the allowed range;
+a failed run leaves the output directory untouched. The CLI runs a study end to end."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tdpa_jax import config
+
+BASE = """
+name = "tiny"
+[sim]
+dt = 0.001
+duration = 0.2
+record_every = 10
+max_delay_ms = 100
+[defaults]
+rtt_ms = 40
+compensator = "gain"
+K = 0.0025
+wall = { position = 0.1, stiffness = 100.0 }
+operator = { amplitude = 0.3, frequency = 1.0 }
+"""
+
+
+def _parse(text):
+    import tomllib
+
+    return config.parse_study(tomllib.loads(text))
+
+
+@pytest.mark.parametrize(
+    "extra,needle",
+    [
+        ('[[cases]]\nname = "x"\nwall.bogus = 1\n', "wall.bogus"),
+        ('[[cases]]\nname = "x"\nrtt_ms = -5\n', "rtt_ms"),
+        ('[[cases]]\nname = "x"\nrtt_ms = nan\n', "rtt_ms"),
+        ('[[cases]]\nname = "x"\nchannel.forward.delay_ms = 500\n', "max_delay_ms"),
+        ('[[cases]]\nname = "x"\nchannel.forward.loss = 1.5\n', "channel.forward.loss"),
+        ('[[cases]]\nname = "x"\nchannel.backward.jitter_ms = inf\n', "jitter_ms"),
+        ('[[cases]]\nname = "x"\nK = 2.0\n', "(0, 2)"),
+        ('[[cases]]\nname = "x"\nK = 0.0\n', "(0, 2)"),
+        ('[[cases]]\nname = "x"\nwall.stiffness = -1.0\n', "wall.stiffness"),
+        ('[[cases]]\nname = "x"\nchannel.forward.loss_model = "perfect"\n', "loss_model"),
+    ],
+)
+def test_bad_case_fields_are_named(extra, needle):
+    with pytest.raises(config.StudyError) as err:
+        _parse(BASE + extra)
+    assert needle in str(err.value)
+
+
+def test_bad_sim_and_top_level():
+    with pytest.raises(config.StudyError, match="dt"):
+        _parse(BASE.replace("dt = 0.001", "dt = 0.0"))
+    with pytest.raises(config.StudyError, match="greater than 0"):
+        _parse(BASE.replace("dt = 0.001", "dt = -1.0"))
+    with pytest.raises(config.StudyError, match="name"):
+        _parse(BASE.replace('name = "tiny"', ""))
+    with pytest.raises(config.StudyError, match="unknown top-level"):
+        _parse("colour = 1\n" + BASE)
+    with pytest.raises(config.StudyError, match="grid.rtt_ms"):
+        _parse(BASE + "[grid]\nrtt_ms = []\n")
+    with pytest.raises(config.StudyError, match="eigenvalues"):
+        _parse(BASE.replace("duration = 0.2", "duration = 0.2\ndof = 3").replace("K = 0.0025", "K = [0.5, 2.5, 0.5]")
+               .replace("wall = { position = 0.1, stiffness = 100.0 }", "").replace("operator = { amplitude = 0.3, frequency = 1.0 }", ""))
+    with pytest.raises(config.StudyError, match="unknown study"):
+        config.resolve_study("no-such-study")
+
+
+def test_valid_grid_expands():
+    study = _parse(BASE + '[grid]\nrtt_ms = [0, 100]\ncompensator = ["none", "gain"]\n')
+    assert [c.name for c in study.cases] == ["rtt0-none", "rtt0-gain", "rtt100-none", "rtt100-gain"]
+
+
+def _cli(*args, cwd):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    return subprocess.run([sys.executable, "-m", "tdpa_jax", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+
+
+def test_cli_runs_and_failed_run_keeps_outputs(tmp_path: Path):
+    study = tmp_path / "tiny.toml"
+    study.write_text(BASE + '[grid]\ncompensator = ["none", "gain"]\n')
+    out = tmp_path / "out"
+    res = _cli("run", str(study), "--out", str(out), cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert [c["name"] for c in summary["cases"]] == ["none", "gain"]
+    assert all(c["passive"] for c in summary["cases"])
+    assert (out / "metrics.csv").exists() and (out / "case-gain.png").stat().st_size > 1000
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BASE.replace("K = 0.0025", "K = 3.0"))
+    res = _cli("run", str(bad), "--out", str(out), cwd=tmp_path)
+    assert res.returncode == 2 and "(0, 2)" in res.stderr and "Traceback" not in res.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    res = _cli("studies", cwd=tmp_path)
+    assert "ch3-1dof-wall" in res.stdout and "ch3-3dof" in res.stdout

@@ -1,0 +1,68 @@
+"""The chapter 3 studies, run short, show the thesis's qualitative claims (section 3.6)."""
+import numpy as np
+import pytest
+
+from tdpa_jax import config, scenario, teleop
+
+
+def _short(name, duration):
+    study = config.resolve_study(name)
+    raw = study.model_dump()
+    raw["sim"]["duration"] = duration
+    return config.parse_study({"name": raw["name"], "sim": raw["sim"], "cases": raw["cases"]})
+
+
+@pytest.fixture(scope="module")
+def wall_1dof():
+    study = _short("ch3-1dof-wall", 10.0)  # two and a half sinusoid periods: two wall contacts
+    params, axes = scenario.study_params(study)
+    summary, traj = teleop.batched_rollout(scenario.loop_config(study), params, axes)
+    by_name = {c.name: i for i, c in enumerate(study.cases)}
+    return study, {k: np.asarray(v) for k, v in summary._asdict().items()}, {k: np.asarray(v) for k, v in traj._asdict().items()}, by_name
+
+
+def test_nine_cases_all_passive(wall_1dof):
+    study, s, _, _ = wall_1dof
+    assert len(study.cases) == 9
+    assert np.all(s["min_passivity_margin"] >= -1e-9)
+    assert np.all(s["finite"])
+
+
+@pytest.mark.parametrize("rtt", [200, 500])
+def test_uncompensated_drift_grows_over_wall_contacts(wall_1dof, rtt):
+    """Figs. 3.10/3.13: the drift accumulates from one wall contact to the next (mean |x_err| over the
+    first and the second sinusoid period, 0-4 s and 4-8 s, each with one contact)."""
+    _, _, tr, idx = wall_1dof
+    i = idx[f"rtt{rtt}-none"]
+    t, d = tr["t"][i], np.abs(tr["drift"][i][:, 0])
+    first, second = d[t <= 4.0].mean(), d[(t > 4.0) & (t <= 8.0)].mean()
+    assert first > 0.05
+    assert second > 1.2 * first
+
+
+@pytest.mark.parametrize("rtt", [200, 500])
+def test_both_compensators_remove_most_of_the_drift(wall_1dof, rtt):
+    _, s, _, idx = wall_1dof
+    none = s["drift_rms"][idx[f"rtt{rtt}-none"]]
+    for comp in ("accumulator", "gain"):
+        assert s["drift_rms"][idx[f"rtt{rtt}-{comp}"]] < 0.5 * none
+
+
+@pytest.mark.parametrize("rtt", [100, 200, 500])
+def test_accumulator_force_spikes_exceed_gain_k(wall_1dof, rtt):
+    """Figs. 3.8/3.11/3.14 vs 3.9/3.12/3.15: torque spikes and injected energy of the accumulator."""
+    _, s, _, idx = wall_1dof
+    acc, gain = idx[f"rtt{rtt}-accumulator"], idx[f"rtt{rtt}-gain"]
+    assert s["peak_slave_force"][acc] > 3 * s["peak_slave_force"][gain]
+    assert s["energy_injected"][acc] > 10 * s["energy_injected"][gain]
+
+
+def test_3dof_translational_compensator_reduces_drift():
+    study = _short("ch3-3dof", 10.0)
+    params, axes = scenario.study_params(study)
+    s = teleop.batched_rollout(scenario.loop_config(study, record_every=0), params, axes)[0]
+    none, gain = [c.name for c in study.cases].index("none"), [c.name for c in study.cases].index("gain")
+    assert np.all(np.asarray(s.min_passivity_margin) >= -1e-9)
+    assert np.asarray(s.drift_rms)[gain] < 0.7 * np.asarray(s.drift_rms)[none]
+    # smooth compensation: no force spike beyond the task's normal range
+    assert np.asarray(s.peak_slave_force)[gain] < 1.5 * np.asarray(s.peak_slave_force)[none]

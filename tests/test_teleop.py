@@ -1,0 +1,127 @@
+"""The P-F loop: passivity over randomised scenarios, transparency at zero delay, the drift law's
+contraction inside the loop, coupled == concatenated in 1-DoF, vmap == loop, no recompilation."""
+import jax
+import numpy as np
+import pytest
+
+from tdpa_jax import config, scenario, teleop
+
+rng = np.random.default_rng(7)
+
+
+def _random_case(i, dof):
+    vec = lambda lo, hi: [float(v) for v in rng.uniform(lo, hi, dof)] if dof > 1 else float(rng.uniform(lo, hi))
+    ch = lambda: {
+        "delay_ms": float(rng.uniform(0, 1000)),
+        "jitter_ms": float(rng.choice([0.0, rng.uniform(0, 80)])),
+        "loss": float(rng.uniform(0, 0.5)),
+        "loss_model": str(rng.choice(["bernoulli", "gilbert_elliott"])),
+        "p_good_to_bad": float(rng.uniform(0, 0.1)),
+        "p_bad_to_good": float(rng.uniform(0.05, 0.5)),
+        "loss_bad": float(rng.uniform(0.5, 1.0)),
+    }
+    comp = str(rng.choice(["none", "accumulator", "gain"]))
+    return {
+        "name": f"random{i}", "seed": i, "compensator": comp, "K": float(10 ** rng.uniform(-4, np.log10(1.99))),
+        "channel": {"forward": ch(), "backward": ch()},
+        "master": {"mass": vec(0.005, 0.5), "damping": vec(0.0, 2.0)},
+        "slave": {"mass": vec(0.005, 0.5), "damping": vec(0.0, 2.0)},
+        "operator": {"stiffness": vec(1, 300), "damping": vec(0, 3), "offset": vec(-0.5, 0.5), "amplitude": vec(0, 2),
+                     "frequency": vec(0.1, 3), "phase": vec(0, 6)},
+        "wall": {"position": float(rng.uniform(-0.5, 1.0)), "stiffness": float(rng.uniform(0, 3000)), "damping": float(rng.uniform(0, 5))},
+        "slave_pd": {"stiffness": vec(0.5, 300), "damping": vec(0.0, 5)},
+    }
+
+
+def _study(cases, dof=1, pc="coupled", duration=3.0, record_every=0, max_delay_ms=1100):
+    raw = {"name": "t", "sim": {"dt": 0.001, "duration": duration, "dof": dof, "pc": pc, "record_every": record_every,
+                                "max_delay_ms": max_delay_ms}, "cases": cases}
+    return config.parse_study(raw)
+
+
+def _run(study, **cfg_overrides):
+    params, axes = scenario.study_params(study)
+    cfg = scenario.loop_config(study, **cfg_overrides)
+    summary, traj = teleop.batched_rollout(cfg, params, axes)
+    return params, axes, cfg, summary, traj
+
+
+@pytest.fixture(scope="module")
+def random_1dof():
+    study = _study([_random_case(i, 1) for i in range(24)])
+    return study, _run(study)
+
+
+@pytest.mark.parametrize("dof,pc", [(3, "coupled"), (3, "concatenated")])
+def test_passivity_randomised_multi_dof(dof, pc):
+    study = _study([_random_case(i, dof) for i in range(8)], dof=dof, pc=pc)
+    summary = _run(study)[3]
+    margin = np.asarray(summary.min_passivity_margin)
+    assert np.all(margin >= -1e-9), margin
+    assert np.all(np.asarray(summary.finite))
+
+
+def test_passivity_randomised_1dof(random_1dof):
+    _, (_, _, _, summary, _) = random_1dof
+    margin = np.asarray(summary.min_passivity_margin)
+    assert np.all(margin >= -1e-9), margin
+    # the scenarios are hard enough that the PCs actually work
+    assert np.mean(np.asarray(summary.pc_fraction_slave) > 0.01) > 0.5
+
+
+def test_vmap_equals_loop_and_no_recompile(random_1dof):
+    study, (params, axes, cfg, summary, _) = random_1dof
+    single = jax.jit(teleop.rollout, static_argnums=0)
+    for i in (0, 5, 17):
+        p_i = jax.tree_util.tree_map(lambda x, a: x[i] if a == 0 else x, params, axes)
+        s_i = single(cfg, p_i)[1]
+        for name, a, b in zip(teleop.Summary._fields, s_i, summary):
+            # A PC switch at W = 0 to within rounding may flip between the two compilations
+            # (it dissipates ~1e-16 J); the activation counts get a few steps of slack.
+            atol = 3e-3 if name.startswith("pc_fraction") else 1e-11
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b)[i], rtol=1e-8, atol=atol, err_msg=name)
+    before = teleop.batched_rollout._cache_size()
+    shuffled = jax.tree_util.tree_map(lambda x, a: x[::-1] if a == 0 else x, params, axes)
+    jax.block_until_ready(teleop.batched_rollout(cfg, shuffled, axes))
+    assert teleop.batched_rollout._cache_size() == before
+
+
+WALL_CASE = {
+    "master": {"mass": 0.02, "damping": 0.05}, "slave": {"mass": 0.02, "damping": 0.05},
+    "operator": {"stiffness": 5.0, "damping": 0.2, "offset": 0.95, "amplitude": 0.95, "frequency": 0.25, "phase": -1.5707963},
+    "wall": {"position": 1.5, "stiffness": 500.0, "damping": 1.0}, "slave_pd": {"stiffness": 10.0, "damping": 0.3},
+}
+
+
+def test_transparency_at_zero_delay():
+    """Zero delay, no loss, a passive slave (with the wall): the POs read exactly zero; PCs never act."""
+    cases = [dict(WALL_CASE, name=f"c{c}", compensator=c) for c in ("none", "gain")]
+    for dof, pc in ((1, "coupled"), (3, "concatenated"), (3, "coupled")):
+        cs = cases if dof == 1 else [dict(c, operator=dict(WALL_CASE["operator"], offset=[0.95, 0.1, 0.0], amplitude=[0.95, 0.3, 0.2])) for c in cases]
+        summary = _run(_study(cs, dof=dof, pc=pc, duration=6.0, max_delay_ms=10))[3]
+        assert np.all(np.asarray(summary.pc_fraction_master) == 0)
+        assert np.all(np.asarray(summary.pc_fraction_slave) == 0)
+        assert np.all(np.asarray(summary.drift_max) == 0)
+
+
+def test_drift_contracts_in_the_loop_where_pc_is_inactive():
+    """x_err(k) = (1 - K) x_err(k-1) at every step where the slave PC does not act (3.32), and the
+    accumulator (K = 1) empties the drift in one such step."""
+    cases = [dict(WALL_CASE, name=f"K{k}", compensator="gain", K=k, rtt_ms=200) for k in (0.0025, 0.3)]
+    cases.append(dict(WALL_CASE, name="acc", compensator="accumulator", rtt_ms=200))
+    study = _study(cases, duration=5.0, record_every=1, max_delay_ms=100)
+    _, _, _, summary, traj = _run(study)
+    drift, active = np.asarray(traj.drift)[..., 0], np.asarray(traj.pc_active_slave)
+    for i, K in enumerate((0.0025, 0.3, 1.0)):
+        free = ~active[i, 1:]
+        assert free.sum() > 500 and (~free).sum() > 100  # both regimes occur
+        np.testing.assert_allclose(drift[i, 1:][free], (1 - K) * drift[i, :-1][free], rtol=1e-9, atol=1e-15)
+
+
+def test_coupled_equals_concatenated_in_1dof_loop():
+    cases = [dict(WALL_CASE, name=f"c{c}", compensator=c, rtt_ms=200, channel={"forward": {"loss": 0.1, "jitter_ms": 10}})
+             for c in ("none", "accumulator", "gain")]
+    a = _run(_study(cases, pc="coupled", duration=4.0, record_every=10, max_delay_ms=120))
+    b = _run(_study(cases, pc="concatenated", duration=4.0, record_every=10, max_delay_ms=120))
+    for name, x, y in zip(teleop.StepOutput._fields, a[4], b[4]):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-9, atol=1e-12, err_msg=name)
