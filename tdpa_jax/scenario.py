@@ -1,8 +1,13 @@
-"""Scenarios: validated case specs -> ``teleop.Params`` arrays, and batching with an ``in_axes`` tree.
+"""Scenarios: case parameters -> ``teleop.Params`` arrays, and batching with an ``in_axes`` tree.
 
-``stack`` batches only the leaves that differ between cases (the brax / mujoco_playground domain
-randomisation pattern): shared leaves stay unbatched (``in_axes`` None), so a batch of 9 cases does
-not carry 9 copies of everything.
+Every case parameter has a dotted name (``rtt_ms``, ``channel.forward.loss``, ``slave.mass``, ...;
+the fields of ``config.CaseSpec``). A batch of cases is a table of *columns*: one numpy array per
+dotted name with a leading batch axis. ``batch_params`` turns columns into Params with vectorised
+numpy, so a study of nine validated cases and a sweep of a million sampled scenarios go through the
+same conversion (units, delays in steps, compensator gains, loss models).
+
+``unbatch_shared`` then keeps batched only the leaves that differ between cases (the brax /
+mujoco_playground domain-randomisation pattern) and returns the matching ``in_axes`` tree.
 """
 from __future__ import annotations
 
@@ -13,82 +18,132 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import channel, devices, teleop
-from .config import CaseSpec, ChannelSpec, SimSpec, StudySpec, gain_matrix
+from .config import CaseSpec, SimSpec, StudySpec, gain_matrix
+
+COMPENSATORS = ("none", "accumulator", "gain")
+LOSS_MODELS = ("bernoulli", "gilbert_elliott")
 
 
-def _vec(val, n):
-    arr = np.asarray(val, dtype=float)
-    return np.broadcast_to(arr, (n,)).copy() if arr.ndim == 0 else arr
+# ----------------------------------------------------------------------------- columns
+def _flatten(d: dict, prefix=""):
+    for key, val in d.items():
+        if isinstance(val, dict):
+            yield from _flatten(val, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", val
 
 
-def _steps(ms: float, dt: float) -> int:
-    return int(round(ms * 1e-3 / dt))
+def _pad_ragged(values: list) -> np.ndarray:
+    """Stack rows of different lengths by repeating each row's last entry (hold semantics)."""
+    arrays = [np.asarray(v, dtype=float) for v in values]
+    length = max(a.shape[0] for a in arrays)
+    return np.stack([np.concatenate([a, np.repeat(a[-1:], length - a.shape[0], axis=0)]) for a in arrays])
 
 
-def max_delay_steps(study: StudySpec) -> int:
-    """The ring size - 1: sim.max_delay_ms, or the largest delay any case can draw."""
-    ms = study.sim.max_delay_ms if study.sim.max_delay_ms is not None else max(study.one_way_delays_ms, default=0.0)
-    return max(1, int(math.ceil(ms * 1e-3 / study.sim.dt - 1e-9)))
+def case_columns(cases: list[CaseSpec], dof: int) -> dict[str, np.ndarray]:
+    """Validated cases -> columns (dotted name -> array with a leading batch axis)."""
+    rows = [dict(_flatten(c.model_dump())) for c in cases]
+    cols: dict[str, np.ndarray] = {}
+    for key in rows[0]:
+        values = [r[key] for r in rows]
+        if key == "name":
+            continue
+        if key == "compensator":
+            cols[key] = np.array([COMPENSATORS.index(v) for v in values])
+        elif key.endswith("loss_model"):
+            cols[key] = np.array([LOSS_MODELS.index(v) for v in values])
+        elif key.endswith("delay_ms"):
+            cols[key] = np.array([np.nan if v is None else v for v in values], dtype=float)
+        elif key == "K":
+            cols[key] = np.stack([gain_matrix(v, dof) if c.compensator == "gain" else np.zeros((dof, dof))
+                                  for v, c in zip(values, cases)])
+        elif key == "wall.normal":
+            cols[key] = np.stack([np.eye(dof)[0] if v is None else np.asarray(v, float) for v in values])
+        elif key.endswith("delay_trace_ms"):
+            cols[key] = _pad_ragged([v if v else [0.0] for v in values])
+        elif key == "operator.waypoints":
+            cols[key] = _pad_ragged([v if v else [[0.0] + [0.0] * dof] for v in values])
+        elif any(isinstance(v, list) for v in values) and not all(isinstance(v, list) for v in values):
+            cols[key] = np.stack([np.broadcast_to(np.asarray(v, float), (dof,)) for v in values])  # scalar or per-axis
+        else:
+            cols[key] = np.asarray(values)
+    return cols
 
 
-def channel_params(spec: ChannelSpec, default_delay_ms: float, sim: SimSpec, key) -> channel.ChannelParams:
+# ----------------------------------------------------------------------------- params
+def _per_axis(col, batch, n):
+    """(batch,) or (batch, n) -> (batch, n)."""
+    col = np.asarray(col, dtype=float)
+    return np.broadcast_to(col[:, None], (batch, n)).copy() if col.ndim == 1 else col
+
+
+def _steps(ms, dt):
+    return np.round(np.asarray(ms) * 1e-3 / dt).astype(np.int32)
+
+
+def _channel(cols, direction, keys, sim):
+    c = lambda name: cols[f"channel.{direction}.{name}"]
     dt = sim.dt
-    base = default_delay_ms if spec.delay_ms is None else spec.delay_ms
-    if spec.delay_trace_ms:
-        hold = max(1, int(round(spec.trace_dt / dt)))
-        trace = np.repeat([_steps(ms, dt) for ms in spec.delay_trace_ms], hold)
-    else:
-        trace = np.zeros(1)
-    gilbert = spec.loss_model == "gilbert_elliott"
+    base_ms = np.where(np.isnan(c("delay_ms")), cols["rtt_ms"] / 2.0, c("delay_ms"))
+    hold = np.maximum(1, np.round(c("trace_dt") / dt)).astype(int)
+    if np.any(hold != hold[0]):
+        raise ValueError("channel.*.trace_dt must be the same for every case of a batch")
+    trace = np.repeat(_steps(c("delay_trace_ms"), dt), hold[0], axis=1)
+    gilbert = c("loss_model") == LOSS_MODELS.index("gilbert_elliott")
     return channel.ChannelParams(
-        delay_steps=np.int32(_steps(base, dt)),
-        jitter_steps=np.int32(_steps(spec.jitter_ms, dt)),
+        delay_steps=_steps(base_ms, dt),
+        jitter_steps=_steps(c("jitter_ms"), dt),
         delay_trace=trace.astype(np.int32),
-        p_good_to_bad=np.float64(spec.p_good_to_bad if gilbert else 0.0),
-        p_bad_to_good=np.float64(spec.p_bad_to_good if gilbert else 1.0),
-        loss_good=np.float64(spec.loss),
-        loss_bad=np.float64(spec.loss_bad if gilbert else spec.loss),
-        key=np.asarray(jax.random.key_data(key)),
+        p_good_to_bad=np.where(gilbert, c("p_good_to_bad"), 0.0),
+        p_bad_to_good=np.where(gilbert, c("p_bad_to_good"), 1.0),
+        loss_good=np.asarray(c("loss"), float),
+        loss_bad=np.where(gilbert, c("loss_bad"), c("loss")),
+        key=keys,
     )
 
 
-def compensator_gain(case: CaseSpec, n: int) -> np.ndarray:
-    """K of V_ad = K x_err / dT: 0 (none), I (accumulator), validated K (gain-K)."""
-    if case.compensator == "none":
-        return np.zeros((n, n))
-    if case.compensator == "accumulator":
-        return np.eye(n)
-    return gain_matrix(case.K, n)
+def compensator_gains(cols, batch, n):
+    """K of V_ad = K x_err / dT per case: 0 (none), I (accumulator), the K column (gain-K)."""
+    code = np.asarray(cols["compensator"])[:, None, None]
+    K = np.asarray(cols["K"], dtype=float)
+    if K.ndim == 1:
+        K = K[:, None, None] * np.eye(n)
+    elif K.ndim == 2:
+        K = K[:, :, None] * np.eye(n)
+    return np.where(code == 0, 0.0, np.where(code == 1, np.eye(n), K))
 
 
-def case_params(case: CaseSpec, sim: SimSpec) -> teleop.Params:
-    """One case as numpy-backed Params (converted to jnp arrays of the default dtype by ``stack``)."""
-    n = sim.dof
-    key_fwd, key_bwd = jax.random.split(jax.random.key(case.seed))
-    op = case.operator
-    if op.waypoints:
-        wp = np.asarray(op.waypoints, dtype=float)
-        wp_t, wp_x = wp[:, 0], wp[:, 1:]
-    else:
-        wp_t, wp_x = np.array([0.0]), np.zeros((1, n))
-    normal = np.eye(n)[0] if case.wall.normal is None else np.asarray(case.wall.normal, float)
+def channel_keys(seeds) -> tuple[np.ndarray, np.ndarray]:
+    """Raw (forward, backward) PRNG keys from per-case integer seeds."""
+    keys = jax.vmap(lambda s: jax.random.key_data(jax.random.split(jax.random.key(s))))(jnp.asarray(seeds, jnp.uint32))
+    keys = np.asarray(keys)
+    return keys[:, 0], keys[:, 1]
+
+
+def batch_params(cols: dict[str, np.ndarray], sim: SimSpec, keys=None) -> teleop.Params:
+    """Columns -> Params with every leaf batched (numpy). ``keys``: (forward, backward) raw keys;
+    default: from the ``seed`` column."""
+    n, batch = sim.dof, len(cols["rtt_ms"])
+    keys = channel_keys(cols["seed"]) if keys is None else keys
+    ax = lambda name: _per_axis(cols[name], batch, n)
+    wp = np.asarray(cols["operator.waypoints"], dtype=float)
+    scalar = lambda name: np.asarray(cols[name], dtype=float)
     return teleop.Params(
-        dt=np.float64(sim.dt),
-        x0=_vec(case.x0, n),
-        master=devices.DeviceParams(_vec(case.master.mass, n), _vec(case.master.damping, n)),
-        slave=devices.DeviceParams(_vec(case.slave.mass, n), _vec(case.slave.damping, n)),
+        dt=np.full(batch, sim.dt),
+        x0=ax("x0"),
+        master=devices.DeviceParams(ax("master.mass"), ax("master.damping")),
+        slave=devices.DeviceParams(ax("slave.mass"), ax("slave.damping")),
         operator=devices.OperatorParams(
-            stiffness=_vec(op.stiffness, n), damping=_vec(op.damping, n), offset=_vec(op.offset, n),
-            amplitude=_vec(op.amplitude, n), frequency=_vec(op.frequency, n), phase=_vec(op.phase, n),
-            waypoint_times=wp_t, waypoint_positions=wp_x,
+            stiffness=ax("operator.stiffness"), damping=ax("operator.damping"), offset=ax("operator.offset"),
+            amplitude=ax("operator.amplitude"), frequency=ax("operator.frequency"), phase=ax("operator.phase"),
+            waypoint_times=wp[:, :, 0], waypoint_positions=wp[:, :, 1:],
         ),
-        wall=devices.WallParams(
-            np.float64(case.wall.position), normal, np.float64(case.wall.stiffness), np.float64(case.wall.damping)
-        ),
-        slave_pd=devices.PDParams(_vec(case.slave_pd.stiffness, n), _vec(case.slave_pd.damping, n)),
-        comp_gain=compensator_gain(case, n),
-        forward=channel_params(case.channel.forward, case.rtt_ms / 2.0, sim, key_fwd),
-        backward=channel_params(case.channel.backward, case.rtt_ms / 2.0, sim, key_bwd),
+        wall=devices.WallParams(scalar("wall.position"), np.asarray(cols["wall.normal"], float),
+                                scalar("wall.stiffness"), scalar("wall.damping")),
+        slave_pd=devices.PDParams(ax("slave_pd.stiffness"), ax("slave_pd.damping")),
+        comp_gain=compensator_gains(cols, batch, n),
+        forward=_channel(cols, "forward", keys[0], sim),
+        backward=_channel(cols, "backward", keys[1], sim),
     )
 
 
@@ -99,27 +154,22 @@ def _as_jnp(x):
     return jnp.asarray(x)
 
 
-def stack(params_list: list[teleop.Params]):
-    """Stack cases into one batched Params; returns (params, in_axes) with in_axes 0 or None per leaf.
+def unbatch_shared(params: teleop.Params):
+    """Leaves equal across the batch become unbatched; returns (jnp params, in_axes of 0 / None)."""
+    leaves, treedef = jax.tree_util.tree_flatten(params)
+    out, axes = [], []
+    for leaf in leaves:
+        leaf = np.asarray(leaf)
+        shared = bool(np.all(leaf == leaf[:1]))
+        out.append(_as_jnp(leaf[0] if shared else leaf))
+        axes.append(None if shared else 0)
+    return jax.tree_util.tree_unflatten(treedef, out), jax.tree_util.tree_unflatten(treedef, axes)
 
-    Leaves of different shapes across cases (waypoint counts, trace lengths) are padded by
-    repeating their last entry, which leaves the interpolation and the hold semantics unchanged.
-    """
-    leaves_list = [jax.tree_util.tree_leaves(p) for p in params_list]
-    treedef = jax.tree_util.tree_structure(params_list[0])
-    stacked, axes = [], []
-    for column in zip(*leaves_list):
-        column = [np.asarray(c) for c in column]
-        if all(c.shape == column[0].shape and np.array_equal(c, column[0]) for c in column):
-            stacked.append(_as_jnp(column[0]))
-            axes.append(None)
-            continue
-        if any(c.shape != column[0].shape for c in column):
-            length = max(c.shape[0] for c in column)
-            column = [np.concatenate([c, np.repeat(c[-1:], length - c.shape[0], axis=0)]) for c in column]
-        stacked.append(_as_jnp(np.stack(column)))
-        axes.append(0)
-    return jax.tree_util.tree_unflatten(treedef, stacked), jax.tree_util.tree_unflatten(treedef, axes)
+
+def max_delay_steps(study: StudySpec) -> int:
+    """The ring size - 1: sim.max_delay_ms, or the largest delay any case can draw."""
+    ms = study.sim.max_delay_ms if study.sim.max_delay_ms is not None else max(study.one_way_delays_ms, default=0.0)
+    return max(1, int(math.ceil(ms * 1e-3 / study.sim.dt - 1e-9)))
 
 
 def loop_config(study: StudySpec, **overrides) -> teleop.LoopConfig:
@@ -133,4 +183,4 @@ def loop_config(study: StudySpec, **overrides) -> teleop.LoopConfig:
 
 def study_params(study: StudySpec):
     """(batched Params, in_axes) for every case of the study."""
-    return stack([case_params(c, study.sim) for c in study.cases])
+    return unbatch_shared(batch_params(case_columns(study.cases, study.sim.dof), study.sim))

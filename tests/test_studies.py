@@ -66,3 +66,23 @@ def test_3dof_translational_compensator_reduces_drift():
     assert np.asarray(s.drift_rms)[gain] < 0.7 * np.asarray(s.drift_rms)[none]
     # smooth compensation: no force spike beyond the task's normal range
     assert np.asarray(s.peak_slave_force)[gain] < 1.5 * np.asarray(s.peak_slave_force)[none]
+
+
+def test_float32_gives_the_same_verdicts_and_drift(wall_1dof):
+    """GPU sweeps may run float32: the passivity verdicts match float64 and, for the smooth cases
+    (none, gain-K), the drift RMS agrees to 15 %. The accumulator's impulse-like spikes make its
+    trajectory sensitive to rounding, so only its verdict is compared."""
+    import jax
+    import jax.numpy as jnp
+
+    study, s64, _, idx = wall_1dof
+    params, axes = scenario.study_params(study)
+    params32 = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, params)
+    s32 = teleop.batched_rollout(scenario.loop_config(study, record_every=0), params32, axes)[0]
+    assert np.asarray(s32.min_passivity_margin).dtype == np.float32
+    tol32 = np.asarray(teleop.passivity_tolerance(s32.energy_throughput, jnp.float32))
+    passive32 = np.asarray(s32.min_passivity_margin) >= -tol32
+    passive64 = s64["min_passivity_margin"] >= -1e-9
+    np.testing.assert_array_equal(passive32, passive64)
+    smooth = [i for name, i in idx.items() if not name.endswith("accumulator")]
+    np.testing.assert_allclose(np.asarray(s32.drift_rms)[smooth], s64["drift_rms"][smooth], rtol=0.15)
