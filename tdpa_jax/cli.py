@@ -2,7 +2,9 @@
 
   tdpa-jax                      run the default study (ch3-1dof-wall) into ./tdpa-runs/ch3-1dof-wall
   tdpa-jax run STUDY [--out DIR] [--duration S] [--precision float32|float64] [--no-figures]
-  tdpa-jax studies              list the built-in studies
+  tdpa-jax studies              list the built-in studies and sweeps
+  tdpa-jax sweep CONFIG --out DIR [--quick] [--precision ...] [--distributed] [--no-progress]
+  tdpa-jax check CONFIG --baseline FILE [--update-baseline] [--quick]
 
 STUDY is a built-in name or a TOML path. Bad input exits with status 2 and a message naming the
 field and the allowed range, before anything is compiled or written.
@@ -26,7 +28,19 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, help="override sim.duration [s]")
     run.add_argument("--precision", choices=["float64", "float32"], default="float64")
     run.add_argument("--no-figures", action="store_true")
-    sub.add_parser("studies", help="list the built-in studies")
+    sub.add_parser("studies", help="list the built-in studies and sweeps")
+    sw = sub.add_parser("sweep", help="run (or resume) a Monte Carlo sweep into DIR")
+    sw.add_argument("config", help="sweep TOML path or built-in sweep name")
+    sw.add_argument("--out", type=Path, required=True)
+    sw.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
+    sw.add_argument("--precision", choices=["float64", "float32"], default="float64")
+    sw.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() (multi-host)")
+    sw.add_argument("--no-progress", action="store_true")
+    ck = sub.add_parser("check", help="regression check of a sweep's scenario set against a baseline")
+    ck.add_argument("config")
+    ck.add_argument("--baseline", type=Path, required=True)
+    ck.add_argument("--update-baseline", action="store_true")
+    ck.add_argument("--quick", action="store_true")
     return p
 
 
@@ -34,17 +48,25 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.command is None:
         args = _parser().parse_args(["run", DEFAULT_STUDY])
-    if args.command == "run":
-        # The application (not the library) chooses the precision, before jax is imported.
-        os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
+    # The application (not the library) chooses the precision, before jax is imported. Sweeps and
+    # checks always enable x64 (scenario draws are float64) and cast the rollout to --precision.
+    os.environ.setdefault("JAX_ENABLE_X64", "0" if getattr(args, "precision", "float64") == "float32" and args.command == "run" else "1")
     from .config import StudyError, builtin_studies, parse_study, resolve_study
 
     if args.command == "studies":
         for name, path in builtin_studies().items():
             study = resolve_study(str(path))
             first = study.description.strip().splitlines()[0] if study.description else ""
-            print(f"{name:20s} {len(study.cases):3d} cases  {first}")
+            print(f"study  {name:20s} {len(study.cases):7d} cases      {first}")
+        from .sampling import builtin_sweeps, load_sweep
+
+        for name in builtin_sweeps():
+            sweep = load_sweep(name)
+            first = sweep.description.strip().splitlines()[0] if sweep.description else ""
+            print(f"sweep  {name:20s} {sweep.scenarios:7d} scenarios  {first}")
         return 0
+    if args.command in ("sweep", "check"):
+        return _sweep_or_check(args)
     try:
         study = resolve_study(args.study)
         if args.duration is not None:
@@ -56,6 +78,35 @@ def main(argv=None) -> int:
 
         check_out_dir(out)
         run_study(study, out, figures=not args.no_figures)
+    except StudyError as err:
+        print(f"tdpa-jax: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _sweep_or_check(args) -> int:
+    from .config import StudyError
+    from .sampling import load_sweep
+
+    try:
+        sweep = load_sweep(args.config, quick=args.quick)
+        if args.command == "check":
+            from .check import run_check
+
+            return run_check(sweep, args.baseline, update=args.update_baseline)
+        import jax
+
+        if args.distributed:
+            jax.distributed.initialize()
+        from .sweep import prepare_out_dir, run_sweep
+
+        prepare_out_dir(sweep, args.out)  # refuses a changed config before anything is compiled
+        summary = run_sweep(sweep, args.out, progress=not args.no_progress, precision=args.precision)
+        if summary and "fraction_passive" in summary:
+            t = summary["timing"]
+            print(f"{summary['scenarios']} scenarios: {100 * summary['fraction_passive']:.2f} % passive, "
+                  f"{t.get('scenarios_per_s', 0):.3g} scenarios/s, {t.get('instance_steps_per_s', 0):.3g} instance-steps/s; "
+                  f"results in {args.out / 'results.parquet'}")
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2

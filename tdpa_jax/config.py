@@ -133,23 +133,35 @@ class StudySpec(_Strict):
         return [max(_max_delay_ms(c, "forward"), _max_delay_ms(c, "backward")) for c in self.cases]
 
 
-def gain_matrix(K, n: int) -> np.ndarray:
-    """K as an (n, n) symmetric matrix with eigenvalues in (0, 2) (3.49); else StudyError."""
+def as_gain_matrix(K, n: int) -> np.ndarray:
+    """A scalar, n diagonal values or an (n, n) matrix as an (n, n) matrix (no range check)."""
     arr = np.asarray(K, dtype=float)
-    if arr.ndim == 0:
-        mat = arr * np.eye(n)
-    elif arr.ndim == 1:
-        mat = np.diag(arr)
-    else:
-        mat = arr
+    mat = arr * np.eye(n) if arr.ndim == 0 else (np.diag(arr) if arr.ndim == 1 else arr)
     if mat.shape != (n, n):
         raise StudyError(f"field 'K': expected a scalar, {n} diagonal values or an {n}x{n} matrix, got shape {arr.shape}")
+    return mat
+
+
+def check_open_interval(field: str, values, low=0.0, high=2.0, why="for convergence (3.49)"):
+    """Every value in the open interval (low, high), else StudyError naming the field."""
+    vals = np.atleast_1d(np.asarray(values, dtype=float))
+    if not np.all((vals > low) & (vals < high)):
+        raise StudyError(f"field '{field}': must lie in the open interval ({low:g}, {high:g}) {why}, got {vals.tolist()}")
+
+
+def gain_matrix(K, n: int) -> np.ndarray:
+    """K (or K_T) as an (n, n) symmetric matrix with eigenvalues in (0, 2) (3.49); else StudyError."""
+    mat = as_gain_matrix(K, n)
     if not np.allclose(mat, mat.T):
         raise StudyError("field 'K': the gain matrix must be symmetric (its eigenvalues must be real)")
-    eig = np.linalg.eigvalsh(mat)
-    if not np.all((eig > 0.0) & (eig < 2.0)):
-        raise StudyError(f"field 'K': eigenvalues must lie in the open interval (0, 2) for convergence (3.49), got {eig.tolist()}")
+    check_open_interval("K", np.linalg.eigvalsh(mat), why="(its eigenvalues) for convergence (3.49)")
     return mat
+
+
+def rotational_gain(k_R) -> float:
+    """k_R of the SE(3) compensator (3.39), in (0, 2) (3.49); else StudyError."""
+    check_open_interval("k_R", k_R)
+    return float(k_R)
 
 
 def _max_delay_ms(case: CaseSpec, direction: str) -> float:

@@ -83,3 +83,66 @@ def overview_figure(traj: dict, rows: list[dict], path: Path):
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def _png(fig) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=90, format="png")
+    _plt().close(fig)
+    return buf.getvalue()
+
+
+def _is_numeric(series) -> bool:
+    return np.issubdtype(np.asarray(series).dtype, np.number)
+
+
+def sweep_figures(df, axes: list[str]) -> dict[str, bytes]:
+    """Sweep plots: drift and peak slave force against the config's two axes (binned-mean heatmap for
+    two numeric axes, a scatter coloured by category otherwise), and the passivity-margin histogram."""
+    plt = _plt()
+    figs = {}
+    metrics = [("drift_rms", "drift RMS"), ("peak_slave_force", "peak slave force")]
+    if len(axes) >= 1:
+        fig, panels = plt.subplots(1, 2, figsize=(13, 5))
+        a0 = axes[0]
+        a1 = axes[1] if len(axes) > 1 else None
+        for ax, (col, label) in zip(panels, metrics):
+            if a1 is not None and _is_numeric(df[a0]) and _is_numeric(df[a1]):
+                x, y, z = df[a0].to_numpy(float), df[a1].to_numpy(float), df[col].to_numpy(float)
+                bins = [np.linspace(x.min(), x.max() + 1e-12, 21), np.linspace(y.min(), y.max() + 1e-12, 21)]
+                total, xe, ye = np.histogram2d(x, y, bins=bins, weights=z)
+                count, _, _ = np.histogram2d(x, y, bins=bins)
+                with np.errstate(invalid="ignore"):
+                    mean = total / count
+                mesh = ax.pcolormesh(xe, ye, mean.T, shading="auto", norm="log" if np.nanmin(mean) > 0 else None)
+                fig.colorbar(mesh, ax=ax, label=f"mean {label}")
+                ax.set_ylabel(a1)
+            else:
+                numeric = a0 if _is_numeric(df[a0]) else a1
+                groups = a1 if numeric == a0 else a0
+                if numeric is None:
+                    numeric, groups = a0, None
+                for key, sub in (df.groupby(groups) if groups is not None else [("all", df)]):
+                    ax.scatter(sub[numeric], sub[col], s=4, alpha=0.5, label=str(key))
+                ax.set_yscale("log")
+                ax.set_ylabel(label)
+                ax.legend(fontsize=7, markerscale=3)
+                a0 = numeric
+            ax.set_xlabel(a0)
+            ax.set_title(label)
+            a0 = axes[0]
+        fig.tight_layout()
+        figs["drift_force_map.png"] = _png(fig)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    margin = df["min_passivity_margin"].to_numpy(float)
+    ax.hist(np.clip(margin, -1e-6, None), bins=60)
+    ax.axvline(-1e-9, color="r", ls="--", label="-1e-9 J")
+    ax.set_xlabel("min passivity margin [J] (clipped at -1e-6)")
+    ax.set_ylabel("scenarios")
+    ax.set_title(f"passive: {100 * df['passive'].mean():.2f} % of {len(df)}")
+    ax.legend()
+    fig.tight_layout()
+    figs["passivity_margin_hist.png"] = _png(fig)
+    return figs

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import channel, devices, teleop
-from .config import CaseSpec, SimSpec, StudySpec, gain_matrix
+from .config import CaseSpec, SimSpec, StudySpec, as_gain_matrix
 
 COMPENSATORS = ("none", "accumulator", "gain")
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
@@ -55,8 +55,7 @@ def case_columns(cases: list[CaseSpec], dof: int) -> dict[str, np.ndarray]:
         elif key.endswith("delay_ms"):
             cols[key] = np.array([np.nan if v is None else v for v in values], dtype=float)
         elif key == "K":
-            cols[key] = np.stack([gain_matrix(v, dof) if c.compensator == "gain" else np.zeros((dof, dof))
-                                  for v, c in zip(values, cases)])
+            cols[key] = np.stack([as_gain_matrix(v, dof) for v in values])
         elif key == "wall.normal":
             cols[key] = np.stack([np.eye(dof)[0] if v is None else np.asarray(v, float) for v in values])
         elif key.endswith("delay_trace_ms"):

@@ -67,6 +67,8 @@ def test_bad_sim_and_top_level():
     with pytest.raises(config.StudyError, match="eigenvalues"):
         _parse(BASE.replace("duration = 0.2", "duration = 0.2\ndof = 3").replace("K = 0.0025", "K = [0.5, 2.5, 0.5]")
                .replace("wall = { position = 0.1, stiffness = 100.0 }", "").replace("operator = { amplitude = 0.3, frequency = 1.0 }", ""))
+    with pytest.raises(config.StudyError, match="k_R"):
+        config.rotational_gain(2.5)
     with pytest.raises(config.StudyError, match="unknown study"):
         config.resolve_study("no-such-study")
 

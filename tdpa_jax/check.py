@@ -1,0 +1,111 @@
+"""``tdpa-jax check``: a batch regression check for users' CI.
+
+Runs the sweep config's fixed scenario set in memory, compares every metric of every scenario with a
+baseline file within the config's ``[check]`` tolerances (|now - baseline| <= atol + rtol |baseline|;
+booleans exactly), prints one row per metric for its worst scenario, and returns 1 on any regression.
+``--update-baseline`` writes the baseline instead.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .config import StudyError
+from .sampling import SweepSpec
+
+DEFAULT_METRICS = [
+    "drift_final", "drift_max", "drift_rms", "tracking_rms", "peak_slave_force", "peak_master_force",
+    "energy_injected", "min_passivity_margin", "pc_fraction_master", "pc_fraction_slave", "passive", "finite",
+]
+
+
+def _metrics(sweep: SweepSpec) -> list[str]:
+    from .sweep import METRICS
+
+    names = sweep.check.metrics or DEFAULT_METRICS
+    unknown = [m for m in names if m not in METRICS]
+    if unknown:
+        raise StudyError(f"check.metrics: unknown metric(s) {unknown}; allowed: {METRICS}")
+    return names
+
+
+def load_baseline(path: Path, sweep: SweepSpec) -> dict:
+    """Read and check a baseline before anything is compiled."""
+    try:
+        base = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise StudyError(f"--baseline {path}: not found (create it with --update-baseline)") from None
+    except json.JSONDecodeError as err:
+        raise StudyError(f"--baseline {path}: not valid JSON: {err}") from None
+    metrics = base.get("metrics", {})
+    for name in _metrics(sweep):
+        if name not in metrics:
+            raise StudyError(f"--baseline {path}: missing metric '{name}' (the config checks {_metrics(sweep)})")
+        if len(metrics[name]) != sweep.scenarios:
+            raise StudyError(f"--baseline {path}: metric '{name}' has {len(metrics[name])} scenarios, the config {sweep.scenarios}")
+    return base
+
+
+def _run(sweep: SweepSpec) -> dict[str, np.ndarray]:
+    from .sweep import ChunkRunner
+
+    size = min(sweep.scenarios, sweep.chunk_size)
+    runner = ChunkRunner(sweep, chunk_size=size)
+    parts = [runner.run(np.arange(s, min(s + size, sweep.scenarios))) for s in range(0, sweep.scenarios, size)]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def compare(sweep: SweepSpec, baseline: dict, now: dict[str, np.ndarray]) -> list[dict]:
+    rows = []
+    for name in _metrics(sweep):
+        base = np.asarray(baseline["metrics"][name])
+        cur = np.asarray(now[name])
+        if base.dtype == bool or cur.dtype == bool:
+            bad = base.astype(bool) != cur.astype(bool)
+            dev, tol_txt = bad.astype(float), "exact"
+        else:
+            tol = sweep.check.per_metric.get(name, {})
+            rtol, atol = tol.get("rtol", sweep.check.rtol), tol.get("atol", sweep.check.atol)
+            base, cur = base.astype(float), cur.astype(float)
+            both_nan = np.isnan(base) & np.isnan(cur)
+            with np.errstate(invalid="ignore"):
+                dev = np.where(both_nan, 0.0, np.abs(cur - base) / (atol + rtol * np.abs(base)))
+            dev = np.where(np.isnan(dev), np.inf, dev)
+            bad = dev > 1.0
+            tol_txt = f"rtol {rtol:g}, atol {atol:g}"
+        i = int(np.argmax(dev))
+        rows.append({"metric": name, "scenario": i, "baseline": base[i].item(), "now": cur[i].item(),
+                     "tolerance": tol_txt, "regressions": int(bad.sum()), "verdict": "REGRESSION" if bad.any() else "ok"})
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    head = ["metric", "worst scenario", "baseline", "now", "tolerance", "verdict"]
+    cells = [[r["metric"], str(r["scenario"]), f"{r['baseline']:.9g}", f"{r['now']:.9g}", r["tolerance"],
+              r["verdict"] + (f" ({r['regressions']} scenarios)" if r["regressions"] else "")] for r in rows]
+    widths = [max(len(h), *(len(c[j]) for c in cells)) for j, h in enumerate(head)]
+    line = lambda cols: "  ".join(c.ljust(w) for c, w in zip(cols, widths))
+    return "\n".join([line(head), line(["-" * w for w in widths])] + [line(c) for c in cells])
+
+
+def run_check(sweep: SweepSpec, baseline_path: Path, update: bool = False, out=print) -> int:
+    from .sweep import _atomic_write
+
+    metrics = _metrics(sweep)
+    baseline = None if update else load_baseline(baseline_path, sweep)
+    now = _run(sweep)
+    if update:
+        data = {"config": sweep.name, "config_hash": sweep.config_hash(), "scenarios": sweep.scenarios,
+                "metrics": {m: now[m].tolist() for m in metrics}}
+        _atomic_write(Path(baseline_path), lambda tmp: Path(tmp).write_text(json.dumps(data, indent=1)))
+        out(f"wrote baseline for {sweep.scenarios} scenarios x {len(metrics)} metrics to {baseline_path}")
+        return 0
+    if baseline.get("config_hash") != sweep.config_hash():
+        out(f"note: the baseline was written for config hash {baseline.get('config_hash')}, this config is {sweep.config_hash()}")
+    rows = compare(sweep, baseline, now)
+    out(format_table(rows))
+    failed = [r["metric"] for r in rows if r["verdict"] != "ok"]
+    out(f"check {sweep.name}: {'FAILED: ' + ', '.join(failed) if failed else 'all metrics within tolerance'}")
+    return 1 if failed else 0

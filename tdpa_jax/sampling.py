@@ -1,0 +1,331 @@
+"""Sweep configurations and scenario sampling for Monte Carlo studies.
+
+A sweep file starts from a study's ``[sim]`` and ``[defaults]`` (``base = "ch3-1dof-wall"`` or a
+path; both may be overridden) and declares per case parameter (dotted names of ``CaseSpec``):
+
+```toml
+[params]
+"wall.stiffness" = 500.0                                  # fixed
+"slave_pd.stiffness" = { grid = [5.0, 10.0, 20.0] }       # grid: scenario i takes point i mod G
+rtt_ms = { dist = "uniform", low = 0, high = 1000 }
+K = { dist = "log_uniform", low = 1e-4, high = 1.0 }
+"slave.mass" = { dist = "normal", mean = 0.02, std = 0.004, low = 0.01, high = 0.03 }  # truncated
+compensator = { dist = "choice", values = ["none", "accumulator", "gain"] }
+"channel.backward.loss" = { same_as = "channel.forward.loss" }
+```
+
+Scenario i draws from ``fold_in(fold_in(key(seed), i), crc32(name))`` for each parameter: a result
+never depends on chunk size, device count, or which other parameters are swept. Delays in ms are
+rounded to the step grid at sampling time, so the results table holds the value the rollout used
+(``rtt_ms`` to even steps, since it is split equally between the two directions).
+
+Every distribution's support (low/high, grid points, choices) is validated against the field's
+allowed range with the study validator before anything is compiled.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+import zlib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from . import scenario
+from .config import (
+    BUILTIN_DIR, CaseSpec, SimSpec, StudyError, StudySpec, _deep_merge, _dotted, _format, _reject_nonfinite,
+    load_study, parse_study, resolve_study,
+)
+
+CASE_FIELDS = sorted(k for k, _ in scenario._flatten(CaseSpec().model_dump()) if k != "name")
+CATEGORICAL = {"compensator": scenario.COMPENSATORS, "channel.forward.loss_model": scenario.LOSS_MODELS,
+               "channel.backward.loss_model": scenario.LOSS_MODELS}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class Distribution(_Strict):
+    dist: Literal["uniform", "log_uniform", "normal", "choice"] | None = None
+    low: float | None = None
+    high: float | None = None
+    mean: float | None = None
+    std: Annotated[float, Field(ge=0.0)] | None = None
+    values: list[Any] | None = None
+    grid: list[Any] | None = None
+    same_as: str | None = None
+
+    @model_validator(mode="after")
+    def _shape(self):
+        kinds = [self.dist is not None, self.grid is not None, self.same_as is not None]
+        if sum(kinds) != 1:
+            raise ValueError("give exactly one of 'dist', 'grid' or 'same_as'")
+        if self.grid is not None and not self.grid:
+            raise ValueError("a grid needs at least one point")
+        if self.dist in ("uniform", "log_uniform", "normal"):
+            if self.low is None or self.high is None:
+                raise ValueError(f"'{self.dist}' needs 'low' and 'high'")
+            if self.low > self.high:
+                raise ValueError(f"low ({self.low}) must not exceed high ({self.high})")
+        if self.dist == "log_uniform" and self.low is not None and self.low <= 0:
+            raise ValueError(f"log_uniform needs 0 < low, got low = {self.low}")
+        if self.dist == "normal" and (self.mean is None or self.std is None):
+            raise ValueError("'normal' needs 'mean' and 'std' (and the bounds 'low', 'high')")
+        if self.dist == "choice" and not self.values:
+            raise ValueError("'choice' needs a non-empty list 'values'")
+        return self
+
+    def support(self) -> list:
+        """The values whose validity implies the validity of every draw."""
+        if self.grid is not None:
+            return list(self.grid)
+        if self.dist == "choice":
+            return list(self.values)
+        return [self.low, self.high]
+
+
+class CheckSpec(_Strict):
+    """Tolerances of ``tdpa-jax check``: |now - baseline| <= atol + rtol |baseline| per scenario."""
+
+    rtol: Annotated[float, Field(ge=0.0)] = 1e-6
+    atol: Annotated[float, Field(ge=0.0)] = 1e-9
+    metrics: list[str] | None = None  # default: every metric
+    per_metric: dict[str, dict[str, Annotated[float, Field(ge=0.0)]]] = {}
+
+
+class QuickSpec(_Strict):
+    scenarios: Annotated[int, Field(ge=1)] = 256
+    duration: Annotated[float, Field(gt=0.0)] | None = None
+    chunk_size: Annotated[int, Field(ge=1)] | None = None
+
+
+class SweepSpec(_Strict):
+    name: str
+    description: str = ""
+    base: str | None = None
+    scenarios: Annotated[int, Field(ge=1)]
+    seed: Annotated[int, Field(ge=0)] = 0
+    chunk_size: Annotated[int, Field(ge=1)] = 1024
+    axes: list[str] = []
+    sim: SimSpec
+    defaults: dict = {}
+    params: dict[str, Any] = {}
+    quick: QuickSpec = QuickSpec()
+    check: CheckSpec = CheckSpec()
+
+    def distributions(self) -> dict[str, Distribution | Any]:
+        return {k: (Distribution.model_validate(v) if isinstance(v, dict) else v) for k, v in self.params.items()}
+
+    def config_hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.model_dump(), sort_keys=True).encode()).hexdigest()[:16]
+
+    def base_case(self) -> CaseSpec:
+        return CaseSpec.model_validate(_deep_merge(self.defaults, {"name": "base"}))
+
+
+SWEEP_KEYS = set(SweepSpec.model_fields)
+
+
+def parse_sweep(raw: dict, base_dir: Path | None = None, quick: bool = False) -> SweepSpec:
+    """Validate a sweep (merging its base study); raises StudyError naming the key."""
+    _reject_nonfinite(raw)
+    unknown = sorted(set(raw) - SWEEP_KEYS)
+    if unknown:
+        raise StudyError(f"unknown top-level key(s) {unknown}; allowed: {sorted(SWEEP_KEYS)}")
+    raw = dict(raw)
+    sim, defaults = {}, {}
+    if raw.get("base"):
+        base_name = raw["base"]
+        path = Path(base_name) if base_dir is None or Path(base_name).is_absolute() else base_dir / base_name
+        base = load_study(path) if path.suffix == ".toml" and path.exists() else resolve_study(base_name)
+        sim = base.sim.model_dump()
+        defaults = base.cases[0].model_dump(exclude={"name"})
+    raw["sim"] = _deep_merge(sim, raw.get("sim", {}))
+    raw["defaults"] = _deep_merge(defaults, raw.get("defaults", {}))
+    for key in ("scenarios",):
+        if key not in raw:
+            raise StudyError(f"field '{key}': required")
+    try:
+        sweep = SweepSpec.model_validate(raw)
+    except ValidationError as err:
+        raise StudyError("invalid sweep:\n  " + "\n  ".join(_format(err, ""))) from None
+    if quick:
+        q = sweep.quick
+        sim = sweep.sim.model_copy(update={"duration": q.duration} if q.duration else {})
+        sweep = sweep.model_copy(update={"scenarios": q.scenarios, "sim": sim, "chunk_size": q.chunk_size or sweep.chunk_size})
+    _validate_params(sweep)
+    return sweep
+
+
+def builtin_sweeps() -> dict[str, Path]:
+    return {p.stem: p for p in sorted((BUILTIN_DIR / "sweeps").glob("*.toml"))}
+
+
+def load_sweep(path_or_name: str, quick: bool = False) -> SweepSpec:
+    """A sweep TOML path, or a built-in sweep name (listed by ``tdpa-jax studies``)."""
+    builtins = builtin_sweeps()
+    path = builtins.get(path_or_name, Path(path_or_name))
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise StudyError(f"sweep config not found: {path_or_name} (built-ins: {', '.join(sorted(builtins))})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise StudyError(f"{path}: not valid TOML: {err}") from None
+    try:
+        return parse_sweep(raw, path.parent, quick)
+    except StudyError as err:
+        raise StudyError(f"{path}: {err}") from None
+
+
+def _validate_params(sweep: SweepSpec):
+    dists = {}
+    for name, spec in sweep.params.items():
+        if name not in CASE_FIELDS:
+            raise StudyError(f"params: unknown parameter '{name}'; allowed: {', '.join(CASE_FIELDS)}")
+        try:
+            dists[name] = Distribution.model_validate(spec) if isinstance(spec, dict) else spec
+        except ValidationError as err:
+            raise StudyError("params: " + "; ".join(_format(err, f"'{name}' "))) from None
+    for name, d in dists.items():
+        if isinstance(d, Distribution) and d.same_as is not None and d.same_as not in dists:
+            raise StudyError(f"params.{name}: same_as '{d.same_as}' is not a swept parameter")
+        if isinstance(d, Distribution) and name in CATEGORICAL and d.dist not in (None, "choice"):
+            raise StudyError(f"params.{name}: a categorical parameter takes 'choice' or 'grid', not '{d.dist}'")
+    for axis in sweep.axes:
+        if axis not in dists:
+            raise StudyError(f"field 'axes': '{axis}' is not a swept parameter ({', '.join(dists)})")
+    # Every support point, set alone on the base case (K with the gain compensator), must be valid.
+    endpoint_cases = [{}]
+    for name, d in dists.items():
+        values = d.support() if isinstance(d, Distribution) and d.same_as is None else ([] if isinstance(d, Distribution) else [d])
+        for v in values:
+            over = _dotted(name, v)
+            if name == "K":
+                over["compensator"] = "gain"
+            endpoint_cases.append({"__label": f"params.{name} = {v!r}", **over})
+    defaults = sweep.defaults
+    cases = []
+    for c in endpoint_cases:
+        label = c.pop("__label", "defaults")
+        merged = _deep_merge(defaults, c)
+        merged["name"] = label
+        cases.append(merged)
+    # rtt_ms and delays are checked against the buffer through the study validator
+    parse_study({"name": sweep.name, "sim": sweep.sim.model_dump(), "cases": cases})
+
+
+# ----------------------------------------------------------------------------- sampling
+def _name_salt(name: str) -> int:
+    return zlib.crc32(name.encode()) & 0x7FFFFFFF
+
+
+@jax.jit
+def _scenario_draws(seed, ids, salts):
+    """Uniforms u[i, j] from fold_in(fold_in(key(seed), id_i), salt_j), and the channel keys of each
+    scenario (split of fold_in(root_i, crc32("channel"))). One compiled function per shape."""
+
+    def one(i):
+        root = jax.random.fold_in(jax.random.key(seed), i)
+        u = jax.vmap(lambda s: jax.random.uniform(jax.random.fold_in(root, s), (), jnp.float64))(salts)
+        channel_keys = jax.random.split(jax.random.fold_in(root, _name_salt("channel")))
+        return u, jax.random.key_data(channel_keys)
+
+    return jax.vmap(one)(ids)
+
+
+def _draw(d: Distribution, u: np.ndarray):
+    """Transform uniforms into the distribution's values (inverse CDF)."""
+    if d.dist == "uniform":
+        return d.low + u * (d.high - d.low)
+    if d.dist == "log_uniform":
+        return np.exp(np.log(d.low) + u * (np.log(d.high) - np.log(d.low)))
+    if d.dist == "normal":
+        if d.std == 0:
+            return np.full(u.shape, np.clip(d.mean, d.low, d.high))
+        from jax.scipy.special import ndtr, ndtri
+
+        a, b = (np.asarray(ndtr((np.array([d.low, d.high]) - d.mean) / d.std)))
+        z = np.asarray(ndtri(jnp.asarray(a + u * (b - a))))
+        return np.clip(d.mean + d.std * z, d.low, d.high)
+    idx = np.minimum((u * len(d.values)).astype(int), len(d.values) - 1)
+    return np.asarray(d.values, dtype=object)[idx]
+
+
+def _quantize_ms(name: str, values, dt: float):
+    step_ms = dt * 1e3 * (2 if name == "rtt_ms" else 1)
+    if name == "rtt_ms" or name.endswith(("delay_ms", "jitter_ms")):
+        return np.round(np.asarray(values, float) / step_ms) * step_ms
+    return values
+
+
+def sample(sweep: SweepSpec, ids: np.ndarray):
+    """The swept parameters' values for scenario ids (arrays of len(ids)) and the scenarios' raw
+    (forward, backward) channel keys; both depend on (seed, i) only.
+
+    jax must run with x64 (the draws are float64); the CLI ensures it for its process.
+    """
+    dists = sweep.distributions()
+    drawn = [n for n, d in dists.items() if isinstance(d, Distribution) and d.dist is not None]
+    salts = jnp.asarray([_name_salt(n) for n in drawn] or [0], jnp.uint32)
+    u, keys = map(np.asarray, _scenario_draws(sweep.seed, jnp.asarray(ids, jnp.uint32), salts))
+    grid_names = [n for n, d in dists.items() if isinstance(d, Distribution) and d.grid is not None]
+    grid_sizes = [len(dists[n].grid) for n in grid_names]
+    out: dict[str, np.ndarray] = {}
+    for name, d in dists.items():
+        if not isinstance(d, Distribution):
+            out[name] = np.full(len(ids), d, dtype=object if isinstance(d, (str, list)) else None)
+        elif d.grid is not None:
+            j = grid_names.index(name)
+            stride = int(np.prod(grid_sizes[j + 1:], dtype=int))
+            out[name] = np.asarray(d.grid, dtype=object)[(np.asarray(ids) // stride) % grid_sizes[j]]
+        elif d.dist is not None:
+            out[name] = _draw(d, u[:, drawn.index(name)])
+    for name, d in dists.items():
+        if isinstance(d, Distribution) and d.same_as is not None:
+            out[name] = out[d.same_as]
+    values = {k: _coerce(_quantize_ms(k, v, sweep.sim.dt)) for k, v in out.items()}
+    return values, (keys[:, 0], keys[:, 1])
+
+
+def _coerce(values):
+    arr = np.asarray(values)
+    if arr.dtype == object:
+        try:
+            return arr.astype(float)
+        except (TypeError, ValueError):
+            return arr.astype(str)
+    return arr
+
+
+def sweep_columns(sweep: SweepSpec, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Columns for ``scenario.batch_params``: the base case broadcast, the swept values set."""
+    n = sweep.sim.dof
+    batch = len(next(iter(values.values()))) if values else 1
+    base = scenario.case_columns([sweep.base_case()], n)
+    cols = {k: np.repeat(v, batch, axis=0) for k, v in base.items()}
+    for name, vals in values.items():
+        values_ = vals
+        if name in CATEGORICAL:
+            cols[name] = np.array([CATEGORICAL[name].index(v) for v in values_])
+        elif name == "K":
+            cols[name] = np.asarray(values_, float)
+        else:
+            v = np.asarray(values_, float)
+            shape = cols[name].shape
+            cols[name] = v if v.ndim == len(shape) else np.broadcast_to(v.reshape(v.shape + (1,) * (len(shape) - v.ndim)), shape).copy()
+    return cols
+
+
+def sweep_study(sweep: SweepSpec) -> StudySpec:
+    """A one-case study with the sweep's sim and defaults (for loop_config and the buffer size)."""
+    raw_cases = [sweep.base_case().model_dump()]
+    study = parse_study({"name": sweep.name, "sim": sweep.sim.model_dump(), "cases": raw_cases})
+    if study.sim.max_delay_ms is None:
+        raise StudyError("sim.max_delay_ms: a sweep must fix the channel buffer (the largest one-way delay)")
+    return study

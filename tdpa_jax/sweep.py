@@ -1,0 +1,241 @@
+"""The Monte Carlo sweep runner: chunked, sharded over every local device, resumable.
+
+Layout of an output directory:
+
+  manifest.json            written first: config hash, versions, git commit, devices, chunking
+  chunks/chunk-NNNNN.parquet  one per chunk, each written atomically (temp file + rename)
+  results.parquet          all scenarios in id order (``pandas.read_parquet(DIR / "results.parquet")``)
+  summary.json             aggregates: fraction passive, quantiles, worst scenarios with ids
+  *.png                    drift / peak force against the config's two axes, margin histogram
+
+A chunk is a fixed-size batch (the last one padded by repeating its last scenario, the padding
+dropped) placed on a 1-D device mesh with ``NamedSharding(mesh, P("batch"))``, so one compiled
+rollout serves every chunk. Scenario i depends on (seed, i) alone, so results do not depend on the
+chunk size or the device count, and a rerun after a kill resumes from the chunks on disk and ends
+with the same table bit for bit.
+
+Multi-host: call ``jax.distributed.initialize()`` in every process (``tdpa-jax sweep --distributed``
+does), all processes share DIR (a shared filesystem); process p runs the chunks c with
+c % process_count == p on its local devices, and process 0 merges once every chunk exists.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from . import scenario, teleop
+from .config import StudyError
+from .sampling import SweepSpec, sample, sweep_columns, sweep_study
+
+METRICS = list(teleop.Summary._fields) + ["passivity_tolerance", "passive"]
+
+
+def _atomic_write(path: Path, write):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                              cwd=Path(__file__).parent).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _versions() -> dict:
+    import importlib.metadata as md
+
+    out = {}
+    for pkg in ("tdpa_jax", "jax", "jaxlib", "numpy", "pyarrow"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def prepare_out_dir(sweep: SweepSpec, out_dir: Path) -> dict:
+    """Create DIR and its manifest, or check that DIR holds a run of the same config (resume)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise StudyError(f"--out {out_dir}: exists and is not a directory")
+    manifest_path = out_dir / "manifest.json"
+    if manifest_path.exists():
+        manifest = json.loads(manifest_path.read_text())
+        if manifest.get("config_hash") != sweep.config_hash():
+            raise StudyError(
+                f"--out {out_dir} holds a sweep of another configuration (config hash {manifest.get('config_hash')}, "
+                f"this one {sweep.config_hash()}); refusing to resume into it: choose a new --out or remove the directory"
+            )
+        return manifest
+    if out_dir.exists() and any(out_dir.iterdir()):
+        raise StudyError(f"--out {out_dir}: not empty and has no manifest.json; refusing to write into it")
+    manifest = {
+        "sweep": sweep.name,
+        "config_hash": sweep.config_hash(),
+        "config": sweep.model_dump(),
+        "versions": _versions(),
+        "git_commit": _git_commit(),
+        "devices": [str(d) for d in jax.devices()],
+        "process_count": jax.process_count(),
+        "scenarios": sweep.scenarios,
+        "chunk_size": sweep.chunk_size,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    _atomic_write(manifest_path, lambda tmp: Path(tmp).write_text(json.dumps(manifest, indent=2)))
+    return manifest
+
+
+class ChunkRunner:
+    """One compiled rollout for fixed-size chunks of scenario ids, sharded over local devices."""
+
+    def __init__(self, sweep: SweepSpec, chunk_size: int | None = None, devices=None, precision: str | None = None):
+        self.sweep = sweep
+        self.dtype = np.dtype(precision) if precision else None  # default: jax's default float
+        study = sweep_study(sweep)
+        self.config = scenario.loop_config(study, record_every=0)
+        self.devices = list(devices if devices is not None else jax.local_devices())
+        size = chunk_size or sweep.chunk_size
+        self.padded = -(-size // len(self.devices)) * len(self.devices)  # a multiple of the device count
+        mesh = Mesh(np.array(self.devices), ("batch",))
+        self.sharding = NamedSharding(mesh, PartitionSpec("batch"))
+        self.compiled = None
+        self.compile_s = 0.0
+
+    def params(self, ids: np.ndarray):
+        """(numpy Params of every leaf batched, the sampled values) for scenario ids."""
+        values, keys = sample(self.sweep, ids)
+        return scenario.batch_params(sweep_columns(self.sweep, values), self.sweep.sim, keys), values
+
+    def run(self, ids: np.ndarray) -> dict[str, np.ndarray]:
+        """Metrics (and sampled parameters) for the given ids, len(ids) <= the chunk size."""
+        real = len(ids)
+        padded_ids = np.concatenate([ids, np.repeat(ids[-1:], self.padded - real)])
+        host, values = self.params(padded_ids)
+        host = jax.tree_util.tree_map(np.asarray, host)
+        cast = lambda x: x.astype(self.dtype) if self.dtype is not None and np.issubdtype(x.dtype, np.floating) else x
+        params = jax.tree_util.tree_map(lambda x: scenario._as_jnp(cast(x)), host)
+        params = jax.device_put(params, self.sharding)
+        axes = jax.tree_util.tree_map(lambda _: 0, params)
+        if self.compiled is None:
+            t0 = time.perf_counter()
+            self.compiled = teleop.batched_rollout.lower(self.config, params, axes).compile()
+            self.compile_s = time.perf_counter() - t0
+        summary = jax.device_get(self.compiled(params)[0])
+        table = {"scenario": ids.astype(np.int64)}
+        for name, vals in values.items():
+            table[name] = vals[:real]
+        s = {k: np.asarray(v)[:real] for k, v in summary._asdict().items()}
+        tol = np.asarray(teleop.passivity_tolerance(s["energy_throughput"], s["min_passivity_margin"].dtype))
+        s["passivity_tolerance"] = tol
+        s["passive"] = s["min_passivity_margin"] >= -tol
+        s["finite"] = s["finite"].astype(bool)
+        table.update(s)
+        return table
+
+
+def _to_arrow(table: dict):
+    import pyarrow as pa
+
+    return pa.table({k: pa.array(v.tolist() if v.dtype == object else v) for k, v in table.items()})
+
+
+def _chunk_path(out_dir: Path, c: int) -> Path:
+    return out_dir / "chunks" / f"chunk-{c:05d}.parquet"
+
+
+def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=None, precision: str | None = None) -> dict:
+    """Run (or resume) the sweep into out_dir; returns summary.json's content (process 0)."""
+    import pyarrow.parquet as pq
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    prepare_out_dir(sweep, out_dir)
+    n, size = sweep.scenarios, sweep.chunk_size
+    chunks = [c for c in range(-(-n // size)) if c % jax.process_count() == jax.process_index()]
+    todo = [c for c in chunks if not _chunk_path(out_dir, c).exists()]
+    runner = ChunkRunner(sweep, devices=devices, precision=precision)
+    done_scenarios = sum(min(size, n - c * size) for c in chunks if c not in todo)
+    bar = tqdm(total=sum(min(size, n - c * size) for c in chunks), initial=done_scenarios, unit="scen",
+               desc=sweep.name, disable=not progress, smoothing=0.1)
+    t_start, ran = time.perf_counter(), 0
+    for c in todo:
+        ids = np.arange(c * size, min((c + 1) * size, n))
+        table = runner.run(ids)
+        _atomic_write(_chunk_path(out_dir, c), lambda tmp: pq.write_table(_to_arrow(table), tmp))
+        ran += len(ids)
+        bar.update(len(ids))
+        rate = ran * runner.config.steps / max(time.perf_counter() - t_start - runner.compile_s, 1e-9)
+        bar.set_postfix(instance_steps_per_s=f"{rate:.3g}")
+    bar.close()
+    elapsed = time.perf_counter() - t_start - runner.compile_s
+    if jax.process_index() != 0:
+        return {}
+    missing = [c for c in range(-(-n // size)) if not _chunk_path(out_dir, c).exists()]
+    if missing:  # other hosts are still running
+        return {"incomplete_chunks": missing}
+    return finalize(sweep, out_dir, {"run_s": elapsed, "compile_s": runner.compile_s, "scenarios_run": ran,
+                                     "steps": runner.config.steps,
+                                     "devices": [str(d) for d in runner.devices]})
+
+
+def read_results(out_dir: Path):
+    import pandas as pd
+
+    files = sorted((Path(out_dir) / "chunks").glob("chunk-*.parquet"))
+    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+
+
+def aggregate(df, sweep: SweepSpec) -> dict:
+    qs = [0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0]
+    quant = lambda col: {f"q{int(q * 100):02d}": float(df[col].quantile(q)) for q in qs}
+    worst = lambda col, ascending: [
+        {"scenario": int(r.scenario), col: float(getattr(r, col))}
+        for r in df.sort_values(col, ascending=ascending).head(5).itertuples()
+    ]
+    return {
+        "sweep": sweep.name,
+        "scenarios": int(len(df)),
+        "fraction_passive": float(df["passive"].mean()),
+        "fraction_finite": float(df["finite"].mean()),
+        "min_passivity_margin": float(df["min_passivity_margin"].min()),
+        "quantiles": {col: quant(col) for col in ("drift_final", "drift_max", "drift_rms", "peak_slave_force",
+                                                  "peak_master_force", "tracking_rms")},
+        "worst": {
+            "min_passivity_margin": worst("min_passivity_margin", True),
+            "drift_rms": worst("drift_rms", False),
+            "peak_slave_force": worst("peak_slave_force", False),
+        },
+    }
+
+
+def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
+    """Merge the chunks into results.parquet, write summary.json and the figures."""
+    from . import plots
+
+    df = read_results(out_dir)
+    _atomic_write(out_dir / "results.parquet", lambda tmp: df.to_parquet(tmp, index=False))
+    summary = aggregate(df, sweep)
+    if timing.get("scenarios_run"):
+        timing["scenarios_per_s"] = timing["scenarios_run"] / max(timing["run_s"], 1e-12)
+        timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
+    summary["timing"] = timing
+    _atomic_write(out_dir / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))
+    for name, png in plots.sweep_figures(df, sweep.axes).items():
+        _atomic_write(out_dir / name, lambda tmp, png=png: Path(tmp).write_bytes(png))
+    return summary

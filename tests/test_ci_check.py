@@ -1,0 +1,27 @@
+"""The project's own batch regression check and the quick Monte Carlo study, as a user's CI runs them."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cli(*args, cwd):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    return subprocess.run([sys.executable, "-m", "tdpa_jax", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+
+
+def test_project_regression_check_against_committed_baseline():
+    res = _cli("check", "studies/ci-check.toml", "--baseline", "studies/ci-baseline.json", cwd=ROOT)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "all metrics within tolerance" in res.stdout
+
+
+def test_mc_1dof_stability_quick_is_passive(tmp_path):
+    res = _cli("sweep", "mc-1dof-stability", "--quick", "--out", str(tmp_path / "mc"), "--no-progress", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "mc" / "summary.json").read_text())
+    assert summary["scenarios"] == 128
+    assert summary["fraction_passive"] == 1.0 and summary["fraction_finite"] == 1.0

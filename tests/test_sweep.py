@@ -1,0 +1,213 @@
+"""The Monte Carlo engine: sampling depends on (seed, i) only; chunk size and device count do not
+change results; a SIGKILLed sweep resumes to the identical table; a changed config is refused;
+sampled parameters land in the table as used; ``check`` catches a planted regression."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tdpa_jax import config, sampling
+from tdpa_jax.sweep import ChunkRunner
+
+SWEEP = """
+name = "tiny-sweep"
+base = "ch3-1dof-wall"
+scenarios = {scenarios}
+seed = 3
+chunk_size = {chunk}
+axes = ["rtt_ms", "compensator"]
+[sim]
+duration = {duration}
+max_delay_ms = 320
+record_every = 0
+[params]
+rtt_ms = {{ dist = "uniform", low = 0.0, high = 600.0 }}
+"channel.forward.loss" = {{ dist = "uniform", low = 0.0, high = 0.3 }}
+"channel.backward.loss" = {{ same_as = "channel.forward.loss" }}
+"channel.forward.jitter_ms" = {{ dist = "uniform", low = 0.0, high = 15.0 }}
+K = {{ dist = "log_uniform", low = 1e-4, high = 1.0 }}
+"slave.mass" = {{ dist = "normal", mean = 0.02, std = 0.005, low = 0.01, high = 0.03 }}
+"wall.stiffness" = {{ grid = [200.0, 500.0] }}
+compensator = {{ dist = "choice", values = ["none", "accumulator", "gain"] }}
+[check]
+rtol = 1e-6
+"""
+
+
+def _sweep_text(scenarios=96, chunk=32, duration=0.5):
+    return SWEEP.format(scenarios=scenarios, chunk=chunk, duration=duration)
+
+
+def _parse(text):
+    import tomllib
+
+    return sampling.parse_sweep(tomllib.loads(text))
+
+
+def _cli(*args, cwd, env_extra=None, popen=False):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", **(env_extra or {}))
+    cmd = [sys.executable, "-m", "tdpa_jax", *args]
+    if popen:
+        return subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+
+
+def test_draws_depend_on_seed_and_id_only():
+    sweep = _parse(_sweep_text())
+    all_values, all_keys = sampling.sample(sweep, np.arange(96))
+    part_values, part_keys = sampling.sample(sweep, np.arange(40, 60))
+    for name in all_values:
+        np.testing.assert_array_equal(all_values[name][40:60], part_values[name])
+    np.testing.assert_array_equal(all_keys[0][40:60], part_keys[0])
+    v = all_values
+    assert np.all((v["rtt_ms"] >= 0) & (v["rtt_ms"] <= 600)) and np.all(v["rtt_ms"] % 2 == 0)  # even steps of 1 ms
+    assert np.all((v["slave.mass"] >= 0.01) & (v["slave.mass"] <= 0.03))
+    np.testing.assert_array_equal(v["channel.backward.loss"], v["channel.forward.loss"])
+    np.testing.assert_array_equal(v["wall.stiffness"], np.where(np.arange(96) % 2 == 0, 200.0, 500.0))
+    assert set(v["compensator"]) == {"none", "accumulator", "gain"}
+    assert np.all((v["K"] >= 1e-4) & (v["K"] <= 1.0))
+
+
+def test_sampled_parameters_are_the_values_the_rollout_used():
+    sweep = _parse(_sweep_text())
+    runner = ChunkRunner(sweep)
+    params, values = runner.params(np.arange(96))
+    dt = sweep.sim.dt
+    # the table's RTT is exactly an even number of steps, split equally
+    steps = values["rtt_ms"] / (2e3 * dt)
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)
+    np.testing.assert_array_equal(params.forward.delay_steps, np.round(steps))
+    np.testing.assert_array_equal(params.backward.delay_steps, np.round(steps))
+    np.testing.assert_array_equal(params.forward.loss_good, values["channel.forward.loss"])
+    np.testing.assert_array_equal(params.backward.loss_good, values["channel.backward.loss"])
+    np.testing.assert_allclose(params.forward.jitter_steps * dt * 1e3, values["channel.forward.jitter_ms"], atol=1e-9)
+    np.testing.assert_array_equal(params.slave.mass[:, 0], values["slave.mass"])
+    np.testing.assert_array_equal(params.wall.stiffness, values["wall.stiffness"])
+    gain = params.comp_gain[:, 0, 0]
+    comp = values["compensator"]
+    np.testing.assert_array_equal(gain[comp == "gain"], values["K"][comp == "gain"])
+    assert np.all(gain[comp == "none"] == 0) and np.all(gain[comp == "accumulator"] == 1)
+
+
+def test_chunk_size_does_not_change_results():
+    sweep = _parse(_sweep_text(scenarios=130, chunk=64))
+    ids = np.arange(130)
+    small = ChunkRunner(sweep, chunk_size=64)
+    a = [small.run(ids[s:s + 64]) for s in range(0, 130, 64)]
+    a = {k: np.concatenate([t[k] for t in a]) for k in a[0]}
+    b = ChunkRunner(sweep, chunk_size=1000).run(ids)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert a["passive"].all()
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    """An uninterrupted single-device CLI run of the sweep (the reference for identity tests)."""
+    d = tmp_path_factory.mktemp("sweep")
+    (d / "sweep.toml").write_text(_sweep_text(scenarios=192, chunk=32, duration=2.0))
+    res = _cli("sweep", "sweep.toml", "--out", "ref", "--no-progress", cwd=d)
+    assert res.returncode == 0, res.stderr
+    return d, pd.read_parquet(d / "ref" / "results.parquet")
+
+
+def test_reference_outputs(reference_run):
+    d, df = reference_run
+    assert len(df) == 192 and list(df["scenario"]) == list(range(192))
+    summary = json.loads((d / "ref" / "summary.json").read_text())
+    assert summary["fraction_passive"] == 1.0 and len(summary["worst"]["drift_rms"]) == 5
+    manifest = json.loads((d / "ref" / "manifest.json").read_text())
+    assert {"config_hash", "versions", "git_commit", "devices"} <= set(manifest)
+    for png in ("drift_force_map.png", "passivity_margin_hist.png"):
+        assert (d / "ref" / png).stat().st_size > 5000
+
+
+def test_four_devices_give_identical_results(reference_run):
+    d, ref = reference_run
+    res = _cli("sweep", "sweep.toml", "--out", "dev4", "--no-progress", cwd=d,
+               env_extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
+    assert res.returncode == 0, res.stderr
+    manifest = json.loads((d / "dev4" / "manifest.json").read_text())
+    assert len(manifest["devices"]) == 4
+    pd.testing.assert_frame_equal(pd.read_parquet(d / "dev4" / "results.parquet"), ref)
+
+
+def test_sigkill_mid_chunk_then_resume_is_identical(reference_run):
+    d, ref = reference_run
+    proc = _cli("sweep", "sweep.toml", "--out", "killed", "--no-progress", cwd=d, popen=True)
+    chunks = d / "killed" / "chunks"
+    deadline = time.time() + 600
+    while time.time() < deadline and len(list(chunks.glob("chunk-*.parquet"))) < 2 and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(list(chunks.glob("chunk-*.parquet")))
+    assert 1 <= done < 6, f"kill landed outside the run ({done} chunks)"
+    assert not (d / "killed" / "results.parquet").exists()
+    res = _cli("sweep", "sweep.toml", "--out", "killed", "--no-progress", cwd=d)
+    assert res.returncode == 0, res.stderr
+    pd.testing.assert_frame_equal(pd.read_parquet(d / "killed" / "results.parquet"), ref)
+    # a changed config refuses to resume into the same directory, before compiling
+    (d / "changed.toml").write_text(_sweep_text(scenarios=192, chunk=32, duration=2.0).replace("seed = 3", "seed = 4"))
+    res = _cli("sweep", "changed.toml", "--out", "killed", "--no-progress", cwd=d)
+    assert res.returncode == 2 and "another configuration" in res.stderr
+
+
+def test_check_passes_on_baseline_and_fails_on_planted_regression(tmp_path):
+    (tmp_path / "c.toml").write_text(_sweep_text(scenarios=12, chunk=12, duration=0.5))
+    res = _cli("check", "c.toml", "--baseline", "base.json", "--update-baseline", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    res = _cli("check", "c.toml", "--baseline", "base.json", cwd=tmp_path)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "drift_rms" in res.stdout and "REGRESSION" not in res.stdout
+    base = json.loads((tmp_path / "base.json").read_text())
+    base["metrics"]["peak_slave_force"][5] *= 0.9  # the code "now" has 11 % higher peak force
+    (tmp_path / "planted.json").write_text(json.dumps(base))
+    res = _cli("check", "c.toml", "--baseline", "planted.json", cwd=tmp_path)
+    assert res.returncode == 1
+    line = [l for l in res.stdout.splitlines() if l.startswith("peak_slave_force")][0]
+    assert "REGRESSION" in line and " 5 " in line
+    del base["metrics"]["drift_rms"]
+    (tmp_path / "missing.json").write_text(json.dumps(base))
+    res = _cli("check", "c.toml", "--baseline", "missing.json", cwd=tmp_path)
+    assert res.returncode == 2 and "missing metric 'drift_rms'" in res.stderr
+
+
+@pytest.mark.parametrize(
+    "edit,needle",
+    [
+        (("seed = 3", "seed = 3\ncolour = 1"), "colour"),
+        (('rtt_ms = { dist = "uniform", low = 0.0, high = 600.0 }', 'rtt_ms = { dist = "uniform", low = 600.0, high = 0.0 }'), "must not exceed high"),
+        (("std = 0.005", "std = -0.005"), "std"),
+        (("high = 0.3 }", "high = nan }"), "NaN"),
+        (("high = 0.3 }", "high = inf }"), "NaN and infinite"),
+        (("grid = [200.0, 500.0]", "grid = []"), "at least one point"),
+        (("chunk_size = 32", "chunk_size = 0"), "chunk_size"),
+        (("high = 0.3 }", "high = 1.5 }"), "channel.forward.loss"),
+        (('rtt_ms = { dist = "uniform", low = 0.0, high = 600.0 }', 'rtt_ms = { dist = "uniform", low = 0.0, high = 900.0 }'), "max_delay_ms"),
+        (("high = 1.0 }", "high = 2.0 }"), "(0, 2)"),
+        (('"slave.mass"', '"slave.weight"'), "unknown parameter 'slave.weight'"),
+        (('axes = ["rtt_ms", "compensator"]', 'axes = ["rtt_ms", "x0"]'), "axes"),
+    ],
+)
+def test_bad_sweep_configs_name_the_key(edit, needle):
+    text = _sweep_text().replace(*edit)
+    assert text != _sweep_text()
+    with pytest.raises(config.StudyError) as err:
+        _parse(text)
+    assert needle in str(err.value)
+
+
+def test_out_dir_that_is_a_file_is_rejected(tmp_path):
+    (tmp_path / "s.toml").write_text(_sweep_text())
+    (tmp_path / "afile").write_text("keep me")
+    res = _cli("sweep", "s.toml", "--out", "afile", cwd=tmp_path)
+    assert res.returncode == 2 and "not a directory" in res.stderr
+    assert (tmp_path / "afile").read_text() == "keep me"
