@@ -126,16 +126,16 @@ class ChunkRunner:
         """Metrics (and sampled parameters) for the given ids, len(ids) <= the chunk size."""
         real = len(ids)
         padded_ids = np.concatenate([ids, np.repeat(ids[-1:], self.padded - real)])
-        host, values = self.params(padded_ids)
+        t0 = time.perf_counter()
+        host, values = self.params(padded_ids)  # the first call compiles the scenario draws
         host = jax.tree_util.tree_map(np.asarray, host)
         cast = lambda x: x.astype(self.dtype) if self.dtype is not None and np.issubdtype(x.dtype, np.floating) else x
         params = jax.tree_util.tree_map(lambda x: scenario._as_jnp(cast(x)), host)
         params = jax.device_put(params, self.sharding)
         axes = jax.tree_util.tree_map(lambda _: 0, params)
         if self.compiled is None:
-            t0 = time.perf_counter()
             self.compiled = teleop.batched_rollout.lower(self.config, params, axes).compile()
-            self.compile_s = time.perf_counter() - t0
+            self.compile_s = time.perf_counter() - t0  # draws and rollout, excluded from throughput
         summary = jax.device_get(self.compiled(params)[0])
         table = {"scenario": ids.astype(np.int64)}
         for name, vals in values.items():

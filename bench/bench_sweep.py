@@ -1,0 +1,60 @@
+"""Sweep throughput and the overhead of chunking and writing, against one in-memory batch.
+
+    python bench/bench_sweep.py [--config mc-1dof-stability] [--quick] [--precision float32|float64]
+                                [--scenarios N] [--json OUT.json]
+
+Runs the sweep with the runner (chunks, Parquet writes, manifest, summary, plots) into a temporary
+directory, then the same scenarios as one in-memory batch (one compiled chunk of size N, nothing
+written), and reports both (compile excluded) and their ratio.
+"""
+import argparse
+import json
+import os
+import tempfile
+import time
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--config", default="mc-1dof-stability")
+parser.add_argument("--quick", action="store_true")
+parser.add_argument("--precision", choices=["float32", "float64"], default="float64")
+parser.add_argument("--scenarios", type=int, default=None)
+parser.add_argument("--chunk-size", type=int, default=None)
+parser.add_argument("--json", default=None)
+args = parser.parse_args()
+os.environ.setdefault("JAX_ENABLE_X64", "1")
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+
+from tdpa_jax.sampling import load_sweep  # noqa: E402
+from tdpa_jax.sweep import ChunkRunner, run_sweep  # noqa: E402
+
+sweep = load_sweep(args.config, quick=args.quick)
+update = {k: v for k, v in (("scenarios", args.scenarios), ("chunk_size", args.chunk_size)) if v}
+sweep = sweep.model_copy(update=update)
+with tempfile.TemporaryDirectory() as d:
+    t0 = time.perf_counter()
+    summary = run_sweep(sweep, os.path.join(d, "out"), progress=False, precision=args.precision)
+    total = time.perf_counter() - t0
+chunked = summary["timing"]
+runner = ChunkRunner(sweep, chunk_size=sweep.scenarios, precision=args.precision)
+ids = np.arange(sweep.scenarios)
+runner.run(ids)  # compile
+t0 = time.perf_counter()
+table = runner.run(ids)
+single = time.perf_counter() - t0
+steps = runner.config.steps
+row = {
+    "config": args.config, "quick": args.quick, "scenarios": sweep.scenarios, "chunk_size": sweep.chunk_size,
+    "steps": steps, "precision": args.precision, "device": str(jax.devices()[0]), "device_count": len(jax.devices()),
+    "chunked_run_s": chunked["run_s"], "chunked_compile_s": chunked["compile_s"], "chunked_total_s_with_finalize": total,
+    "chunked_scenarios_per_s": chunked["scenarios_per_s"], "chunked_instance_steps_per_s": chunked["instance_steps_per_s"],
+    "in_memory_run_s": single, "in_memory_scenarios_per_s": sweep.scenarios / single,
+    "in_memory_instance_steps_per_s": sweep.scenarios * steps / single,
+    "chunking_overhead_ratio": chunked["run_s"] / single, "fraction_passive": summary["fraction_passive"],
+}
+for k, v in row.items():
+    print(f"{k:32s} {v}")
+if args.json:
+    with open(args.json, "w") as f:
+        json.dump(row, f, indent=2)
