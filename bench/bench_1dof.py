@@ -45,7 +45,7 @@ for batch in [int(b) for b in args.batches.split(",")]:
         out = jax.block_until_ready(compiled(params))
         times.append(time.perf_counter() - t2)
     run = float(np.median(times))
-    passive = bool(np.all(np.asarray(out[0].min_passivity_margin) >= -np.asarray(teleop.passivity_tolerance(out[0].energy_throughput, out[0].min_passivity_margin.dtype))))
+    passive = bool(np.all(np.asarray(teleop.passivity_verdict(out[0])[1])))
     rows.append({"batch": batch, "steps": args.steps, "compile_s": t1 - t0, "run_s": run,
                  "instance_steps_per_s": batch * args.steps / run, "all_passive": passive})
     print(f"batch {batch:8d}  compile {t1 - t0:6.2f} s  run {run:8.4f} s  {batch * args.steps / run:10.3e} instance-steps/s  passive={passive}", flush=True)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import StudyError
+from .storage import atomic_write
 from .sampling import SweepSpec
 
 DEFAULT_METRICS = [
@@ -91,15 +92,13 @@ def format_table(rows: list[dict]) -> str:
 
 
 def run_check(sweep: SweepSpec, baseline_path: Path, update: bool = False, out=print) -> int:
-    from .sweep import _atomic_write
-
     metrics = _metrics(sweep)
     baseline = None if update else load_baseline(baseline_path, sweep)
     now = _run(sweep)
     if update:
         data = {"config": sweep.name, "config_hash": sweep.config_hash(), "scenarios": sweep.scenarios,
                 "metrics": {m: now[m].tolist() for m in metrics}}
-        _atomic_write(Path(baseline_path), lambda tmp: Path(tmp).write_text(json.dumps(data, indent=1)))
+        atomic_write(Path(baseline_path), json.dumps(data, indent=1).encode())
         out(f"wrote baseline for {sweep.scenarios} scenarios x {len(metrics)} metrics to {baseline_path}")
         return 0
     if baseline.get("config_hash") != sweep.config_hash():

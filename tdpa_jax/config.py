@@ -19,11 +19,11 @@ from __future__ import annotations
 import copy
 import itertools
 import math
-import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
+from .storage import read_toml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 NonNeg = Annotated[float, Field(ge=0.0)]
@@ -290,12 +290,7 @@ def _check_dimensions(study: StudySpec):
 def load_study(path: str | Path) -> StudySpec:
     """Read and validate a study TOML; every failure is a StudyError naming the file."""
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise StudyError(f"study file not found: {path}") from None
-    except tomllib.TOMLDecodeError as err:
-        raise StudyError(f"{path}: not valid TOML: {err}") from None
+    raw = read_toml(path, "study file", StudyError)
     try:
         return parse_study(raw)
     except StudyError as err:

@@ -4,8 +4,6 @@ matplotlib with the Agg backend (no display needed); one PNG per case.
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 
@@ -18,7 +16,7 @@ def _plt():
     return plt
 
 
-def euclidean_case_figure(traj: dict, title: str, path: Path, rotary: bool):
+def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> bytes:
     """Four panels per axis as in Figs. 3.7-3.15: (a) positions, (b) forces, (c) energies at the
     master (E_in^S received vs E_out^M), (d) energies at the slave (E_in^M vs E_out^S, E_ad)."""
     plt = _plt()
@@ -55,11 +53,10 @@ def euclidean_case_figure(traj: dict, title: str, path: Path, rotary: bool):
             axes[0, i].set_title("xyz"[i])
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    return _png(fig)
 
 
-def overview_figure(traj: dict, rows: list[dict], path: Path):
+def overview_figure(traj: dict, rows: list[dict]) -> bytes:
     """Drift |x_err| over time for every case, and peak slave force / final drift per case."""
     plt = _plt()
     fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(10, 8))
@@ -81,8 +78,7 @@ def overview_figure(traj: dict, rows: list[dict], path: Path):
     ax1.legend(loc="upper left")
     ax2.legend(loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    return _png(fig)
 
 
 def _png(fig) -> bytes:

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import tomllib
 import zlib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -37,6 +36,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from . import scenario
+from .storage import read_toml
 from .config import (
     BUILTIN_DIR, CaseSpec, SimSpec, StudyError, StudySpec, _deep_merge, _dotted, _format, _reject_nonfinite,
     load_study, parse_study, resolve_study,
@@ -171,12 +171,7 @@ def load_sweep(path_or_name: str, quick: bool = False) -> SweepSpec:
     """A sweep TOML path, or a built-in sweep name (listed by ``tdpa-jax studies``)."""
     builtins = builtin_sweeps()
     path = builtins.get(path_or_name, Path(path_or_name))
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise StudyError(f"sweep config not found: {path_or_name} (built-ins: {', '.join(sorted(builtins))})") from None
-    except tomllib.TOMLDecodeError as err:
-        raise StudyError(f"{path}: not valid TOML: {err}") from None
+    raw = read_toml(path, f"sweep config (built-ins: {', '.join(builtins)})", StudyError)
     try:
         return parse_sweep(raw, path.parent, quick)
     except StudyError as err:

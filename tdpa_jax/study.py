@@ -5,9 +5,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -16,25 +13,13 @@ import numpy as np
 
 from . import plots, scenario, teleop
 from .config import StudyError, StudySpec
-
-
-def _versions() -> dict:
-    import importlib.metadata as md
-
-    out = {}
-    for pkg in ("tdpa_jax", "jax", "jaxlib", "numpy"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = None
-    return out
+from .storage import atomic_write, package_versions
 
 
 def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
     """One dict per case: the summary keys of the issue plus diagnostics."""
     s = {k: np.asarray(v) for k, v in summary._asdict().items()}
-    dtype = np.asarray(summary.min_passivity_margin).dtype
-    tol = np.asarray(teleop.passivity_tolerance(s["energy_throughput"], dtype))
+    tol, passive = map(np.asarray, teleop.passivity_verdict(summary))
     rows = []
     for i, case in enumerate(study.cases):
         rows.append(
@@ -52,7 +37,7 @@ def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
                 "energy_injected": float(s["energy_injected"][i]),
                 "min_passivity_margin": float(s["min_passivity_margin"][i]),
                 "passivity_tolerance": float(tol[i]),
-                "passive": bool(s["min_passivity_margin"][i] >= -tol[i]),
+                "passive": bool(passive[i]),
                 "pc_fraction_master": float(s["pc_fraction_master"][i]),
                 "pc_fraction_slave": float(s["pc_fraction_slave"][i]),
                 "finite": bool(s["finite"][i]),
@@ -61,16 +46,10 @@ def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
     return rows
 
 
-def _write_atomic(out_dir: Path, files: dict[str, bytes]):
-    out_dir.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out_dir))
-    try:
-        for name, data in files.items():
-            (tmp / name).write_bytes(data)
-        for name in files:
-            os.replace(tmp / name, out_dir / name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+def _write_all(out_dir: Path, files: dict[str, bytes]):
+    """Each file atomically; a failure before this point leaves DIR as it was."""
+    for name, data in files.items():
+        atomic_write(Path(out_dir) / name, data)
 
 
 def check_out_dir(out_dir: Path):
@@ -98,7 +77,7 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
         "instance_steps_per_s": batch * cfg.steps / max(t2 - t1, 1e-12),
         "backend": jax.default_backend(),
     }
-    result = {"study": study.name, "description": study.description, "cases": rows, "timing": timing, "versions": _versions()}
+    result = {"study": study.name, "description": study.description, "cases": rows, "timing": timing, "versions": package_versions()}
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s)")
     if out_dir is None:
         return result
@@ -110,14 +89,10 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     files["metrics.csv"] = buf.getvalue().encode()
     if figures and trajectory is not None:
         traj = {k: np.asarray(v) for k, v in trajectory._asdict().items()}
-        with tempfile.TemporaryDirectory() as figdir:
-            for i, case in enumerate(study.cases):
-                path = Path(figdir) / f"case-{case.name}.png"
-                plots.euclidean_case_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}", path, rotary=cfg.dof == 1)
-                files[path.name] = path.read_bytes()
-            path = Path(figdir) / "overview.png"
-            plots.overview_figure(traj, rows, path)
-            files[path.name] = path.read_bytes()
-    _write_atomic(Path(out_dir), files)
+        for i, case in enumerate(study.cases):
+            files[f"case-{case.name}.png"] = plots.euclidean_case_figure(
+                {k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}", rotary=cfg.dof == 1)
+        files["overview.png"] = plots.overview_figure(traj, rows)
+    _write_all(out_dir, files)
     progress(f"wrote {len(files)} files to {out_dir}")
     return result

@@ -21,9 +21,6 @@ c % process_count == p on its local devices, and process 0 merges once every chu
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import tempfile
 import time
 from pathlib import Path
 
@@ -33,41 +30,10 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import scenario, teleop
 from .config import StudyError
+from .storage import atomic_write, git_commit, package_versions
 from .sampling import SweepSpec, sample, sweep_columns, sweep_study
 
 METRICS = list(teleop.Summary._fields) + ["passivity_tolerance", "passive"]
-
-
-def _atomic_write(path: Path, write):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
-def _git_commit() -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
-                              cwd=Path(__file__).parent).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def _versions() -> dict:
-    import importlib.metadata as md
-
-    out = {}
-    for pkg in ("tdpa_jax", "jax", "jaxlib", "numpy", "pyarrow"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = None
-    return out
 
 
 def prepare_out_dir(sweep: SweepSpec, out_dir: Path) -> dict:
@@ -89,15 +55,15 @@ def prepare_out_dir(sweep: SweepSpec, out_dir: Path) -> dict:
         "sweep": sweep.name,
         "config_hash": sweep.config_hash(),
         "config": sweep.model_dump(),
-        "versions": _versions(),
-        "git_commit": _git_commit(),
+        "versions": package_versions(),
+        "git_commit": git_commit(),
         "devices": [str(d) for d in jax.devices()],
         "process_count": jax.process_count(),
         "scenarios": sweep.scenarios,
         "chunk_size": sweep.chunk_size,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    _atomic_write(manifest_path, lambda tmp: Path(tmp).write_text(json.dumps(manifest, indent=2)))
+    atomic_write(manifest_path, json.dumps(manifest, indent=2).encode())
     return manifest
 
 
@@ -141,9 +107,7 @@ class ChunkRunner:
         for name, vals in values.items():
             table[name] = vals[:real]
         s = {k: np.asarray(v)[:real] for k, v in summary._asdict().items()}
-        tol = np.asarray(teleop.passivity_tolerance(s["energy_throughput"], s["min_passivity_margin"].dtype))
-        s["passivity_tolerance"] = tol
-        s["passive"] = s["min_passivity_margin"] >= -tol
+        s["passivity_tolerance"], s["passive"] = (np.asarray(v)[:real] for v in teleop.passivity_verdict(summary))
         s["finite"] = s["finite"].astype(bool)
         table.update(s)
         return table
@@ -177,7 +141,7 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
     for c in todo:
         ids = np.arange(c * size, min((c + 1) * size, n))
         table = runner.run(ids)
-        _atomic_write(_chunk_path(out_dir, c), lambda tmp: pq.write_table(_to_arrow(table), tmp))
+        atomic_write(_chunk_path(out_dir, c), writer=lambda tmp: pq.write_table(_to_arrow(table), tmp))
         ran += len(ids)
         bar.update(len(ids))
         rate = ran * runner.config.steps / max(time.perf_counter() - t_start - runner.compile_s, 1e-9)
@@ -229,13 +193,13 @@ def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
     from . import plots
 
     df = read_results(out_dir)
-    _atomic_write(out_dir / "results.parquet", lambda tmp: df.to_parquet(tmp, index=False))
+    atomic_write(out_dir / "results.parquet", writer=lambda tmp: df.to_parquet(tmp, index=False))
     summary = aggregate(df, sweep)
     if timing.get("scenarios_run"):
         timing["scenarios_per_s"] = timing["scenarios_run"] / max(timing["run_s"], 1e-12)
         timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
     summary["timing"] = timing
-    _atomic_write(out_dir / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))
+    atomic_write(out_dir / "summary.json", json.dumps(summary, indent=2).encode())
     for name, png in plots.sweep_figures(df, sweep.axes).items():
-        _atomic_write(out_dir / name, lambda tmp, png=png: Path(tmp).write_bytes(png))
+        atomic_write(out_dir / name, png)
     return summary

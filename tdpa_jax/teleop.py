@@ -236,6 +236,12 @@ def passivity_tolerance(energy_throughput, dtype):
     return jnp.maximum(1e-9, 64.0 * jnp.finfo(dtype).eps * energy_throughput)
 
 
+def passivity_verdict(summary: Summary):
+    """(tolerance, passive) per run: passive iff min_passivity_margin >= -tolerance."""
+    tol = passivity_tolerance(summary.energy_throughput, summary.min_passivity_margin.dtype)
+    return tol, summary.min_passivity_margin >= -tol
+
+
 def summarize(state: LoopState) -> Summary:
     m, steps = state.metrics, jnp.maximum(state.k, 1).astype(state.drift.dtype)
     return Summary(

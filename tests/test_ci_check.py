@@ -5,22 +5,19 @@ import subprocess
 import sys
 from pathlib import Path
 
+from conftest import run_cli
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _cli(*args, cwd):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run([sys.executable, "-m", "tdpa_jax", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
-
-
 def test_project_regression_check_against_committed_baseline():
-    res = _cli("check", "studies/ci-check.toml", "--baseline", "studies/ci-baseline.json", cwd=ROOT)
+    res = run_cli("check", "studies/ci-check.toml", "--baseline", "studies/ci-baseline.json", cwd=ROOT)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "all metrics within tolerance" in res.stdout
 
 
 def test_mc_1dof_stability_quick_is_passive(tmp_path):
-    res = _cli("sweep", "mc-1dof-stability", "--quick", "--out", str(tmp_path / "mc"), "--no-progress", cwd=tmp_path)
+    res = run_cli("sweep", "mc-1dof-stability", "--quick", "--out", str(tmp_path / "mc"), "--no-progress", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     summary = json.loads((tmp_path / "mc" / "summary.json").read_text())
     assert summary["scenarios"] == 128

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_cli
 
 from tdpa_jax import config
 
@@ -78,16 +79,11 @@ def test_valid_grid_expands():
     assert [c.name for c in study.cases] == ["rtt0-none", "rtt0-gain", "rtt100-none", "rtt100-gain"]
 
 
-def _cli(*args, cwd):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run([sys.executable, "-m", "tdpa_jax", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
-
-
 def test_cli_runs_and_failed_run_keeps_outputs(tmp_path: Path):
     study = tmp_path / "tiny.toml"
     study.write_text(BASE + '[grid]\ncompensator = ["none", "gain"]\n')
     out = tmp_path / "out"
-    res = _cli("run", str(study), "--out", str(out), cwd=tmp_path)
+    res = run_cli("run", str(study), "--out", str(out), cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert [c["name"] for c in summary["cases"]] == ["none", "gain"]
@@ -96,8 +92,8 @@ def test_cli_runs_and_failed_run_keeps_outputs(tmp_path: Path):
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     bad = tmp_path / "bad.toml"
     bad.write_text(BASE.replace("K = 0.0025", "K = 3.0"))
-    res = _cli("run", str(bad), "--out", str(out), cwd=tmp_path)
+    res = run_cli("run", str(bad), "--out", str(out), cwd=tmp_path)
     assert res.returncode == 2 and "(0, 2)" in res.stderr and "Traceback" not in res.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
-    res = _cli("studies", cwd=tmp_path)
+    res = run_cli("studies", cwd=tmp_path)
     assert "ch3-1dof-wall" in res.stdout and "ch3-3dof" in res.stdout

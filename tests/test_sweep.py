@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import run_cli
 
 from tdpa_jax import config, sampling
 from tdpa_jax.sweep import ChunkRunner
@@ -49,14 +50,6 @@ def _parse(text):
     import tomllib
 
     return sampling.parse_sweep(tomllib.loads(text))
-
-
-def _cli(*args, cwd, env_extra=None, popen=False):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", **(env_extra or {}))
-    cmd = [sys.executable, "-m", "tdpa_jax", *args]
-    if popen:
-        return subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
 
 
 def test_draws_depend_on_seed_and_id_only():
@@ -113,7 +106,7 @@ def reference_run(tmp_path_factory):
     """An uninterrupted single-device CLI run of the sweep (the reference for identity tests)."""
     d = tmp_path_factory.mktemp("sweep")
     (d / "sweep.toml").write_text(_sweep_text(scenarios=192, chunk=32, duration=2.0))
-    res = _cli("sweep", "sweep.toml", "--out", "ref", "--no-progress", cwd=d)
+    res = run_cli("sweep", "sweep.toml", "--out", "ref", "--no-progress", cwd=d)
     assert res.returncode == 0, res.stderr
     return d, pd.read_parquet(d / "ref" / "results.parquet")
 
@@ -131,7 +124,7 @@ def test_reference_outputs(reference_run):
 
 def test_four_devices_give_identical_results(reference_run):
     d, ref = reference_run
-    res = _cli("sweep", "sweep.toml", "--out", "dev4", "--no-progress", cwd=d,
+    res = run_cli("sweep", "sweep.toml", "--out", "dev4", "--no-progress", cwd=d,
                env_extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
     assert res.returncode == 0, res.stderr
     manifest = json.loads((d / "dev4" / "manifest.json").read_text())
@@ -141,7 +134,7 @@ def test_four_devices_give_identical_results(reference_run):
 
 def test_sigkill_mid_chunk_then_resume_is_identical(reference_run):
     d, ref = reference_run
-    proc = _cli("sweep", "sweep.toml", "--out", "killed", "--no-progress", cwd=d, popen=True)
+    proc = run_cli("sweep", "sweep.toml", "--out", "killed", "--no-progress", cwd=d, popen=True)
     chunks = d / "killed" / "chunks"
     deadline = time.time() + 600
     while time.time() < deadline and len(list(chunks.glob("chunk-*.parquet"))) < 2 and proc.poll() is None:
@@ -151,32 +144,32 @@ def test_sigkill_mid_chunk_then_resume_is_identical(reference_run):
     done = len(list(chunks.glob("chunk-*.parquet")))
     assert 1 <= done < 6, f"kill landed outside the run ({done} chunks)"
     assert not (d / "killed" / "results.parquet").exists()
-    res = _cli("sweep", "sweep.toml", "--out", "killed", "--no-progress", cwd=d)
+    res = run_cli("sweep", "sweep.toml", "--out", "killed", "--no-progress", cwd=d)
     assert res.returncode == 0, res.stderr
     pd.testing.assert_frame_equal(pd.read_parquet(d / "killed" / "results.parquet"), ref)
     # a changed config refuses to resume into the same directory, before compiling
     (d / "changed.toml").write_text(_sweep_text(scenarios=192, chunk=32, duration=2.0).replace("seed = 3", "seed = 4"))
-    res = _cli("sweep", "changed.toml", "--out", "killed", "--no-progress", cwd=d)
+    res = run_cli("sweep", "changed.toml", "--out", "killed", "--no-progress", cwd=d)
     assert res.returncode == 2 and "another configuration" in res.stderr
 
 
 def test_check_passes_on_baseline_and_fails_on_planted_regression(tmp_path):
     (tmp_path / "c.toml").write_text(_sweep_text(scenarios=12, chunk=12, duration=0.5))
-    res = _cli("check", "c.toml", "--baseline", "base.json", "--update-baseline", cwd=tmp_path)
+    res = run_cli("check", "c.toml", "--baseline", "base.json", "--update-baseline", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    res = _cli("check", "c.toml", "--baseline", "base.json", cwd=tmp_path)
+    res = run_cli("check", "c.toml", "--baseline", "base.json", cwd=tmp_path)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "drift_rms" in res.stdout and "REGRESSION" not in res.stdout
     base = json.loads((tmp_path / "base.json").read_text())
     base["metrics"]["peak_slave_force"][5] *= 0.9  # the code "now" has 11 % higher peak force
     (tmp_path / "planted.json").write_text(json.dumps(base))
-    res = _cli("check", "c.toml", "--baseline", "planted.json", cwd=tmp_path)
+    res = run_cli("check", "c.toml", "--baseline", "planted.json", cwd=tmp_path)
     assert res.returncode == 1
     line = [l for l in res.stdout.splitlines() if l.startswith("peak_slave_force")][0]
     assert "REGRESSION" in line and " 5 " in line
     del base["metrics"]["drift_rms"]
     (tmp_path / "missing.json").write_text(json.dumps(base))
-    res = _cli("check", "c.toml", "--baseline", "missing.json", cwd=tmp_path)
+    res = run_cli("check", "c.toml", "--baseline", "missing.json", cwd=tmp_path)
     assert res.returncode == 2 and "missing metric 'drift_rms'" in res.stderr
 
 
@@ -208,6 +201,6 @@ def test_bad_sweep_configs_name_the_key(edit, needle):
 def test_out_dir_that_is_a_file_is_rejected(tmp_path):
     (tmp_path / "s.toml").write_text(_sweep_text())
     (tmp_path / "afile").write_text("keep me")
-    res = _cli("sweep", "s.toml", "--out", "afile", cwd=tmp_path)
+    res = run_cli("sweep", "s.toml", "--out", "afile", cwd=tmp_path)
     assert res.returncode == 2 and "not a directory" in res.stderr
     assert (tmp_path / "afile").read_text() == "keep me"
