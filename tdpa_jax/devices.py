@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+from .numerics import vdot
 
 
 class DeviceParams(NamedTuple):
@@ -76,8 +77,8 @@ class WallParams(NamedTuple):
 
 def wall_force(state: DeviceState, params: WallParams):
     """F_e = -normal max(0, k pen + b pen_rate) while pen > 0: a spring-damper that only pushes."""
-    pen = jnp.dot(params.normal, state.position) - params.position
-    pen_rate = jnp.dot(params.normal, state.velocity)
+    pen = vdot(params.normal, state.position) - params.position
+    pen_rate = vdot(params.normal, state.velocity)
     push = jnp.where(pen > 0, jnp.maximum(params.stiffness * pen + params.damping * pen_rate, 0.0), 0.0)
     return -push * params.normal
 

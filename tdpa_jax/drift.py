@@ -22,11 +22,12 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import lie
+from .numerics import matvec
 
 
 def euclidean_velocity(drift, gain, dt):
     """V_ad(k) = K x_err(k-1) / dT (3.32), for drift (n,) and gain (n, n)."""
-    return gain @ drift / dt
+    return matvec(gain, drift) / dt
 
 
 def update_drift(drift, v_delayed, v_used, dt):
@@ -48,6 +49,6 @@ def se3_velocity(g_drift_prev: lie.SE3, k_rot, K_trans, dt):
     """
     phi = lie.so3_log(g_drift_prev.R)
     omega = -k_rot * phi / dt
-    v = -(lie.left_jacobian_inv_T(omega * dt) @ (K_trans @ g_drift_prev.p)) / dt
+    v = -matvec(lie.left_jacobian_inv_T(omega * dt), matvec(K_trans, g_drift_prev.p)) / dt
     return jnp.concatenate([omega, v])
 

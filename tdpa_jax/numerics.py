@@ -46,3 +46,17 @@ def series_threshold(dtype) -> float:
     """theta^2 below which a 4-term Taylor series is exact to machine precision."""
     # 4-term series: truncation ~theta^8/1e6; exact branch loses ~eps/theta^2 to cancellation.
     return 1e-3 if jnp.finfo(dtype).bits >= 64 else 1e-1
+
+
+# Small products for the scan body as elementwise multiplies and explicit reductions rather than
+# dot_general: under vmap these stay elementwise over the batch, so nothing in the lowering depends
+# on the batch size (a precaution for results that must not depend on chunk size or device count;
+# the one such dependence found so far was a division by a traced step count, see summarize).
+def vdot(a, b):
+    """sum(a * b) over the last axis."""
+    return jnp.sum(a * b, axis=-1)
+
+
+def matvec(A, x):
+    """A x for small A (..., m, n) and x (..., n)."""
+    return jnp.sum(A * x[..., None, :], axis=-1)

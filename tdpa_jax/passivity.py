@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .numerics import tiny
+from .numerics import matvec, tiny, vdot
 
 
 class PortEnergy(NamedTuple):
@@ -89,8 +89,8 @@ def pc_correction(observed, x, metric, dt, coupled: bool) -> PCResult:
     The dissipated energy is exactly -W when the PC acts, so W + dissipated = max(W, 0).
     """
     if coupled:
-        mx = metric @ x
-        norm_sq = jnp.dot(x, mx)[None]
+        mx = matvec(metric, x)
+        norm_sq = vdot(x, mx)[None]
         gain, active = pc_gain(observed, norm_sq, dt)
         correction = gain[0] * mx
     else:

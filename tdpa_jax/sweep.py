@@ -9,8 +9,8 @@ Layout of an output directory:
   *.png                    drift / peak force against the config's two axes, margin histogram
 
 A chunk is a fixed-size batch (the last one padded by repeating its last scenario, the padding
-dropped) placed on a 1-D device mesh with ``NamedSharding(mesh, P("batch"))``, so one compiled
-rollout serves every chunk. Scenario i depends on (seed, i) alone, so results do not depend on the
+dropped) placed on a 1-D device mesh with ``NamedSharding(mesh, P("batch"))``; ``shard_map`` runs
+the vmapped rollout on each device's slice, and one compiled program serves every chunk. Scenario i depends on (seed, i) alone, so results do not depend on the
 chunk size or the device count, and a rerun after a kill resumes from the chunks on disk and ends
 with the same table bit for bit.
 
@@ -78,10 +78,23 @@ class ChunkRunner:
         self.devices = list(devices if devices is not None else jax.local_devices())
         size = chunk_size or sweep.chunk_size
         self.padded = -(-size // len(self.devices)) * len(self.devices)  # a multiple of the device count
-        mesh = Mesh(np.array(self.devices), ("batch",))
-        self.sharding = NamedSharding(mesh, PartitionSpec("batch"))
+        self.mesh = Mesh(np.array(self.devices), ("batch",))
+        self.sharding = NamedSharding(self.mesh, PartitionSpec("batch"))
         self.compiled = None
         self.compile_s = 0.0
+
+    def _sharded_rollout(self, axes):
+        """Each device runs the vmapped rollout on its own slice of the chunk (shard_map), i.e. the
+        same program a single device runs on a chunk of that size. (Letting the SPMD partitioner
+        split one global program instead changed fusion decisions, and some metrics, in the last
+        bit between device counts.)"""
+        config = self.config
+
+        def local(params):
+            return teleop.batched_rollout(config, params, axes)[0]
+
+        spec = PartitionSpec("batch")
+        return jax.jit(jax.shard_map(local, mesh=self.mesh, in_specs=(spec,), out_specs=spec, check_vma=False))
 
     def params(self, ids: np.ndarray):
         """(numpy Params of every leaf batched, the sampled values) for scenario ids."""
@@ -100,9 +113,9 @@ class ChunkRunner:
         params = jax.device_put(params, self.sharding)
         axes = jax.tree_util.tree_map(lambda _: 0, params)
         if self.compiled is None:
-            self.compiled = teleop.batched_rollout.lower(self.config, params, axes).compile()
+            self.compiled = self._sharded_rollout(axes).lower(params).compile()
             self.compile_s = time.perf_counter() - t0  # draws and rollout, excluded from throughput
-        summary = jax.device_get(self.compiled(params)[0])
+        summary = jax.device_get(self.compiled(params))
         table = {"scenario": ids.astype(np.int64)}
         for name, vals in values.items():
             table[name] = vals[:real]

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from . import channel, devices, drift, passivity
+from .numerics import vdot
 
 
 class LoopConfig(NamedTuple):
@@ -184,13 +185,13 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     slave = devices.device_step(state.slave, force_slave + force_env, params.slave, dt)
 
     m = state.metrics
-    energy_drift_comp = m.energy_drift_comp + dt * jnp.maximum(jnp.dot(force_slave, v_drift_comp), 0.0)
+    energy_drift_comp = m.energy_drift_comp + dt * jnp.maximum(vdot(force_slave, v_drift_comp), 0.0)
     tracking = x_delayed - slave.position
     metrics = Metrics(
         min_passivity_margin=jnp.minimum(m.min_passivity_margin, jnp.minimum(margin_m.min(), margin_s.min())),
         drift_max=jnp.maximum(m.drift_max, jnp.linalg.norm(new_drift)),
-        drift_sq_sum=m.drift_sq_sum + jnp.dot(new_drift, new_drift),
-        tracking_sq_sum=m.tracking_sq_sum + jnp.dot(tracking, tracking),
+        drift_sq_sum=m.drift_sq_sum + vdot(new_drift, new_drift),
+        tracking_sq_sum=m.tracking_sq_sum + vdot(tracking, tracking),
         peak_slave_force=jnp.maximum(m.peak_slave_force, jnp.max(jnp.abs(force_slave))),
         peak_master_force=jnp.maximum(m.peak_master_force, jnp.max(jnp.abs(force_master))),
         energy_drift_comp=energy_drift_comp,
@@ -242,8 +243,12 @@ def passivity_verdict(summary: Summary):
     return tol, summary.min_passivity_margin >= -tol
 
 
-def summarize(state: LoopState) -> Summary:
-    m, steps = state.metrics, jnp.maximum(state.k, 1).astype(state.drift.dtype)
+def summarize(state: LoopState, steps: int) -> Summary:
+    """Summary metrics of a finished run of ``steps`` steps.
+
+    ``steps`` is static: dividing by a traced scalar let XLA compile the means differently (to the
+    last bit) in sharded and unsharded programs."""
+    m, steps = state.metrics, float(max(steps, 1))
     return Summary(
         drift_final=jnp.linalg.norm(state.drift),
         drift_max=m.drift_max,
@@ -274,7 +279,7 @@ def rollout(config: LoopConfig, params: Params):
     state = init(config, params)
     if config.record_every <= 0:
         state, _ = jax.lax.scan(no_record, state, None, length=config.steps)
-        return state, summarize(state), None
+        return state, summarize(state, config.steps), None
 
     def block(state, _):
         state = jax.lax.scan(no_record, state, None, length=config.record_every - 1)[0]
@@ -284,7 +289,7 @@ def rollout(config: LoopConfig, params: Params):
     state, trajectory = jax.lax.scan(block, state, None, length=blocks)
     if tail:
         state, _ = jax.lax.scan(no_record, state, None, length=tail)
-    return state, summarize(state), trajectory
+    return state, summarize(state, config.steps), trajectory
 
 
 @functools.partial(jax.jit, static_argnums=(0, 2))
