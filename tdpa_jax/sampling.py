@@ -192,6 +192,9 @@ def _validate_params(sweep: SweepSpec):
             raise StudyError(f"params.{name}: same_as '{d.same_as}' is not a swept parameter")
         if isinstance(d, Distribution) and name in CATEGORICAL and d.dist not in (None, "choice"):
             raise StudyError(f"params.{name}: a categorical parameter takes 'choice' or 'grid', not '{d.dist}'")
+    if "K" in dists and "compensator" not in dists and sweep.base_case().compensator != "gain":
+        raise StudyError(f"params.K is swept but the compensator is fixed at '{sweep.base_case().compensator}', "
+                         "which ignores K: set defaults.compensator = \"gain\" or sweep 'compensator'")
     for axis in sweep.axes:
         if axis not in dists:
             raise StudyError(f"field 'axes': '{axis}' is not a swept parameter ({', '.join(dists)})")

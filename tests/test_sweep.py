@@ -204,3 +204,11 @@ def test_out_dir_that_is_a_file_is_rejected(tmp_path):
     res = run_cli("sweep", "s.toml", "--out", "afile", cwd=tmp_path)
     assert res.returncode == 2 and "not a directory" in res.stderr
     assert (tmp_path / "afile").read_text() == "keep me"
+
+
+def test_sweeping_k_with_a_fixed_non_gain_compensator_is_rejected():
+    text = (_sweep_text().replace('compensator = { dist = "choice", values = ["none", "accumulator", "gain"] }', "")
+            .replace('axes = ["rtt_ms", "compensator"]', 'axes = ["rtt_ms", "K"]'))
+    with pytest.raises(config.StudyError, match="ignores K"):
+        _parse(text)
+    assert _parse(text.replace('[params]', '[defaults]\ncompensator = "gain"\n[params]')).scenarios == 96
