@@ -101,21 +101,30 @@ class ChunkRunner:
         values, keys = sample(self.sweep, ids)
         return scenario.batch_params(sweep_columns(self.sweep, values), self.sweep.sim, keys), values
 
-    def run(self, ids: np.ndarray) -> dict[str, np.ndarray]:
-        """Metrics (and sampled parameters) for the given ids, len(ids) <= the chunk size."""
+    def submit(self, ids: np.ndarray):
+        """Build and dispatch a chunk (len(ids) <= the chunk size); returns a pending result.
+
+        The device works asynchronously, so the caller can prepare the next chunk (or write the
+        previous one) before ``collect`` waits for this one."""
         real = len(ids)
         padded_ids = np.concatenate([ids, np.repeat(ids[-1:], self.padded - real)])
         t0 = time.perf_counter()
         host, values = self.params(padded_ids)  # the first call compiles the scenario draws
-        host = jax.tree_util.tree_map(np.asarray, host)
         cast = lambda x: x.astype(self.dtype) if self.dtype is not None and np.issubdtype(x.dtype, np.floating) else x
-        params = jax.tree_util.tree_map(lambda x: scenario._as_jnp(cast(x)), host)
+        params = jax.tree_util.tree_map(lambda x: scenario._as_jnp(cast(np.asarray(x))), host)
         params = jax.device_put(params, self.sharding)
-        axes = jax.tree_util.tree_map(lambda _: 0, params)
         if self.compiled is None:
+            axes = jax.tree_util.tree_map(lambda _: 0, params)
             self.compiled = self._sharded_rollout(axes).lower(params).compile()
             self.compile_s = time.perf_counter() - t0  # draws and rollout, excluded from throughput
-        summary = jax.device_get(self.compiled(params))
+        return ids, values, self.compiled(params)
+
+    @staticmethod
+    def collect(pending) -> dict[str, np.ndarray]:
+        """Wait for a submitted chunk; its table of ids, sampled parameters and metrics."""
+        ids, values, summary = pending
+        real = len(ids)
+        summary = jax.device_get(summary)
         table = {"scenario": ids.astype(np.int64)}
         for name, vals in values.items():
             table[name] = vals[:real]
@@ -124,6 +133,10 @@ class ChunkRunner:
         s["finite"] = s["finite"].astype(bool)
         table.update(s)
         return table
+
+    def run(self, ids: np.ndarray) -> dict[str, np.ndarray]:
+        """``collect(submit(ids))``: the table of one chunk."""
+        return self.collect(self.submit(ids))
 
 
 def _to_arrow(table: dict):
@@ -151,14 +164,25 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
     bar = tqdm(total=sum(min(size, n - c * size) for c in chunks), initial=done_scenarios, unit="scen",
                desc=sweep.name, disable=not progress, smoothing=0.1)
     t_start, ran = time.perf_counter(), 0
-    for c in todo:
-        ids = np.arange(c * size, min((c + 1) * size, n))
-        table = runner.run(ids)
+
+    def write(c, pending):
+        nonlocal ran
+        table = runner.collect(pending)
         atomic_write(_chunk_path(out_dir, c), writer=lambda tmp: pq.write_table(_to_arrow(table), tmp))
-        ran += len(ids)
-        bar.update(len(ids))
+        ran += len(table["scenario"])
+        bar.update(len(table["scenario"]))
         rate = ran * runner.config.steps / max(time.perf_counter() - t_start - runner.compile_s, 1e-9)
         bar.set_postfix(instance_steps_per_s=f"{rate:.3g}")
+
+    # Pipelined: chunk c+1 is built and dispatched before chunk c is collected and written.
+    in_flight = None
+    for c in todo:
+        pending = runner.submit(np.arange(c * size, min((c + 1) * size, n)))
+        if in_flight is not None:
+            write(*in_flight)
+        in_flight = (c, pending)
+    if in_flight is not None:
+        write(*in_flight)
     bar.close()
     elapsed = time.perf_counter() - t_start - runner.compile_s
     if jax.process_index() != 0:
