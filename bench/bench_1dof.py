@@ -7,7 +7,6 @@ sizes (the study's nine cases tiled), no trajectory recorded, metrics accumulate
 import argparse
 import json
 import os
-import sys
 import time
 
 parser = argparse.ArgumentParser()

@@ -1,8 +1,5 @@
 """The project's own batch regression check and the quick Monte Carlo study, as a user's CI runs them."""
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 from conftest import run_cli

@@ -1,9 +1,6 @@
 """Bad input is rejected before compilation with a message naming the field and the allowed range;
 a failed run leaves the output directory untouched. The CLI runs a study end to end."""
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest

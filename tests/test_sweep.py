@@ -2,12 +2,8 @@
 change results; a SIGKILLed sweep resumes to the identical table; a changed config is refused;
 sampled parameters land in the table as used; ``check`` catches a planted regression."""
 import json
-import os
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
