@@ -94,41 +94,55 @@ def _is_numeric(series) -> bool:
     return np.issubdtype(np.asarray(series).dtype, np.number)
 
 
-def sweep_figures(df, axes: list[str]) -> dict[str, bytes]:
-    """Sweep plots: drift and peak slave force against the config's two axes (binned-mean heatmap for
-    two numeric axes, a scatter coloured by category otherwise), and the passivity-margin histogram."""
+def _binned_mean(ax, fig, x, y, z, bins, label, vmin, vmax):
+    """Mean of z in 2-D bins; a shared log colour scale [vmin, vmax] across facets."""
+    from matplotlib.colors import LogNorm, Normalize
+
+    total, xe, ye = np.histogram2d(x, y, bins=bins, weights=z)
+    count, _, _ = np.histogram2d(x, y, bins=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = total / count
+    norm = LogNorm(vmin, vmax) if vmin > 0 else Normalize(vmin, vmax)
+    mesh = ax.pcolormesh(xe, ye, mean.T, shading="auto", norm=norm)
+    fig.colorbar(mesh, ax=ax, label=f"mean {label}")
+
+
+def sweep_figures(df, axes: list[str], facet: str = "compensator") -> dict[str, bytes]:
+    """Sweep plots: drift RMS and peak slave force against the config's two axes (binned-mean
+    heatmaps for two numeric axes, one row per value of ``facet`` when it was swept; a scatter
+    coloured by category otherwise), and the passivity-margin histogram."""
     plt = _plt()
     figs = {}
     metrics = [("drift_rms", "drift RMS"), ("peak_slave_force", "peak slave force")]
-    if len(axes) >= 1:
-        fig, panels = plt.subplots(1, 2, figsize=(13, 5))
-        a0 = axes[0]
-        a1 = axes[1] if len(axes) > 1 else None
-        for ax, (col, label) in zip(panels, metrics):
-            if a1 is not None and _is_numeric(df[a0]) and _is_numeric(df[a1]):
-                x, y, z = df[a0].to_numpy(float), df[a1].to_numpy(float), df[col].to_numpy(float)
-                bins = [np.linspace(x.min(), x.max() + 1e-12, 21), np.linspace(y.min(), y.max() + 1e-12, 21)]
-                total, xe, ye = np.histogram2d(x, y, bins=bins, weights=z)
-                count, _, _ = np.histogram2d(x, y, bins=bins)
-                with np.errstate(invalid="ignore"):
-                    mean = total / count
-                mesh = ax.pcolormesh(xe, ye, mean.T, shading="auto", norm="log" if np.nanmin(mean) > 0 else None)
-                fig.colorbar(mesh, ax=ax, label=f"mean {label}")
-                ax.set_ylabel(a1)
-            else:
-                numeric = a0 if _is_numeric(df[a0]) else a1
-                groups = a1 if numeric == a0 else a0
-                if numeric is None:
-                    numeric, groups = a0, None
+    if axes:
+        a0, a1 = axes[0], (axes[1] if len(axes) > 1 else None)
+        if a1 is not None and _is_numeric(df[a0]) and _is_numeric(df[a1]):
+            groups = list(df.groupby(facet)) if facet in df and df[facet].nunique() > 1 and facet not in axes else [("all", df)]
+            x_all, y_all = df[a0].to_numpy(float), df[a1].to_numpy(float)
+            bins = [np.linspace(x_all.min(), x_all.max() + 1e-12, 21), np.linspace(y_all.min(), y_all.max() + 1e-12, 21)]
+            fig, panels = plt.subplots(len(groups), 2, figsize=(13, 4.5 * len(groups)), squeeze=False)
+            for row, (key, sub) in zip(panels, groups):
+                for ax, (col, label) in zip(row, metrics):
+                    finite = df[col][np.isfinite(df[col])]
+                    _binned_mean(ax, fig, sub[a0].to_numpy(float), sub[a1].to_numpy(float), sub[col].to_numpy(float),
+                                 bins, label, float(finite.min()), float(finite.max()))
+                    ax.set_xlabel(a0)
+                    ax.set_ylabel(a1)
+                    ax.set_title(f"{label}" + (f" ({facet} = {key})" if key != "all" else ""))
+        else:
+            numeric = a0 if _is_numeric(df[a0]) else a1
+            groups = a1 if numeric == a0 else a0
+            if numeric is None:
+                numeric, groups = a0, None
+            fig, panels = plt.subplots(1, 2, figsize=(13, 5))
+            for ax, (col, label) in zip(panels, metrics):
                 for key, sub in (df.groupby(groups) if groups is not None else [("all", df)]):
                     ax.scatter(sub[numeric], sub[col], s=4, alpha=0.5, label=str(key))
                 ax.set_yscale("log")
+                ax.set_xlabel(numeric)
                 ax.set_ylabel(label)
+                ax.set_title(label)
                 ax.legend(fontsize=7, markerscale=3)
-                a0 = numeric
-            ax.set_xlabel(a0)
-            ax.set_title(label)
-            a0 = axes[0]
         fig.tight_layout()
         figs["drift_force_map.png"] = _png(fig)
     fig, ax = plt.subplots(figsize=(7, 4))
