@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from .numerics import matvec, tiny, vdot
+from .numerics import matvec, safe_div, tiny, vdot
 
 
 class PortEnergy(NamedTuple):
@@ -68,8 +68,7 @@ def pc_gain(observed, norm_sq, dt):
     arithmetic, W < 0 cannot newly occur: the port power there is 0).
     """
     active = (observed < 0) & (norm_sq > tiny(norm_sq.dtype))
-    safe = jnp.where(active, norm_sq, 1.0)
-    return jnp.where(active, -observed / (dt * safe), 0.0), active
+    return jnp.where(active, safe_div(-observed, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype)), 0.0), active
 
 
 class PCResult(NamedTuple):
