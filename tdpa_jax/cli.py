@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     # The application (not the library) chooses the precision, before jax is imported. Sweeps and
     # checks always enable x64 (scenario draws are float64) and cast the rollout to --precision.
     os.environ.setdefault("JAX_ENABLE_X64", "0" if getattr(args, "precision", "float64") == "float32" and args.command == "run" else "1")
-    from .config import StudyError, builtin_studies, parse_study, resolve_study
+    from .config import StudyError, builtin_studies, resolve_study, with_duration
 
     if args.command == "studies":
         for name, path in builtin_studies().items():
@@ -70,14 +70,11 @@ def main(argv=None) -> int:
     try:
         study = resolve_study(args.study)
         if args.duration is not None:
-            raw = study.model_dump()
-            raw["sim"]["duration"] = args.duration
-            study = parse_study({"name": raw["name"], "description": raw["description"], "sim": raw["sim"], "cases": raw["cases"]})
+            study = with_duration(study, args.duration)
         out = args.out if args.out is not None else Path("tdpa-runs") / study.name
-        from .study import check_out_dir, run_study
+        from .study import run_study
 
-        check_out_dir(out)
-        run_study(study, out, figures=not args.no_figures)
+        run_study(study, out, figures=not args.no_figures)  # checks --out before compiling
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2

@@ -287,6 +287,19 @@ def _check_dimensions(study: StudySpec):
             raise StudyError(f"case '{case.name}': field 'wall.normal' must be a unit vector")
 
 
+def with_duration(study: StudySpec, duration: float) -> StudySpec:
+    """The same study with sim.duration replaced, validated again (delays, ranges)."""
+    raw = study.model_dump()
+    raw["sim"]["duration"] = duration
+    return parse_study({"name": raw["name"], "description": raw["description"], "sim": raw["sim"], "cases": raw["cases"]})
+
+
+def check_out_dir(out_dir: Path):
+    """An output directory may be missing or a directory, never a file."""
+    if Path(out_dir).exists() and not Path(out_dir).is_dir():
+        raise StudyError(f"--out {out_dir}: exists and is not a directory")
+
+
 def load_study(path: str | Path) -> StudySpec:
     """Read and validate a study TOML; every failure is a StudyError naming the file."""
     path = Path(path)

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 
 from . import plots, scenario, teleop
-from .config import StudyError, StudySpec
+from .config import StudySpec, check_out_dir
 from .storage import atomic_write, package_versions
 
 
@@ -50,11 +50,6 @@ def _write_all(out_dir: Path, files: dict[str, bytes]):
     """Each file atomically; a failure before this point leaves DIR as it was."""
     for name, data in files.items():
         atomic_write(Path(out_dir) / name, data)
-
-
-def check_out_dir(out_dir: Path):
-    if out_dir.exists() and not out_dir.is_dir():
-        raise StudyError(f"--out {out_dir}: exists and is not a directory")
 
 
 def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, progress=print) -> dict:

@@ -29,7 +29,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import scenario, teleop
-from .config import StudyError
+from .config import StudyError, check_out_dir
 from .storage import atomic_write, git_commit, package_versions
 from .sampling import SweepSpec, sample, sweep_columns, sweep_study
 
@@ -38,8 +38,7 @@ METRICS = list(teleop.Summary._fields) + ["passivity_tolerance", "passive"]
 
 def prepare_out_dir(sweep: SweepSpec, out_dir: Path) -> dict:
     """Create DIR and its manifest, or check that DIR holds a run of the same config (resume)."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise StudyError(f"--out {out_dir}: exists and is not a directory")
+    check_out_dir(out_dir)
     manifest_path = out_dir / "manifest.json"
     if manifest_path.exists():
         manifest = json.loads(manifest_path.read_text())

@@ -6,10 +6,7 @@ from tdpa_jax import config, scenario, teleop
 
 
 def _short(name, duration):
-    study = config.resolve_study(name)
-    raw = study.model_dump()
-    raw["sim"]["duration"] = duration
-    return config.parse_study({"name": raw["name"], "sim": raw["sim"], "cases": raw["cases"]})
+    return config.with_duration(config.resolve_study(name), duration)
 
 
 @pytest.fixture(scope="module")
