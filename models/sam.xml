@@ -21,9 +21,11 @@
     KUKA publishes none; the split 2.7, 2.7, 2.7, 2.7, 1.7, 1.6, 0.3 kg keeps the published total (with
     the base flange counted in the platform), centres of mass halfway along each link, inertias of solid
     cylinders of radius 6 cm (4 cm for link 7) of the link's length.
-  - Armature (reflected rotor inertia) NOMINAL: 0.5 kg m^2 for joints 1-4 and 0.2 kg m^2 for 5-7,
-    the order of a 160:1 harmonic drive on a ~3e-5 kg m^2 rotor; it also keeps the 1 kHz semi-implicit
-    Euler integration of the light distal links stable. Joint damping NOMINAL 0.2 N m s/rad.
+  - Armature (reflected rotor inertia) NOMINAL: 1.0 kg m^2 for joints 1-4 and 0.6 kg m^2 for 5-7, the
+    order of 160:1 harmonic drives on rotors of about 4e-5 and 2.3e-5 kg m^2. It matters for the 1 kHz
+    loop: the Cartesian damping K_D of Table 4.1 acts explicitly (on the measured twist), which is stable
+    only while dt * max eig(Lambda_x^-1 K_D) < 2; with these values it is 0.93 at "home" (with 0.5/0.2 it
+    was 2.5 and the loop diverged). Joint damping NOMINAL 0.2 N m s/rad.
   - Platform (octarotor with cable winches): NOMINAL 40 kg with the inertia of a 1.0 x 1.0 x 0.4 m box;
     no public mass breakdown of the SAM exists.
   Contacts are disabled (an aerial robot in free space); geoms are visual only (no mass, no contact).
@@ -41,10 +43,10 @@
       <joint damping="0" armature="0" limited="false"/>
     </default>
     <default class="lwr_big">
-      <joint armature="0.5"/>
+      <joint armature="1.0"/>
     </default>
     <default class="lwr_small">
-      <joint armature="0.2"/>
+      <joint armature="0.6"/>
     </default>
   </default>
 

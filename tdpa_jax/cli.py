@@ -12,6 +12,7 @@ field and the allowed range, before anything is compiled or written.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -72,13 +73,30 @@ def main(argv=None) -> int:
         if args.duration is not None:
             study = with_duration(study, args.duration)
         out = args.out if args.out is not None else Path("tdpa-runs") / study.name
-        from .study import run_study
+        if getattr(study, "kind", "teleop") == "sam-wbc":
+            _unfused_cpu_compilation()
+            from .sam.study import run_wbc_study as run_study
+        else:
+            from .study import run_study
 
         run_study(study, out, figures=not args.no_figures)  # checks --out before compiling
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
     return 0
+
+
+def _unfused_cpu_compilation():
+    """On a CPU-only machine, compile the MJX programs with XLA fusion off (before jax is imported).
+
+    Measured on this project's CPU: the SAM whole-body rollout compiles in the same time and runs
+    about 4x faster unfused. Never on a GPU, where fusion is what makes it fast; and not for the
+    1-DoF/3-DoF studies, whose committed regression baselines were made with the default flags."""
+    gpu = any(importlib.util.find_spec(p) for p in ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin"))
+    if os.environ.get("JAX_PLATFORMS", "").strip().lower() == "cpu" or not gpu:
+        flags = os.environ.get("XLA_FLAGS", "")
+        if "xla_disable_hlo_passes" not in flags:
+            os.environ["XLA_FLAGS"] = (flags + " --xla_disable_hlo_passes=fusion").strip()
 
 
 def _sweep_or_check(args) -> int:

@@ -215,11 +215,13 @@ def _grid_label(key: str, val) -> str:
     return f"{short}{val:g}" if isinstance(val, (int, float)) else f"{short}{val}"
 
 
-TOP_KEYS = {"name", "description", "sim", "defaults", "grid", "cases"}
+TOP_KEYS = {"name", "description", "kind", "sim", "defaults", "grid", "cases"}
 
 
-def parse_study(raw: dict) -> StudySpec:
-    """Expand defaults x cases x grid and validate everything; raises StudyError."""
+def expand_cases(raw: dict, case_model, sim_model):
+    """defaults x cases x grid -> ([validated cases], validated sim); raises StudyError listing every problem.
+
+    Shared by every kind of study: ``case_model`` and ``sim_model`` are the pydantic models."""
     _reject_nonfinite(raw)
     unknown = sorted(set(raw) - TOP_KEYS)
     if unknown:
@@ -241,18 +243,26 @@ def parse_study(raw: dict) -> StudySpec:
             suffix = "-".join(_grid_label(k, v) for k, v in zip(grid, combo))
             merged["name"] = "-".join(filter(None, [merged.get("name", ""), suffix])) or f"case{i}"
             try:
-                cases.append(CaseSpec.model_validate(merged))
+                cases.append(case_model.model_validate(merged))
             except ValidationError as err:
                 errors += _format(err, f"case '{merged['name']}': ")
             except StudyError as err:
                 errors.append(f"case '{merged['name']}': {err}")
     try:
-        sim = SimSpec.model_validate(raw.get("sim", {}))
+        sim = sim_model.model_validate(raw.get("sim", {}))
     except ValidationError as err:
         errors += _format(err, "sim: ")
         sim = None
     if errors:
         raise StudyError("invalid study:\n  " + "\n  ".join(errors))
+    return cases, sim
+
+
+def parse_study(raw: dict) -> StudySpec:
+    """Expand defaults x cases x grid and validate everything; raises StudyError."""
+    if raw.get("kind", "teleop") != "teleop":
+        raise StudyError(f"field 'kind': this parser reads 'teleop' studies, got {raw.get('kind')!r}")
+    cases, sim = expand_cases(raw, CaseSpec, SimSpec)
     study = StudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
     _check_dimensions(study)
     if sim.max_delay_ms is not None:
@@ -287,11 +297,11 @@ def _check_dimensions(study: StudySpec):
             raise StudyError(f"case '{case.name}': field 'wall.normal' must be a unit vector")
 
 
-def with_duration(study: StudySpec, duration: float) -> StudySpec:
-    """The same study with sim.duration replaced, validated again (delays, ranges)."""
+def with_duration(study, duration: float):
+    """The same study (any kind) with sim.duration replaced, validated again (delays, ranges)."""
     raw = study.model_dump()
     raw["sim"]["duration"] = duration
-    return parse_study({"name": raw["name"], "description": raw["description"], "sim": raw["sim"], "cases": raw["cases"]})
+    return parse_any_study({key: raw[key] for key in ("name", "description", "kind", "sim", "cases") if key in raw})
 
 
 def check_out_dir(out_dir: Path):
@@ -300,12 +310,27 @@ def check_out_dir(out_dir: Path):
         raise StudyError(f"--out {out_dir}: exists and is not a directory")
 
 
-def load_study(path: str | Path) -> StudySpec:
-    """Read and validate a study TOML; every failure is a StudyError naming the file."""
+STUDY_KINDS = ("teleop", "sam-wbc")
+
+
+def parse_any_study(raw: dict):
+    """A study of any kind (top-level ``kind``, default "teleop"): StudySpec or sam.study.WbcStudySpec."""
+    kind = raw.get("kind", "teleop")
+    if kind == "sam-wbc":
+        from .sam.study import parse_wbc_study
+
+        return parse_wbc_study(raw)
+    if kind != "teleop":
+        raise StudyError(f"field 'kind': {kind!r} is not a study kind; allowed: {', '.join(STUDY_KINDS)}")
+    return parse_study(raw)
+
+
+def load_study(path: str | Path):
+    """Read and validate a study TOML of any kind; every failure is a StudyError naming the file."""
     path = Path(path)
     raw = read_toml(path, "study file", StudyError)
     try:
-        return parse_study(raw)
+        return parse_any_study(raw)
     except StudyError as err:
         raise StudyError(f"{path}: {err}") from None
 

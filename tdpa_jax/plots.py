@@ -56,6 +56,43 @@ def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> bytes:
     return _png(fig)
 
 
+def wbc_case_figure(traj: dict, title: str) -> bytes:
+    """Figs. 4.4-4.7 for one controller: (a) tool positions and (b) RPY orientations, desired
+    dashed; (c) torque norms |tau_x|, |tau_n|, |tau_mu|; (d) ||q_1-6||^2 and manipulability w(q);
+    (e) the eight propeller thrusts of the allocation."""
+    plt = _plt()
+    t = traj["t"]
+    fig, axes = plt.subplots(5, 1, figsize=(8, 13), sharex=True)
+    for i, axis in enumerate("xyz"):
+        line, = axes[0].plot(t, traj["p_tool"][:, i], label=axis)
+        axes[0].plot(t, traj["p_desired"][:, i], "--", color=line.get_color(), lw=0.9)
+    axes[0].set_ylabel("(a) tool position [m]")
+    for i, axis in enumerate(["roll", "pitch", "yaw"]):
+        line, = axes[1].plot(t, np.unwrap(traj["rpy_tool"][:, i]), label=axis)
+        axes[1].plot(t, np.unwrap(traj["rpy_desired"][:, i]), "--", color=line.get_color(), lw=0.9)
+    axes[1].set_ylabel("(b) tool RPY [rad]")
+    for key, label in (("tau_x", r"$|\tau_x|$"), ("tau_n", r"$|\tau_n|$"), ("tau_mu", r"$|\tau_\mu|$")):
+        axes[2].plot(t, traj[key], label=label)
+    axes[2].set_ylabel("(c) torque norms [N m, N]")
+    axes[3].plot(t, traj["base_sq"], label=r"$\|q_{1-6}\|^2$")
+    twin = axes[3].twinx()
+    twin.plot(t, traj["manipulability"], color="C3", label="w(q)")
+    twin.set_ylabel("w(q)")
+    twin.legend(loc="upper right", fontsize=7)
+    axes[3].set_ylabel(r"(d) $\|q_{1-6}\|^2$")
+    axes[4].plot(t, traj["thrusts"], lw=0.8)
+    axes[4].axhline(0.0, color="k", lw=0.6)
+    axes[4].set_ylabel("(e) thrusts [N]")
+    axes[4].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    for ax in axes[:4]:
+        ax.legend(loc="upper left", fontsize=7)
+    fig.suptitle(title + " (dashed: desired)")
+    fig.tight_layout()
+    return _png(fig)
+
+
 def overview_figure(traj: dict, rows: list[dict]) -> bytes:
     """Drift |x_err| over time for every case, and peak slave force / final drift per case."""
     plt = _plt()

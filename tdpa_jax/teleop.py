@@ -27,6 +27,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .scanning import recorded_scan
 from . import channel, devices, drift, passivity
 from .numerics import vdot
 
@@ -271,24 +272,8 @@ def rollout(config: LoopConfig, params: Params):
     The trajectory is a StepOutput with a leading time axis of steps // record_every samples
     (every record_every-th step), or None when record_every == 0.
     """
-    body = functools.partial(step, config)
-
-    def no_record(state, _):
-        return body(state, params)[0], None
-
-    state = init(config, params)
-    if config.record_every <= 0:
-        state, _ = jax.lax.scan(no_record, state, None, length=config.steps)
-        return state, summarize(state, config.steps), None
-
-    def block(state, _):
-        state = jax.lax.scan(no_record, state, None, length=config.record_every - 1)[0]
-        return body(state, params)
-
-    blocks, tail = divmod(config.steps, config.record_every)
-    state, trajectory = jax.lax.scan(block, state, None, length=blocks)
-    if tail:
-        state, _ = jax.lax.scan(no_record, state, None, length=tail)
+    state, trajectory = recorded_scan(lambda state: step(config, state, params), init(config, params),
+                                      config.steps, config.record_every)
     return state, summarize(state, config.steps), trajectory
 
 

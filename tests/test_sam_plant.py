@@ -14,8 +14,8 @@ def model():
 
 @pytest.fixture(scope="module")
 def mjx_dynamics(model):
-    mx, site = plant.put(model)
-    return jax.jit(lambda q, qd: plant.dynamics(mx, site, q, qd)), site
+    mx, sites = plant.put(model)
+    return jax.jit(lambda q, qd: plant.dynamics(mx, sites, q, qd)), sites.tool
 
 
 def _random_states(model, n, seed=0):

@@ -1,60 +1,260 @@
-"""The null-space construction of the whole-body controller on the SAM model: J Z^T = 0, full row
-rank, continuity along a trajectory, finite derivatives, and the block-diagonal Lambda (4.5)."""
+"""The whole-body controller of the SAM against an independent construction from MuJoCo's C API
+and NumPy (float64): null-space basis, Lambda (4.5), mu (4.4) products, decoupling (4.10), the skew
+property (2.31), thrust allocation (4.11), the integrator, and derivatives of a closed-loop rollout."""
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
-from tdpa_jax.sam import plant, wbc
+from tdpa_jax import trajectory
+from tdpa_jax.sam import plant, simulate, thrust, wbc
+
+TABLE_4_1 = dict(k_v=500.0, k_w=300.0, K_D=np.diag([100.0, 100, 300, 230, 230, 230]))
+
+
+def gains(projection=1.0, decoupling=1.0, K_Pb=100.0, K_Db=200.0, K_m=0.2, K_d10=2.0):
+    return wbc.WbcGains(K_Pb=K_Pb * np.eye(6), K_Db=K_Db * np.eye(6), K_m=K_m, K_d10=K_d10,
+                        null_space_projection=projection, coriolis_decoupling=decoupling, **TABLE_4_1)
 
 
 @pytest.fixture(scope="module")
-def quantities():
+def sam():
     model = plant.load_model()
-    mx, site = plant.put(model)
-    S = jnp.asarray(wbc.basis_selection())
-
-    @jax.jit
-    def f(q):
-        dyn = plant.dynamics(mx, site, q, jnp.zeros_like(q))
-        Z = wbc.nullspace_basis(dyn.J_tool, S)
-        N = wbc.dynamic_nullspace_map(Z, dyn.M)
-        Lam = wbc.task_inertia(wbc.extended_jacobian(dyn.J_tool, N), dyn.M)
-        return dyn.J_tool, Z, Lam
-
-    home = np.asarray(model.key_qpos[0])
-    return f, home, mx, site
+    mx, sites = plant.put(model)
+    whole_body = jax.jit(lambda q, qd: wbc.whole_body(mx, sites, q, qd))
+    return model, mx, sites, whole_body
 
 
-def test_nullspace_basis_properties(quantities):
-    f, home, mx, site = quantities
+# ---------------------------------------------------------------- reference: MuJoCo C + NumPy
+def c_api(model, q, qd):
+    return plant.c_api_dynamics(model, q, qd)
+
+
+def reference_Jbar(model, q, S):
+    M, _, J = c_api(model, q, np.zeros(model.nv))
+    Z = S @ (np.eye(model.nv) - np.linalg.pinv(J) @ J)
+    N = np.linalg.solve(Z @ M @ Z.T, Z @ M)
+    return np.vstack([J, N]), M, J, Z
+
+
+def reference_C(model, q, qd):
+    """C(q, qd) column by column by polarisation: c is quadratic in qd, so C e_j = (c(qd+e_j) - c(qd-e_j))/4 exactly."""
+    n = model.nv
+    return np.stack([(c_api(model, q, qd + e)[1] - c_api(model, q, qd - e)[1]) / 4.0 for e in np.eye(n)], axis=1)
+
+
+def reference_terms(model, q, qd, h=1e-6):
+    S = wbc.basis_selection()
+    Jbar, M, J, Z = reference_Jbar(model, q, S)
+    Jbar_dot = (reference_Jbar(model, q + h * qd, S)[0] - reference_Jbar(model, q - h * qd, S)[0]) / (2 * h)
+    C = reference_C(model, q, qd)
+    Lam = np.linalg.inv(Jbar @ np.linalg.solve(M, Jbar.T))
+    mu = Lam @ (Jbar @ np.linalg.solve(M, C) - Jbar_dot) @ np.linalg.inv(Jbar)
+    M_dot = (c_api(model, q + h * qd, qd)[0] - c_api(model, q - h * qd, qd)[0]) / (2 * h)
+    return dict(Jbar=Jbar, Jbar_dot=Jbar_dot, C=C, Lambda=Lam, mu=mu, M=M, M_dot=M_dot, J=J, Z=Z)
+
+
+def manipulability(model, q):
+    J = c_api(model, q, np.zeros(model.nv))[2]
+    return np.sqrt(np.linalg.det(J @ J.T))
+
+
+def random_state(model, rng):
+    return np.asarray(model.key_qpos[0]) + rng.normal(scale=0.3, size=13), rng.normal(size=13)
+
+
+# ---------------------------------------------------------------- null space and Lambda
+def test_nullspace_basis_and_block_diagonal_inertia(sam):
+    model, _, _, whole_body = sam
     rng = np.random.default_rng(4)
-    for _ in range(5):
-        q = home + rng.normal(scale=0.3, size=13)
-        J, Z, Lam = map(np.asarray, f(jnp.asarray(q)))
-        np.testing.assert_allclose(J @ Z.T, 0.0, atol=1e-10)
-        assert np.linalg.matrix_rank(Z, tol=1e-8) == 7
-        np.testing.assert_allclose(Lam[:6, 6:], 0.0, atol=1e-8 * np.abs(Lam).max())  # (4.5)
-        np.testing.assert_allclose(Lam, Lam.T, atol=1e-8 * np.abs(Lam).max())
+    for _ in range(4):
+        q, qd = random_state(model, rng)
+        wb = jax.tree.map(np.asarray, whole_body(q, qd))
+        np.testing.assert_allclose(wb.J_tool @ wb.Z.T, 0.0, atol=1e-10)
+        assert np.linalg.matrix_rank(wb.Z, tol=1e-8) == 7
+        Lam = np.linalg.inv(np.vstack([wb.J_tool, wb.N]) @ np.linalg.solve(wb.M, np.vstack([wb.J_tool, wb.N]).T))
+        scale = np.abs(Lam).max()
+        np.testing.assert_allclose(Lam[:6, 6:], 0.0, atol=1e-9 * scale)  # (4.5)
+        np.testing.assert_allclose(Lam[:6, :6], wb.Lambda_x, atol=1e-9 * scale)
+        np.testing.assert_allclose(Lam[6:, 6:], wb.Lambda_n, atol=1e-9 * scale)
 
 
-def test_nullspace_basis_is_continuous_and_differentiable(quantities):
-    f, home, _, _ = quantities
+def test_nullspace_basis_is_continuous_along_a_trajectory(sam):
+    model, _, _, whole_body = sam
     direction = np.random.default_rng(5).normal(size=13)
     direction /= np.linalg.norm(direction)
-    steps = [np.asarray(f(jnp.asarray(home + s * direction))[1]) for s in np.linspace(0.0, 0.5, 51)]
-    jumps = [np.abs(b - a).max() for a, b in zip(steps, steps[1:])]
+    home = np.asarray(model.key_qpos[0])
+    Zs = [np.asarray(whole_body(home + s * direction, np.zeros(13)).Z) for s in np.linspace(0.0, 0.5, 51)]
+    jumps = [np.abs(b - a).max() for a, b in zip(Zs, Zs[1:])]
     assert max(jumps) < 20 * np.median(jumps) and max(jumps) < 0.05  # no SVD-like jumps
-    dZ = jax.jacfwd(lambda q: f(q)[1])(jnp.asarray(home))
-    assert np.all(np.isfinite(np.asarray(dZ)))
+    assert min(np.linalg.svd(Z, compute_uv=False)[-1] for Z in Zs) > 1e-2
 
 
-def test_thesis_secondary_coordinates_span_only_six_null_directions(quantities):
-    """Why Z is not built from J_2 of (4.18): with the elbow q_10 selected, J_2 (I - J^+ J) has rank 6
-    (the elbow-locked LWR keeps its self-motion about the shoulder-wrist line)."""
-    f, home, mx, site = quantities
-    q = jnp.asarray(home + np.random.default_rng(6).normal(scale=0.3, size=13))
-    J = plant.dynamics(mx, site, q, jnp.zeros_like(q)).J_tool
-    Z2 = np.asarray(wbc.nullspace_basis(J, jnp.asarray(wbc.secondary_selection())))
-    s = np.linalg.svd(Z2, compute_uv=False)
-    assert s[-1] < 1e-9 * s[0] and s[-2] > 1e-3 * s[0]
+def test_basis_selection_keeps_full_rank_where_other_choices_fail(sam):
+    """J_2 of (4.18) spans 6 null directions only; base + q_9 loses rank at the wrist singularity
+    q_12 = 0; the arm joints keep rank 7 (they need only the base block of J invertible)."""
+    model = sam[0]
+    q = np.asarray(model.key_qpos[0]) + np.random.default_rng(6).normal(scale=0.3, size=13)
+    q[11] = 0.0  # LWR joint 6 straight: axes 5 and 7 aligned
+    J = c_api(model, q, np.zeros(13))[2]
+    P = np.eye(13) - np.linalg.pinv(J) @ J
+    smallest = {name: np.linalg.svd(S @ P, compute_uv=False)[[0, -1]] for name, S in
+                [("J2", wbc.secondary_selection()), ("base+q9", wbc.secondary_selection(arm_joint=8)), ("arm", wbc.basis_selection())]}
+    assert smallest["J2"][1] < 1e-9 * smallest["J2"][0]
+    assert smallest["base+q9"][1] < 1e-9 * smallest["base+q9"][0]
+    assert smallest["arm"][1] > 1e-2 * smallest["arm"][0]
+
+
+# ---------------------------------------------------------------- mu, C, J-dot, manipulability
+def test_whole_body_terms_match_the_c_api_construction(sam):
+    model, _, _, whole_body = sam
+    rng = np.random.default_rng(7)
+    for _ in range(2):
+        q, qd = random_state(model, rng)
+        wb = jax.tree.map(np.asarray, whole_body(q, qd))
+        ref = reference_terms(model, q, qd)
+        V, V_n = ref["Jbar"][:6] @ qd, ref["Jbar"][6:] @ qd
+        np.testing.assert_allclose(wb.J_tool_dot, ref["Jbar_dot"][:6], atol=1e-7)
+        np.testing.assert_allclose(wb.N, ref["Jbar"][6:], atol=1e-8 * np.abs(ref["Jbar"][6:]).max())
+        mu_xn_Vn = (ref["mu"] @ np.r_[np.zeros(6), V_n])[:6]
+        mu_nx_V = (ref["mu"] @ np.r_[V, np.zeros(7)])[6:]
+        np.testing.assert_allclose(wb.mu_xn_Vn, mu_xn_Vn, atol=1e-6 * (1 + np.abs(mu_xn_Vn).max()))
+        np.testing.assert_allclose(wb.mu_nx_V, mu_nx_V, atol=1e-6 * (1 + np.abs(mu_nx_V).max()))
+        h = 1e-6
+        e = np.zeros(13)
+        e[wbc.MANIPULABILITY_JOINT] = h
+        fd = (manipulability(model, q + e) - manipulability(model, q - e)) / (2 * h)
+        np.testing.assert_allclose(wb.manipulability, manipulability(model, q), rtol=1e-10)
+        np.testing.assert_allclose(wb.manipulability_gradient, fd, rtol=1e-6, atol=1e-8)
+
+
+def test_skew_symmetry_joint_and_cartesian(sam):
+    """(2.31): M-dot - 2C is skew with C = 1/2 dc/dqd, and so is Lambda-dot - 2 mu of (4.3)-(4.4)."""
+    model = sam[0]
+    q, qd = random_state(model, np.random.default_rng(8))
+    ref = reference_terms(model, q, qd)
+    S = ref["M_dot"] - 2 * ref["C"]
+    np.testing.assert_allclose(S + S.T, 0.0, atol=1e-7 * np.abs(S).max())
+    h = 1e-6
+    S_bar = wbc.basis_selection()
+
+    def Lam(q):
+        Jbar, M, _, _ = reference_Jbar(model, q, S_bar)
+        return np.linalg.inv(Jbar @ np.linalg.solve(M, Jbar.T))
+
+    S_x = (Lam(q + h * qd) - Lam(q - h * qd)) / (2 * h) - 2 * ref["mu"]
+    np.testing.assert_allclose(S_x + S_x.T, 0.0, atol=1e-6 * np.abs(S_x).max())
+
+
+def test_decoupling_of_the_cartesian_dynamics(sam):
+    """With tau_mu, Lambda_x V-dot + mu_x V = F_x (4.10) whatever the null-space velocity V_n and
+    force F_n; without it the residual is -mu_xn V_n. F_n never acts on V-dot instantaneously (the
+    projection N^T ... has a zero task-space image); it disturbs the task only through V_n. Rigid-body
+    dynamics (2.27): joint damping left out."""
+    model, _, _, whole_body = sam
+    rng = np.random.default_rng(9)
+    q, qd0 = random_state(model, rng)
+    ref = reference_terms(model, q, qd0)
+    V = ref["Jbar"][:6] @ qd0
+    F_x = rng.normal(size=6) * 20
+    for _ in range(3):
+        V_n = rng.normal(size=7)
+        qd = np.linalg.solve(ref["Jbar"], np.r_[V, V_n])
+        ref_v = reference_terms(model, q, qd)
+        mu_x_V = (ref_v["mu"] @ np.r_[V, np.zeros(7)])[:6]
+        mu_xn_Vn = (ref_v["mu"] @ np.r_[np.zeros(6), V_n])[:6]
+        wb = jax.tree.map(np.asarray, whole_body(q, qd))
+        for decoupling in (1.0, 0.0):
+            accelerations = []
+            for F_n in (np.zeros(7), rng.normal(size=7) * 50):
+                tau = np.asarray(wbc.torques(wb, F_x, F_n, gains(decoupling=decoupling)).tau)
+                qdd = np.linalg.solve(wb.M, tau - wb.bias)
+                accelerations.append(np.asarray(wbc.tool_acceleration(wb, qd, qdd)))
+            np.testing.assert_allclose(accelerations[1], accelerations[0], atol=1e-9)
+            residual = wb.Lambda_x @ accelerations[0] + mu_x_V - F_x
+            expected = np.zeros(6) if decoupling else -mu_xn_Vn
+            np.testing.assert_allclose(residual, expected, atol=1e-6 * (1 + np.abs(F_x).max()))
+        assert np.abs(mu_xn_Vn).max() > 1e-3  # the coupling the decoupling removes is really there
+
+
+# ---------------------------------------------------------------- integrator and thrusts
+def test_semi_implicit_euler_matches_mujoco_step(sam):
+    model, _, _, whole_body = sam
+    rng = np.random.default_rng(10)
+    q, qd = random_state(model, rng)
+    tau = rng.normal(size=13) * 10
+    wb = whole_body(q, qd)
+    q1, qd1, _ = plant.semi_implicit_euler(wb.M, wb.bias, model.dof_damping, q, qd, tau, model.opt.timestep)
+    d = mujoco.MjData(model)
+    d.qpos[:], d.qvel[:], d.qfrc_applied[:] = q, qd, tau
+    mujoco.mj_step(model, d)
+    np.testing.assert_allclose(qd1, d.qvel, atol=1e-10)
+    np.testing.assert_allclose(q1, d.qpos, atol=1e-12)
+
+
+def test_thrust_allocation_reproduces_the_base_forces(sam):
+    model, _, _, whole_body = sam
+    B = thrust.allocation_matrix()
+    assert np.linalg.matrix_rank(B) == 6
+    rng = np.random.default_rng(11)
+    q, qd = random_state(model, rng)
+    wb = whole_body(q, qd)
+    tau = np.asarray(wb.gravity) + rng.normal(size=13)
+    F_b = np.asarray(thrust.base_wrench(wb.J_platform, tau))
+    u = np.asarray(thrust.thrusts(np.linalg.pinv(B), F_b))
+    np.testing.assert_allclose(B @ u, F_b, atol=1e-9)
+    # the platform wrench [torque; force] (platform frame) applied by MuJoCo gives the base forces
+    d = mujoco.MjData(model)
+    d.qpos[:] = q
+    mujoco.mj_forward(model, d)
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "platform")
+    R = d.site_xmat[site].reshape(3, 3)
+    qfrc = np.zeros(13)
+    mujoco.mj_applyFT(model, d, R @ F_b[3:], R @ F_b[:3], d.site_xpos[site], model.site_bodyid[site], qfrc)
+    np.testing.assert_allclose(qfrc[:6], tau[:6], atol=1e-8)
+    np.testing.assert_allclose(qfrc[6:], 0.0, atol=1e-12)
+    hover = np.linalg.pinv(B) @ np.r_[0, 0, 0, 0, 0, 9.81 * model.body_mass.sum()]
+    assert np.all(hover > 0) and np.ptp(hover) < 1e-9  # symmetric design: equal positive hover thrusts
+
+
+def test_degenerate_octarotor_is_rejected():
+    with pytest.raises(thrust.AllocationError, match="rank"):
+        thrust.allocation_matrix(thrust.OctarotorGeometry(tilt=0.0, drag_ratio=0.0))
+    with pytest.raises(thrust.AllocationError, match="tilt"):
+        thrust.allocation_matrix(thrust.OctarotorGeometry(tilt=2.0))
+
+
+# ---------------------------------------------------------------- closed-loop rollout derivatives
+@pytest.fixture(scope="module")
+def rollout_jvp(sam):
+    """Tracking cost of a 150-step rollout (controller 3) as a function of
+    theta = (K_D scale, K_Pb, K_Db, K_m, K_d10), with its directional derivative (forward mode)."""
+    model, mx, sites, _ = sam
+    B = thrust.allocation_matrix()
+    ref = trajectory.PoseWaypoints(np.array([0.0, 0.3]), np.array([[0, 0, 0], [0.05, 0.02, -0.04]]),
+                                   np.array([[0, 0, 0], [0.0, 0.05, 0.05]]))
+    config = simulate.TrackingConfig(steps=150, dt=0.001, record_every=0)
+
+    def cost(theta):
+        g = gains(K_Pb=theta[1], K_Db=theta[2], K_m=theta[3], K_d10=theta[4])._replace(K_D=theta[0] * TABLE_4_1["K_D"])
+        params = simulate.TrackingParams(g, ref, plant.nominal_params(model), np.asarray(model.key_qpos[0]), np.zeros(13),
+                                         np.linalg.pinv(B), 150.0, np.full(13, np.inf))
+        s = simulate.rollout(mx, sites, config, params)[1]
+        return jnp.sum(s.mean_abs_position_error) + jnp.sum(s.mean_abs_rpy_error) + 1e-3 * s.mean_base_sq
+
+    return jax.jit(lambda theta, direction: jax.jvp(cost, (theta,), (direction,)))
+
+
+def test_rollout_derivatives_match_finite_differences(rollout_jvp):
+    theta = np.array([1.0, 100.0, 200.0, 0.2, 2.0])
+    scale = np.array([0.2, 20.0, 40.0, 0.05, 0.5])
+    for seed in range(2):
+        direction = scale * np.random.default_rng(seed).normal(size=5)
+        value, derivative = map(float, rollout_jvp(theta, direction))
+        h = 1e-4
+        plus = float(rollout_jvp(theta + h * direction, direction)[0])
+        minus = float(rollout_jvp(theta - h * direction, direction)[0])
+        fd = (plus - minus) / (2 * h)
+        assert np.isfinite(value) and np.isfinite(derivative) and abs(derivative) > 0
+        np.testing.assert_allclose(derivative, fd, rtol=1e-4, atol=1e-9)

@@ -1,9 +1,17 @@
-"""The SAM plant in MJX: dynamics quantities for the whole-body controller from one pass per step.
+"""The SAM plant in MJX: the dynamics quantities of the whole-body controller, and its integration.
 
-``dynamics(model, q, qd)`` returns, for the 13 generalized coordinates of ``models/sam.xml``:
-M(q) (2.27) (armature included), the bias c(q, qd) + G(q) and G(q) alone, the tool pose
-g_world_tool = (R, p) and the tool-frame body Jacobian J_tool (6, 13) with twists [omega; v]
-(omega and the tool point's velocity, both expressed in the tool frame, as in (2.25)).
+For the 13 generalized coordinates of ``models/sam.xml`` (base rx, ry, rz hinges, base x, y, z
+slides, LWR joints 1-7; see the model file for frames):
+
+- ``position_pass(mx, q)``: one MJX kinematics + composite-rigid-body pass (what M(q) and the
+  Jacobians need); ``velocity_bias(mx, d, qd)`` adds the velocity pass and RNE: the bias
+  c(q, qd) + G(q) (2.27), and G(q) alone at qd = 0.
+- ``site_jacobian``: the body Jacobian of a site frame, twists [omega; v] in that frame (2.25).
+- ``PlantParams``: what a scenario may randomise (body masses and inertias by a common scale,
+  joint damping, armature); ``apply_params`` puts them into the MJX model, so a batch of plants
+  shares one compilation.
+- ``semi_implicit_euler``: the 1 kHz closed-loop integration reusing M and the bias of the
+  controller's pass (MuJoCo's Euler: damping implicit, velocity first, then position).
 
 Names carry frames: ``R_world_tool``, ``p_world_tool``, ``J_tool``.
 """
@@ -14,6 +22,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco import mjx
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "sam.xml"
@@ -21,7 +30,7 @@ N_DOF = 13
 
 
 class ModelError(ValueError):
-    """The model file is missing, invalid, or not a 13-DoF SAM with a 'tool' site."""
+    """The model file is missing, invalid, or not a 13-DoF SAM with 'tool' and 'platform' sites."""
 
 
 def load_model(path: str | Path = DEFAULT_MODEL) -> mujoco.MjModel:
@@ -35,13 +44,68 @@ def load_model(path: str | Path = DEFAULT_MODEL) -> mujoco.MjModel:
         raise ModelError(f"{path}: MuJoCo could not compile the model: {err}") from None
     if model.nv != N_DOF:
         raise ModelError(f"{path}: the whole-body controller needs {N_DOF} joints, the model has {model.nv}")
-    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool") < 0:
-        raise ModelError(f"{path}: the model needs a site named 'tool' (the end-effector frame)")
+    if np.any(~np.isin(model.jnt_type, [mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE])):
+        raise ModelError(f"{path}: every joint must be a hinge or a slide (q integrates as a vector)")
+    for name in ("tool", "platform"):
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, name) < 0:
+            raise ModelError(f"{path}: the model needs a site named '{name}'")
     return model
 
 
+class Sites(NamedTuple):
+    tool: int
+    platform: int
+
+
+def put(model: mujoco.MjModel):
+    """(mjx.Model, Sites): the model on the device and the site ids the controller uses."""
+    sites = Sites(*(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n) for n in ("tool", "platform")))
+    return mjx.put_model(model), sites
+
+
+class PlantParams(NamedTuple):
+    """Physical parameters a scenario may batch over (arrays; nominal = the model file's)."""
+
+    mass_scale: jnp.ndarray  # (nbody,) scales body_mass and body_inertia together
+    damping: jnp.ndarray  # (nv,) joint damping [N m s/rad or N s/m]
+    armature: jnp.ndarray  # (nv,) reflected rotor inertia [kg m^2]
+
+
+def nominal_params(model: mujoco.MjModel) -> PlantParams:
+    return PlantParams(np.ones(model.nbody), np.array(model.dof_damping), np.array(model.dof_armature))
+
+
+def apply_params(mx, params: PlantParams):
+    """The MJX model with ``params`` in place (differentiable in them)."""
+    scale = jnp.asarray(params.mass_scale, mx.body_mass.dtype)
+    return mx.replace(body_mass=mx.body_mass * scale, body_inertia=mx.body_inertia * scale[:, None],
+                      dof_damping=jnp.asarray(params.damping, mx.dof_damping.dtype),
+                      dof_armature=jnp.asarray(params.armature, mx.dof_armature.dtype))
+
+
+def position_pass(mx, q):
+    """Kinematics, centres of mass and composite inertias at q: all that M(q) and J(q) need."""
+    d = mjx.make_data(mx).replace(qpos=q)
+    d = mjx.kinematics(mx, d)
+    d = mjx.com_pos(mx, d)
+    return mjx.crb(mx, d)
+
+
+def velocity_bias(mx, d, qd):
+    """c(q, qd) + G(q) from a position pass ``d``: the velocity pass and recursive Newton-Euler."""
+    d = mjx.com_vel(mx, d.replace(qvel=qd))
+    return mjx.rne(mx, d).qfrc_bias
+
+
+def site_jacobian(mx, d, site: int):
+    """The body Jacobian (6, nv) of a site: [R^T jacr; R^T jacp], twists [omega; v] in the site frame."""
+    R = d.site_xmat[site]
+    jacp, jacr = mjx.jac(mx, d, d.site_xpos[site], mx.site_bodyid[site])
+    return jnp.concatenate([R.T @ jacr.T, R.T @ jacp.T], axis=0)
+
+
 class Dynamics(NamedTuple):
-    M: jnp.ndarray  # (13, 13)
+    M: jnp.ndarray  # (13, 13), armature included
     bias: jnp.ndarray  # (13,) c(q, qd) + G(q)
     gravity: jnp.ndarray  # (13,) G(q)
     R_world_tool: jnp.ndarray  # (3, 3)
@@ -49,37 +113,40 @@ class Dynamics(NamedTuple):
     J_tool: jnp.ndarray  # (6, 13) body Jacobian, twists [omega; v] in the tool frame
 
 
-def put(model: mujoco.MjModel):
-    """(mjx.Model, tool site id): the model on the device."""
-    return mjx.put_model(model), mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool")
-
-
-def _pass(mx, q, qd):
-    d = mjx.make_data(mx).replace(qpos=q, qvel=qd)
-    d = mjx.kinematics(mx, d)
-    d = mjx.com_pos(mx, d)
-    d = mjx.crb(mx, d)
-    d = mjx.com_vel(mx, d)
-    return mjx.rne(mx, d)
-
-
-def tool_jacobian(mx, d, site: int):
-    """J_tool (6, nv): [R^T jacr^T; R^T jacp^T] at the tool site."""
-    R = d.site_xmat[site]
-    jacp, jacr = mjx.jac(mx, d, d.site_xpos[site], mx.site_bodyid[site])
-    return jnp.concatenate([R.T @ jacr.T, R.T @ jacp.T], axis=0)
-
-
-def dynamics(mx, site: int, q, qd) -> Dynamics:
-    """All controller quantities at (q, qd); G(q) from a second rne at zero velocity."""
-    d = _pass(mx, q, qd)
-    gravity = mjx.rne(mx, d.replace(cvel=jnp.zeros_like(d.cvel), cdof_dot=jnp.zeros_like(d.cdof_dot),
-                                    qvel=jnp.zeros_like(d.qvel))).qfrc_bias
+def dynamics(mx, sites: Sites, q, qd) -> Dynamics:
+    """The plant quantities at (q, qd) (without derivatives; the controller uses ``wbc.whole_body``)."""
+    d = position_pass(mx, q)
     return Dynamics(
         M=mjx.full_m(mx, d),
-        bias=d.qfrc_bias,
-        gravity=gravity,
-        R_world_tool=d.site_xmat[site],
-        p_world_tool=d.site_xpos[site],
-        J_tool=tool_jacobian(mx, d, site),
+        bias=velocity_bias(mx, d, qd),
+        gravity=velocity_bias(mx, d, jnp.zeros_like(qd)),
+        R_world_tool=d.site_xmat[sites.tool],
+        p_world_tool=d.site_xpos[sites.tool],
+        J_tool=site_jacobian(mx, d, sites.tool),
     )
+
+
+def c_api_dynamics(model: mujoco.MjModel, q, qd):
+    """(M, c + G, J_tool) from MuJoCo's C functions in NumPy: checks without compiling, and the
+    independent reference of the tests."""
+    d = mujoco.MjData(model)
+    d.qpos[:], d.qvel[:] = q, qd
+    mujoco.mj_forward(model, d)
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, d, M)
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool")
+    jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    mujoco.mj_jacSite(model, d, jacp, jacr, site)
+    R = d.site_xmat[site].reshape(3, 3)
+    return M, d.qfrc_bias.copy(), np.vstack([R.T @ jacr, R.T @ jacp])
+
+
+def semi_implicit_euler(M, bias, damping, q, qd, tau, dt):
+    """One step of MuJoCo's Euler integrator for hinge/slide joints, from the controller's M and bias.
+
+    qdd = (M + dt D)^-1 (tau - bias - D qd) (damping D implicit), qd+ = qd + dt qdd, q+ = q + dt qd+.
+    Returns (q+, qd+, qdd).
+    """
+    qdd = jnp.linalg.solve(M + dt * jnp.diag(damping), tau - bias - damping * qd)
+    qd_next = qd + dt * qdd
+    return q + dt * qd_next, qd_next, qdd

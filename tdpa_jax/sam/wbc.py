@@ -1,35 +1,59 @@
-"""Whole-body control of the SAM (thesis section 4.2.2, 4.4.2): null-space basis, extended Jacobian,
-dynamically consistent projection and the block-diagonal task-space inertia.
+"""Dynamically decoupled whole-body control of the SAM (thesis sections 4.2.2 and 4.4.2).
 
-Started here (issue 3): the null-space construction and its linear algebra. The control law
-(4.6)-(4.9), the SE(3) PD (4.12)-(4.16) and the secondary task (4.17)-(4.19) are still to come.
+One MJX position pass per control step, linearised once (``jax.linearize``), gives M, J and
+everything built from them together with their directional derivatives:
+
+- along qd: J-dot and N-dot (so Jbar-dot of (4.4)) without ever forming dM/dq or dJ/dq;
+- along e_10 (LWR joint 4): dJ/dq_10, for the manipulability gradient of (4.19).
+
+The Christoffel-consistent C(q, qd) enters only as products C w = 1/2 d c(q, qd)/d qd . w (c, the
+bias minus gravity, is quadratic in qd with symmetric Christoffel symbols, so this is exact): one
+jvp of the velocity pass per vector.
 
 Symbols -> names: J -> ``J_tool`` (6, n); J_2 (4.18) -> ``secondary_selection()``; Z (n-6, n) ->
-``Z``; N (4.2) -> ``N``; Jbar (4.1) -> ``J_ext``; Lambda (4.3) -> ``Lambda``.
+``Z``; N (4.2) -> ``N``; Jbar (4.1) -> ``extended_jacobian``; Lambda (4.3) -> diag(``Lambda_x``,
+``Lambda_n``) (4.5); mu (4.4) appears only in the products ``mu_xn_Vn`` and ``mu_nx_V`` of (4.9).
+
+Used standalone (``sam.simulate``: regulation/tracking of a desired tool pose and twist) and as the
+slave controller of the teleoperation loop: ``torques(wb, F_x, F_n, gains)`` takes any tool-frame
+wrench F_x.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import jax
 import jax.numpy as jnp
+import jax.scipy.linalg as jsl
 import numpy as np
+from mujoco import mjx
+
+from . import plant
 
 N_BASE = 6
+MANIPULABILITY_JOINT = 9  # q_10 of (4.19), LWR joint 4 (0-based index 9)
 
 
-def secondary_selection(n: int = 13, arm_joint: int = 9) -> np.ndarray:
+def secondary_selection(n: int = 13, arm_joint: int = MANIPULABILITY_JOINT) -> np.ndarray:
     """J_2 of (4.18): the base joints q_1..q_6 and one arm joint (index 9 = q_10, LWR joint 4)."""
     rows = list(range(N_BASE)) + [arm_joint]
     return np.eye(n)[rows]
 
 
-def basis_selection(n: int = 13, arm_joint: int = 8) -> np.ndarray:
-    """The coordinates S whose projection spans the null space: the base joints and q_9 (LWR joint 3).
+def basis_selection(n: int = 13) -> np.ndarray:
+    """The coordinates S whose projection spans the null space: the seven arm joints q_7..q_13.
 
-    Not J_2 of (4.18): with q_10 (the elbow) among them the projection has rank 6 only, because the
-    LWR with its elbow locked (spherical shoulder, fixed upper/lower arm, spherical wrist) keeps a
-    self-motion (the rotation of the arm about the shoulder-wrist line) that J_2 does not see. With
-    joint 3 instead, no such motion exists and S (I - J^+ J) has rank 7 away from singularities.
+    Z = S (I - J^+ J) has full rank iff no nonzero wrench f has J_c^T f = 0, where J_c holds the
+    columns of the coordinates NOT selected. Selecting the arm leaves J_c = the base block of J,
+    invertible wherever the platform's x-y-z hinges are (all but q_ry = +-90 deg), so Z never loses
+    rank in the workspace. Other choices fail inside it: J_2 of (4.18) leaves the elbow-locked LWR,
+    always singular (its self-motion about the shoulder-wrist line), so the projection has rank 6;
+    the base plus q_9 leaves a 6-joint arm that is singular at the wrist singularity q_12 = 0
+    (found in closed loop: N grew to 1e6 and tau_mu spiked to 1200 N m for one step). The torques
+    do not depend on this choice (N^T Z and tau_mu are invariant under Z -> A Z), only their
+    conditioning does.
     """
-    return secondary_selection(n, arm_joint)
+    return np.eye(n)[N_BASE:]
 
 
 def nullspace_basis(J_tool, selection):
@@ -38,7 +62,7 @@ def nullspace_basis(J_tool, selection):
     Z = S (I - J^+ J), J^+ = J^T (J J^T)^-1: fixed coordinate directions S projected onto the null
     space of J. Unlike an SVD basis (arbitrary up to a rotation inside the 7-dimensional null space,
     and jumping between steps), this is a rational function of J, so it is smooth and differentiable
-    wherever J has full row rank and S restricted to null(J) keeps rank n-6 (``basis_selection``).
+    wherever J has full row rank and S restricted to null(J) keeps rank n-6 (see ``basis_selection``).
     """
     n = J_tool.shape[-1]
     JJt = J_tool @ J_tool.T
@@ -58,5 +82,133 @@ def extended_jacobian(J_tool, N):
 
 
 def task_inertia(J_ext, M):
-    """Lambda = (Jbar M^-1 Jbar^T)^-1 (4.3): block-diagonal diag(Lambda_x, Lambda_n) (4.5) with N of (4.2)."""
+    """Lambda = (Jbar M^-1 Jbar^T)^-1 (4.3) as a dense matrix (tests; the controller uses the blocks)."""
     return jnp.linalg.inv(J_ext @ jnp.linalg.solve(M, J_ext.T))
+
+
+class WholeBody(NamedTuple):
+    """The controller's quantities at (q, qd), all from one linearised pass."""
+
+    M: jnp.ndarray  # (n, n)
+    bias: jnp.ndarray  # (n,) c(q, qd) + G(q)
+    gravity: jnp.ndarray  # (n,) G(q)
+    R_world_tool: jnp.ndarray  # (3, 3)
+    p_world_tool: jnp.ndarray  # (3,)
+    J_tool: jnp.ndarray  # (6, n) tool-frame body Jacobian
+    J_tool_dot: jnp.ndarray  # (6, n) d/dt J along qd
+    J_platform: jnp.ndarray  # (6, n) platform-frame body Jacobian (thrust allocation)
+    Z: jnp.ndarray  # (n-6, n)
+    N: jnp.ndarray  # (n-6, n) (4.2)
+    Lambda_x: jnp.ndarray  # (6, 6) (4.5)
+    Lambda_n: jnp.ndarray  # (n-6, n-6) (4.5), = Z M Z^T
+    V: jnp.ndarray  # (6,) tool body twist J qd
+    V_n: jnp.ndarray  # (n-6,) null-space velocity N qd
+    mu_xn_Vn: jnp.ndarray  # (6,) the upper off-diagonal product of (4.5)/(4.9)
+    mu_nx_V: jnp.ndarray  # (n-6,) the lower one
+    manipulability: jnp.ndarray  # () w(q) (4.17)
+    manipulability_gradient: jnp.ndarray  # () dw/dq_10 (4.19), by forward-mode autodiff
+
+
+def coriolis_products(velocity_bias_at, qd, W):
+    """C(q, qd) w for each row w of W: 1/2 of the jvp of the bias in qd (exact: c is quadratic in qd)."""
+    _, tangent = jax.linearize(velocity_bias_at, qd)
+    return 0.5 * jax.vmap(tangent)(W)
+
+
+def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joint: int = MANIPULABILITY_JOINT) -> WholeBody:
+    """Every quantity of (4.1)-(4.9) and (4.17) at (q, qd) from one MJX position pass.
+
+    mu (4.4) is used only through products: with Jbar^-1 = [M^-1 J^T Lambda_x, Z^T] (which follows
+    from J Z^T = 0 and N Z^T = I), the vectors w_1 = Jbar^-1 [0; V_n] = Z^T V_n and
+    w_2 = Jbar^-1 [V; 0] = qd - w_1 give mu_xn V_n = Lambda_x (J M^-1 C w_1 - J-dot w_1) and
+    mu_nx V = Lambda_n (N M^-1 C w_2 - N-dot w_2).
+    """
+    n = q.shape[-1]
+    S = jnp.asarray(basis_selection(n) if selection is None else selection, q.dtype)
+
+    def positional(q):
+        d = plant.position_pass(mx, q)
+        M = mjx.full_m(mx, d)
+        J = plant.site_jacobian(mx, d, sites.tool)
+        Z = nullspace_basis(J, S)
+        N = dynamic_nullspace_map(Z, M)
+        return (J, N), (d, M, Z)
+
+    (J, N), linear, (d, M, Z) = jax.linearize(positional, q, has_aux=True)
+    directions = jnp.stack([qd, jnp.zeros_like(q).at[manipulability_joint].set(1.0)])
+    (J_dots, N_dots) = jax.vmap(linear)(directions)
+    J_dot, N_dot, dJ_dq10 = J_dots[0], N_dots[0], J_dots[1]
+
+    def bias_at(v):
+        return plant.velocity_bias(mx, d, v)
+
+    bias, gravity = bias_at(qd), bias_at(jnp.zeros_like(qd))
+    M_chol = jsl.cho_factor(M)
+    Lambda_x = jnp.linalg.inv(J @ jsl.cho_solve(M_chol, J.T))
+    Lambda_n = Z @ M @ Z.T
+    V, V_n = J @ qd, N @ qd
+    w1 = Z.T @ V_n
+    w2 = qd - w1
+    C_w = coriolis_products(bias_at, qd, jnp.stack([w1, w2]))
+    Minv_C_w = jsl.cho_solve(M_chol, C_w.T).T
+    mu_xn_Vn = Lambda_x @ (J @ Minv_C_w[0] - J_dot @ w1)
+    mu_nx_V = Lambda_n @ (N @ Minv_C_w[1] - N_dot @ w2)
+
+    JJt = J @ J.T
+    w = jnp.sqrt(jnp.linalg.det(JJt))
+    dw = w * jnp.trace(jnp.linalg.solve(JJt, J @ dJ_dq10.T))  # d sqrt(det A) = w/2 tr(A^-1 dA)
+    return WholeBody(
+        M=M, bias=bias, gravity=gravity, R_world_tool=d.site_xmat[sites.tool], p_world_tool=d.site_xpos[sites.tool],
+        J_tool=J, J_tool_dot=J_dot, J_platform=plant.site_jacobian(mx, d, sites.platform), Z=Z, N=N,
+        Lambda_x=Lambda_x, Lambda_n=Lambda_n, V=V, V_n=V_n, mu_xn_Vn=mu_xn_Vn, mu_nx_V=mu_nx_V,
+        manipulability=w, manipulability_gradient=dw,
+    )
+
+
+class WbcGains(NamedTuple):
+    """Gains of (4.16) and (4.19), and the controller structure as numbers (so that the three
+    controllers of Table 4.2 share one compilation): ``null_space_projection`` 1 projects tau_n by
+    N^T Z (4.8), 0 applies J_2^T F_n directly (controller no. 1, "projector I_13");
+    ``coriolis_decoupling`` 1 adds tau_mu (4.9), 0 leaves it out."""
+
+    k_v: jnp.ndarray  # () position stiffness [N/m]
+    k_w: jnp.ndarray  # () orientation stiffness [N m/rad]
+    K_D: jnp.ndarray  # (6, 6) Cartesian damping on [omega; v]
+    K_Pb: jnp.ndarray  # (6, 6) base-joint stiffness
+    K_Db: jnp.ndarray  # (6, 6) base-joint damping
+    K_m: jnp.ndarray  # () manipulability gain
+    K_d10: jnp.ndarray  # () damping of q_10
+    null_space_projection: jnp.ndarray  # () 1 or 0
+    coriolis_decoupling: jnp.ndarray  # () 1 or 0
+
+
+def secondary_force(q, qd, manipulability_gradient, gains: WbcGains, arm_joint: int = MANIPULABILITY_JOINT):
+    """F_n (4.19): base regulation to q_1-6 = 0 and manipulability ascent on q_10, (7,)."""
+    base = -gains.K_Pb @ q[:N_BASE] - gains.K_Db @ qd[:N_BASE]
+    arm = gains.K_m * manipulability_gradient - gains.K_d10 * qd[arm_joint]
+    return jnp.concatenate([base, arm[None]])
+
+
+class Torques(NamedTuple):
+    tau: jnp.ndarray  # (n,) (4.6), gravity included
+    tau_x: jnp.ndarray  # (n,) (4.7)
+    tau_n: jnp.ndarray  # (n,) (4.8)
+    tau_mu: jnp.ndarray  # (n,) (4.9)
+
+
+def torques(wb: WholeBody, F_x, F_n, gains: WbcGains, arm_joint: int = MANIPULABILITY_JOINT) -> Torques:
+    """tau = tau_x + tau_n + tau_mu + G (4.6)-(4.9) for a tool-frame wrench F_x and a secondary force F_n."""
+    n = wb.M.shape[-1]
+    J2 = jnp.asarray(secondary_selection(n, arm_joint), wb.M.dtype)
+    joint_force = J2.T @ F_n
+    projected = wb.N.T @ (wb.Z @ joint_force)  # N^T Z J_2^T F_n (4.8)
+    p = gains.null_space_projection
+    tau_x = wb.J_tool.T @ F_x
+    tau_n = p * projected + (1.0 - p) * joint_force
+    tau_mu = gains.coriolis_decoupling * (wb.J_tool.T @ wb.mu_xn_Vn + wb.N.T @ wb.mu_nx_V)
+    return Torques(tau=tau_x + tau_n + tau_mu + wb.gravity, tau_x=tau_x, tau_n=tau_n, tau_mu=tau_mu)
+
+
+def tool_acceleration(wb: WholeBody, qd, qdd):
+    """The tool-frame twist derivative V-dot = J qdd + J-dot qd."""
+    return wb.J_tool @ qdd + wb.J_tool_dot @ qd

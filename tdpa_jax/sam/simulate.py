@@ -1,0 +1,177 @@
+"""Closed-loop whole-body control of the SAM in MJX: tracking of a scripted tool pose (section 4.5).
+
+One control step: ``wbc.whole_body`` (one linearised MJX pass) -> Cartesian PD (4.16) -> secondary
+task (4.19) -> torques (4.6)-(4.9) -> thrust allocation (4.11) -> semi-implicit Euler at dt, from
+the same M and bias. Metrics are accumulated on the fly (means and extremes of Table 4.3's
+quantities); a decimated trajectory is recorded for figures.
+
+``rollout(mx, sites, config, params)`` is one scenario; ``batched_rollout`` vmaps it over any
+leaves of ``TrackingParams`` (gains, reference, plant parameters, initial state), so the three
+controllers of Table 4.2 and randomised plants share one compilation.
+"""
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .. import geometric_pd, lie, trajectory
+from ..scanning import recorded_scan
+from . import plant, thrust, wbc
+
+
+class TrackingConfig(NamedTuple):
+    """Static structure: one compilation per distinct config."""
+
+    steps: int
+    dt: float = 0.001
+    record_every: int = 10
+
+
+class TrackingParams(NamedTuple):
+    gains: wbc.WbcGains
+    reference: trajectory.PoseWaypoints  # offsets from the initial tool pose
+    plant: plant.PlantParams
+    q0: jnp.ndarray  # (13,)
+    qd0: jnp.ndarray  # (13,)
+    thrust_pinv: jnp.ndarray  # (8, 6) B^+
+    u_max: jnp.ndarray  # () [N]
+    torque_limits: jnp.ndarray  # (13,) |tau_i| limits (inf for the base)
+
+
+class Sums(NamedTuple):
+    abs_position_error: jnp.ndarray  # (3,) world frame [m]
+    abs_rpy_error: jnp.ndarray  # (3,) RPY of R_D^T R_T [rad]
+    base_sq: jnp.ndarray  # ||q_1-6||^2
+    manipulability: jnp.ndarray
+    tau_x: jnp.ndarray  # norms
+    tau_n: jnp.ndarray
+    tau_mu: jnp.ndarray
+    thrust_feasible: jnp.ndarray  # steps with 0 <= u <= u_max
+
+
+class Extremes(NamedTuple):
+    position_error: jnp.ndarray  # max ||p_T - p_D||
+    rotation_error: jnp.ndarray  # max geodesic angle of R_D^T R_T
+    thrust_max: jnp.ndarray
+    thrust_min_neg: jnp.ndarray  # max of -min(u): the most negative thrust, negated
+    torque_ratio: jnp.ndarray  # max |tau_i| / limit_i over the arm joints
+    finite: jnp.ndarray  # bool: every state finite so far
+
+
+class TrackingState(NamedTuple):
+    q: jnp.ndarray
+    qd: jnp.ndarray
+    k: jnp.ndarray  # step index
+    g0: lie.SE3  # initial tool pose, the origin of the reference
+    sums: Sums
+    extremes: Extremes
+
+
+class TrackingRecord(NamedTuple):
+    t: jnp.ndarray
+    p_tool: jnp.ndarray
+    p_desired: jnp.ndarray
+    rpy_tool: jnp.ndarray
+    rpy_desired: jnp.ndarray
+    tau_x: jnp.ndarray  # norms
+    tau_n: jnp.ndarray
+    tau_mu: jnp.ndarray
+    base_sq: jnp.ndarray
+    manipulability: jnp.ndarray
+    thrusts: jnp.ndarray  # (8,)
+
+
+class TrackingSummary(NamedTuple):
+    mean_abs_position_error: jnp.ndarray  # (3,) x_e, y_e, z_e of Table 4.3
+    mean_abs_rpy_error: jnp.ndarray  # (3,) phi_e, theta_e, psi_e
+    mean_base_sq: jnp.ndarray  # q_1-6
+    mean_manipulability: jnp.ndarray  # w(q)
+    mean_tau_x: jnp.ndarray
+    mean_tau_n: jnp.ndarray
+    mean_tau_mu: jnp.ndarray
+    max_position_error: jnp.ndarray
+    max_rotation_error: jnp.ndarray
+    thrust_feasible_fraction: jnp.ndarray
+    max_thrust: jnp.ndarray
+    min_thrust: jnp.ndarray
+    peak_torque_ratio: jnp.ndarray
+    finite: jnp.ndarray
+
+
+def init(mx, sites: plant.Sites, params: TrackingParams) -> TrackingState:
+    d = plant.position_pass(plant.apply_params(mx, params.plant), params.q0)
+    dtype = params.q0.dtype
+    zero = jnp.zeros((), dtype)
+    return TrackingState(
+        q=params.q0, qd=params.qd0, k=jnp.zeros((), jnp.int32),
+        g0=lie.SE3(d.site_xmat[sites.tool], d.site_xpos[sites.tool]),
+        sums=Sums(jnp.zeros(3, dtype), jnp.zeros(3, dtype), zero, zero, zero, zero, zero, zero),
+        extremes=Extremes(zero, zero, zero, zero, zero, jnp.array(True)),
+    )
+
+
+def step(mx, sites: plant.Sites, config: TrackingConfig, params: TrackingParams, state: TrackingState):
+    """One 1 kHz control and integration step; returns (state, TrackingRecord)."""
+    mx = plant.apply_params(mx, params.plant)
+    q, qd = state.q, state.qd
+    t = state.k.astype(q.dtype) * config.dt
+    wb = wbc.whole_body(mx, sites, q, qd)
+    g_tool = lie.SE3(wb.R_world_tool, wb.p_world_tool)
+    g_des, V_des = trajectory.reference_pose_and_twist(state.g0, params.reference, t)
+    g = params.gains
+    F_x = geometric_pd.pd_wrench(g_des, V_des, g_tool, wb.V, g.k_v, g.k_w, g.K_D)
+    F_n = wbc.secondary_force(q, qd, wb.manipulability_gradient, g)
+    tau = wbc.torques(wb, F_x, F_n, g)
+    u = thrust.thrusts(params.thrust_pinv, thrust.base_wrench(wb.J_platform, tau.tau))
+    q_next, qd_next, _ = plant.semi_implicit_euler(wb.M, wb.bias, params.plant.damping, q, qd, tau.tau, config.dt)
+
+    position_error = wb.p_world_tool - g_des.p
+    R_err = g_des.R.T @ wb.R_world_tool
+    norms = [jnp.linalg.norm(x) for x in (tau.tau_x, tau.tau_n, tau.tau_mu)]
+    base_sq = jnp.sum(q[:6] ** 2)
+    sums = Sums(jnp.abs(position_error), jnp.abs(lie.rpy(R_err)), base_sq, wb.manipulability, *norms,
+                thrust.feasible(u, params.u_max).astype(q.dtype))
+    sums = jax.tree.map(jnp.add, state.sums, sums)
+    e = state.extremes
+    extremes = Extremes(
+        position_error=jnp.maximum(e.position_error, jnp.linalg.norm(position_error)),
+        rotation_error=jnp.maximum(e.rotation_error, lie.so3_distance(R_err)),
+        thrust_max=jnp.maximum(e.thrust_max, jnp.max(u)),
+        thrust_min_neg=jnp.maximum(e.thrust_min_neg, -jnp.min(u)),
+        torque_ratio=jnp.maximum(e.torque_ratio, jnp.max(jnp.abs(tau.tau) / params.torque_limits)),
+        finite=e.finite & jnp.all(jnp.isfinite(q_next)) & jnp.all(jnp.isfinite(qd_next)),
+    )
+    record = TrackingRecord(t, wb.p_world_tool, g_des.p, lie.rpy(wb.R_world_tool), lie.rpy(g_des.R), *norms,
+                            base_sq, wb.manipulability, u)
+    return TrackingState(q_next, qd_next, state.k + 1, state.g0, sums, extremes), record
+
+
+def summarize(state: TrackingState, steps: int) -> TrackingSummary:
+    s, e, n = state.sums, state.extremes, float(max(steps, 1))
+    return TrackingSummary(
+        mean_abs_position_error=s.abs_position_error / n, mean_abs_rpy_error=s.abs_rpy_error / n,
+        mean_base_sq=s.base_sq / n, mean_manipulability=s.manipulability / n,
+        mean_tau_x=s.tau_x / n, mean_tau_n=s.tau_n / n, mean_tau_mu=s.tau_mu / n,
+        max_position_error=e.position_error, max_rotation_error=e.rotation_error,
+        thrust_feasible_fraction=s.thrust_feasible / n, max_thrust=e.thrust_max, min_thrust=-e.thrust_min_neg,
+        peak_torque_ratio=e.torque_ratio, finite=e.finite,
+    )
+
+
+def rollout(mx, sites: plant.Sites, config: TrackingConfig, params: TrackingParams):
+    """(final state, TrackingSummary, TrackingRecord trajectory or None)."""
+    body = functools.partial(step, mx, sites, config, params)
+    state, records = recorded_scan(body, init(mx, sites, params), config.steps, config.record_every)
+    return state, summarize(state, config.steps), records
+
+
+def batched_rollout(mx, sites: plant.Sites, config: TrackingConfig, in_axes: TrackingParams):
+    """A jitted function params -> (TrackingSummary, trajectory), vmapped over ``in_axes`` (0 / None leaves)."""
+    def run(params):
+        _, summary, records = rollout(mx, sites, config, params)
+        return summary, records
+
+    return jax.jit(jax.vmap(run, in_axes=(in_axes,)))

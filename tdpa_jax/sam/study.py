@@ -1,0 +1,277 @@
+"""Whole-body control studies of the SAM (``kind = "sam-wbc"``): thesis section 4.5, Tables 4.1-4.3.
+
+A study is TOML like every other (defaults x cases x grid, see ``config``); each case is one
+controller on one scripted tool-pose reference. All cases run as one vmapped batch (controller
+structure and gains are arrays). Outputs: ``summary.json`` (Table 4.3 quantities per case plus
+tracking extremes, thrust feasibility and torque-limit use), ``metrics.csv``, ``table.md`` (the
+Table 4.3 layout), and per case a figure in the style of Figs. 4.4-4.15 (positions, RPY, torque
+norms, base norm and manipulability, thrusts).
+
+Checked before anything is compiled: ranges and shapes (naming the field), symmetric positive-
+definite K_D (positive semi-definite K_Pb, K_Db), a rank-6 octarotor allocation, the model file, and
+the explicit-damping stability bound dt * max eig(Lambda_x^-1 K_D) < 2 at the initial pose.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..config import StudyError, as_gain_matrix, check_out_dir, expand_cases
+from ..storage import atomic_write, package_versions
+
+NonNeg = Annotated[float, Field(ge=0.0)]
+Pos = Annotated[float, Field(gt=0.0)]
+Gain = float | list[float] | list[list[float]]  # scalar, diagonal or matrix; definiteness checked below
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+
+
+class OctarotorSpec(_Strict):
+    """Nominal geometry (see ``sam.thrust``); no public SAM propeller layout exists."""
+
+    radius: Pos = 0.55
+    tilt: Annotated[float, Field(ge=0.0, lt=1.5707963267948966)] = 0.5236
+    drag_ratio: NonNeg = 0.02
+    u_max: Pos = 150.0
+
+
+class WbcSimSpec(_Strict):
+    dt: Pos = 0.001
+    duration: Pos = 10.0
+    record_every: Annotated[int, Field(ge=1)] = 10
+    model: str | None = None  # MJCF path; default models/sam.xml
+    octarotor: OctarotorSpec = OctarotorSpec()
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+
+class ReferenceSpec(_Strict):
+    """Tool-pose offsets from the initial pose through waypoints (min-jerk blends, holds outside)."""
+
+    times: list[NonNeg] = [0.0, 1.0, 4.0, 5.0, 8.0]
+    translations: list[list[float]] = [[0, 0, 0], [0, 0, 0], [0.6, 0.2, -0.4], [0.6, 0.2, -0.4], [0, 0, 0]]
+    rotations: list[list[float]] = [[0, 0, 0], [0, 0, 0], [0, 0.3, 0.3], [0, 0.3, 0.3], [0, 0, 0]]
+
+
+class WbcCaseSpec(_Strict):
+    name: str = ""
+    projection: Literal["nullspace", "identity"] = "nullspace"  # N^T Z (4.8), or I_13 (controller no. 1)
+    tau_mu: bool = True  # the decoupling torque (4.9)
+    k_v: Pos = 500.0  # Table 4.1
+    k_w: Pos = 300.0
+    K_D: Gain = [100.0, 100.0, 300.0, 230.0, 230.0, 230.0]  # on [omega; v]
+    K_Pb: Gain = 100.0  # Table 4.2 (the thesis prints I_3 for the six base joints; used as 100 I_6)
+    K_Db: Gain = 200.0
+    K_m: NonNeg = 0.2
+    K_d10: NonNeg = 2.0
+    mass_scale: Pos = 1.0  # every body's mass and inertia
+    q0: list[float] | Literal["home"] = "home"
+    reference: ReferenceSpec = ReferenceSpec()
+
+
+class WbcStudySpec(_Strict):
+    name: str
+    description: str = ""
+    kind: Literal["sam-wbc"] = "sam-wbc"
+    sim: WbcSimSpec = WbcSimSpec()
+    cases: list[WbcCaseSpec]
+
+
+def _symmetric(field: str, K, definite: bool) -> np.ndarray:
+    try:
+        mat = as_gain_matrix(K, 6)
+    except StudyError as err:
+        raise StudyError(str(err).replace("'K'", f"'{field}'")) from None
+    if not np.allclose(mat, mat.T):
+        raise StudyError(f"field '{field}': the gain matrix must be symmetric")
+    eig = np.linalg.eigvalsh(mat)
+    if (eig.min() <= 0) if definite else (eig.min() < 0):
+        kind = "positive definite" if definite else "positive semi-definite"
+        raise StudyError(f"field '{field}': must be {kind} (eigenvalues {'> 0' if definite else '>= 0'}), got eigenvalues {eig.round(6).tolist()}")
+    return mat
+
+
+def _check_case(case: WbcCaseSpec):
+    _symmetric("K_D", case.K_D, definite=True)
+    _symmetric("K_Pb", case.K_Pb, definite=False)
+    _symmetric("K_Db", case.K_Db, definite=False)
+    ref = case.reference
+    if len(ref.times) < 2 or np.any(np.diff(ref.times) <= 0):
+        raise StudyError(f"field 'reference.times': needs at least 2 strictly increasing times, got {ref.times}")
+    for field in ("translations", "rotations"):
+        rows = getattr(ref, field)
+        if len(rows) != len(ref.times) or any(len(r) != 3 for r in rows):
+            raise StudyError(f"field 'reference.{field}': needs one [x, y, z] row per time ({len(ref.times)}), got {rows}")
+    if case.q0 != "home" and len(case.q0) != 13:
+        raise StudyError(f"field 'q0': needs 13 joint values (or \"home\"), got {len(case.q0)}")
+
+
+def parse_wbc_study(raw: dict) -> WbcStudySpec:
+    cases, sim = expand_cases(raw, WbcCaseSpec, WbcSimSpec)
+    for case in cases:
+        try:
+            _check_case(case)
+        except StudyError as err:
+            raise StudyError(f"case '{case.name}': {err}") from None
+    return WbcStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
+
+
+def _model(study: WbcStudySpec):
+    from . import plant
+
+    try:
+        return plant.load_model(study.sim.model or plant.DEFAULT_MODEL)
+    except plant.ModelError as err:
+        raise StudyError(f"field 'sim.model': {err}") from None
+
+
+def _initial_q(model, case: WbcCaseSpec) -> np.ndarray:
+    return np.array(model.key_qpos[0] if case.q0 == "home" else case.q0, dtype=float)
+
+
+def damping_step_ratio(model, q, K_D, dt) -> float:
+    """dt * max eig(Lambda_x^-1 K_D) at q (MuJoCo C, no compilation): explicit damping needs < 2."""
+    from . import plant
+
+    M, _, J = plant.c_api_dynamics(model, q, np.zeros(model.nv))
+    Lambda_inv = J @ np.linalg.solve(M, J.T)
+    return float(dt * np.max(np.real(np.linalg.eigvals(Lambda_inv @ K_D))))
+
+
+def build(study: WbcStudySpec):
+    """(model, config, params, in_axes, stability ratios): everything checked, nothing compiled."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import plant, simulate, thrust, wbc
+    from .. import trajectory
+
+    model = _model(study)
+    try:
+        B = thrust.allocation_matrix(thrust.OctarotorGeometry(**study.sim.octarotor.model_dump()))
+    except thrust.AllocationError as err:
+        raise StudyError(f"field 'sim.octarotor': {err}") from None
+    ratios = []
+    for case in study.cases:
+        ratio = damping_step_ratio(model, _initial_q(model, case), _symmetric("K_D", case.K_D, True), study.sim.dt)
+        if ratio >= 2.0:
+            raise StudyError(f"case '{case.name}': field 'K_D': dt * max eig(Lambda_x^-1 K_D) = {ratio:.3g} at q0, "
+                             f"must be < 2 for the explicit 1/dt loop to be stable; lower K_D or sim.dt")
+        ratios.append(ratio)
+
+    def per_case(case: WbcCaseSpec):
+        gains = wbc.WbcGains(
+            k_v=case.k_v, k_w=case.k_w, K_D=_symmetric("K_D", case.K_D, True), K_Pb=_symmetric("K_Pb", case.K_Pb, False),
+            K_Db=_symmetric("K_Db", case.K_Db, False), K_m=case.K_m, K_d10=case.K_d10,
+            null_space_projection=float(case.projection == "nullspace"), coriolis_decoupling=float(case.tau_mu))
+        ref = trajectory.PoseWaypoints(np.array(case.reference.times), np.array(case.reference.translations, float),
+                                       np.array(case.reference.rotations, float))
+        nominal = plant.nominal_params(model)
+        return simulate.TrackingParams(
+            gains=gains, reference=ref, plant=nominal._replace(mass_scale=nominal.mass_scale * case.mass_scale),
+            q0=_initial_q(model, case), qd0=np.zeros(model.nv), thrust_pinv=np.linalg.pinv(B),
+            u_max=study.sim.octarotor.u_max, torque_limits=torque_limits(model))
+
+    cases = [per_case(c) for c in study.cases]
+    params = jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x, float) for x in xs])), *cases)
+    # Leaves equal across cases stay unbatched (smaller programs, less memory).
+    in_axes = jax.tree.map(lambda *xs: None if all(np.array_equal(np.asarray(xs[0]), np.asarray(x)) for x in xs) else 0, *cases)
+    params = jax.tree.map(lambda p, ax: p if ax == 0 else p[0], params, in_axes)
+    config = simulate.TrackingConfig(steps=study.sim.steps, dt=study.sim.dt, record_every=study.sim.record_every)
+    return model, config, params, in_axes, ratios
+
+
+def torque_limits(model) -> np.ndarray:
+    """|tau_i| limits from the actuators' ctrlrange (inf where unlimited: the base)."""
+    limits = np.full(model.nv, np.inf)
+    for a in range(model.nu):
+        if model.actuator_ctrllimited[a]:
+            limits[model.actuator_trnid[a, 0]] = np.max(np.abs(model.actuator_ctrlrange[a]))
+    return limits
+
+
+TABLE_COLUMNS = ["x_e", "y_e", "z_e", "phi_e", "theta_e", "psi_e", "q_1-6", "w", "tau_x", "tau_n", "tau_mu"]
+
+
+def case_rows(study: WbcStudySpec, summary, ratios) -> list[dict]:
+    s = {k: np.asarray(v) for k, v in summary._asdict().items()}
+    rows = []
+    for i, case in enumerate(study.cases):
+        pos, rpy = s["mean_abs_position_error"][i], s["mean_abs_rpy_error"][i]
+        rows.append({
+            "name": case.name, "projection": case.projection, "tau_mu": case.tau_mu,
+            **dict(zip(TABLE_COLUMNS, [*map(float, pos), *map(float, rpy), float(s["mean_base_sq"][i]),
+                                       float(s["mean_manipulability"][i]), float(s["mean_tau_x"][i]),
+                                       float(s["mean_tau_n"][i]), float(s["mean_tau_mu"][i])])),
+            "max_position_error": float(s["max_position_error"][i]),
+            "max_rotation_error": float(s["max_rotation_error"][i]),
+            "thrust_feasible_fraction": float(s["thrust_feasible_fraction"][i]),
+            "max_thrust": float(s["max_thrust"][i]), "min_thrust": float(s["min_thrust"][i]),
+            "peak_torque_ratio": float(s["peak_torque_ratio"][i]),
+            "damping_step_ratio": ratios[i],
+            "finite": bool(s["finite"][i]),
+        })
+    return rows
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """Table 4.3's layout: mean |errors| [m, rad], mean ||q_1-6||^2, mean w, mean torque norms."""
+    head = "| case | " + " | ".join(TABLE_COLUMNS) + " | thrust feasible |\n"
+    head += "|" + " --- |" * (len(TABLE_COLUMNS) + 2) + "\n"
+    body = "".join("| " + r["name"] + " | " + " | ".join(f"{r[c]:.4g}" for c in TABLE_COLUMNS)
+                   + f" | {100 * r['thrust_feasible_fraction']:.1f} % |\n" for r in rows)
+    return head + body
+
+
+def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = True, progress=print) -> dict:
+    """Run every case as one batch; write results to ``out_dir`` (if given)."""
+    if out_dir is not None:
+        check_out_dir(Path(out_dir))
+    model, config, params, in_axes, ratios = build(study)
+    import jax
+
+    from . import plant, simulate
+
+    mx, sites = plant.put(model)
+    progress(f"study {study.name}: {len(study.cases)} cases x {config.steps} steps (SAM whole-body control, MJX)")
+    t0 = time.perf_counter()
+    compiled = simulate.batched_rollout(mx, sites, config, in_axes).lower(params).compile()
+    t1 = time.perf_counter()
+    summary, records = jax.block_until_ready(compiled(params))
+    t2 = time.perf_counter()
+    rows = case_rows(study, summary, ratios)
+    timing = {"compile_s": t1 - t0, "run_s": t2 - t1, "backend": jax.default_backend(),
+              "instance_steps_per_s": len(rows) * config.steps / max(t2 - t1, 1e-12)}
+    result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows,
+              "timing": timing, "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))}
+    progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s)")
+    progress(markdown_table(rows))
+    if out_dir is None:
+        return result
+    files = {"summary.json": json.dumps(result, indent=2).encode(), "table.md": markdown_table(rows).encode()}
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    files["metrics.csv"] = buf.getvalue().encode()
+    if figures:
+        from .. import plots
+
+        traj = {k: np.asarray(v) for k, v in records._asdict().items()}
+        for i, case in enumerate(study.cases):
+            files[f"case-{case.name}.png"] = plots.wbc_case_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
+    for name, data in files.items():
+        atomic_write(Path(out_dir) / name, data)
+    progress(f"wrote {len(files)} files to {out_dir}")
+    return result
