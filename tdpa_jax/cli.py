@@ -73,9 +73,13 @@ def main(argv=None) -> int:
         if args.duration is not None:
             study = with_duration(study, args.duration)
         out = args.out if args.out is not None else Path("tdpa-runs") / study.name
-        if getattr(study, "kind", "teleop") == "sam-wbc":
+        kind = getattr(study, "kind", "teleop")
+        if kind == "sam-wbc":
             _unfused_cpu_compilation()
             from .sam.study import run_wbc_study as run_study
+        elif kind == "sam-teleop":
+            _unfused_cpu_compilation()
+            from .sam.teleop_study import run_teleop_study as run_study
         else:
             from .study import run_study
 

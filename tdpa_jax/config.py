@@ -310,16 +310,20 @@ def check_out_dir(out_dir: Path):
         raise StudyError(f"--out {out_dir}: exists and is not a directory")
 
 
-STUDY_KINDS = ("teleop", "sam-wbc")
+STUDY_KINDS = ("teleop", "sam-wbc", "sam-teleop")
 
 
 def parse_any_study(raw: dict):
-    """A study of any kind (top-level ``kind``, default "teleop"): StudySpec or sam.study.WbcStudySpec."""
+    """A study of any kind (top-level ``kind``, default "teleop"): StudySpec, sam.study.WbcStudySpec or sam.teleop_study.TeleopStudySpec."""
     kind = raw.get("kind", "teleop")
     if kind == "sam-wbc":
         from .sam.study import parse_wbc_study
 
         return parse_wbc_study(raw)
+    if kind == "sam-teleop":
+        from .sam.teleop_study import parse_teleop_study
+
+        return parse_teleop_study(raw)
     if kind != "teleop":
         raise StudyError(f"field 'kind': {kind!r} is not a study kind; allowed: {', '.join(STUDY_KINDS)}")
     return parse_study(raw)

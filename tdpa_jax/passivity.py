@@ -61,13 +61,16 @@ def observe(port: PortEnergy, energy_in_remote):
     return energy_in_remote - port.energy_out + port.energy_pc
 
 
-def pc_gain(observed, norm_sq, dt):
-    """The PC damping (3.13)/(3.14)/(3.18)/(3.22): 0 if W >= 0, else -W / (dT |x|^2).
+def pc_gain(observed, norm_sq, dt, tolerance=0.0):
+    """The PC damping (3.13)/(3.14)/(3.18)/(3.22): 0 if W >= -tolerance, else -W / (dT |x|^2).
 
     Guarded by a double-where, so value and gradient are finite at |x| = 0 (where, in exact
-    arithmetic, W < 0 cannot newly occur: the port power there is 0).
+    arithmetic, W < 0 cannot newly occur: the port power there is 0). ``tolerance`` (>= 0, default 0)
+    lets rounding-level deficits pass: where two ports compute the same power in different
+    floating-point ways (the SE(3) loop maps twists through Ad), W = -1e-17 would otherwise switch
+    the PC on at zero delay; a run stays passive to within that tolerance.
     """
-    active = (observed < 0) & (norm_sq > tiny(norm_sq.dtype))
+    active = (observed < -tolerance) & (norm_sq > tiny(norm_sq.dtype))
     return jnp.where(active, safe_div(-observed, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype)), 0.0), active
 
 
@@ -78,7 +81,7 @@ class PCResult(NamedTuple):
     active: jnp.ndarray  # (energy_dim,) bool
 
 
-def pc_correction(observed, x, metric, dt, coupled: bool) -> PCResult:
+def pc_correction(observed, x, metric, dt, coupled: bool, tolerance=0.0) -> PCResult:
     """Impedance (x = V_m, metric = Lambda) or admittance (x = F_s, metric = Lambda^-1) PC.
 
     Coupled (3.17)-(3.24): correction = d metric x with d from W and |x|^2_metric = x^T metric x.
@@ -90,11 +93,11 @@ def pc_correction(observed, x, metric, dt, coupled: bool) -> PCResult:
     if coupled:
         mx = matvec(metric, x)
         norm_sq = vdot(x, mx)[None]
-        gain, active = pc_gain(observed, norm_sq, dt)
+        gain, active = pc_gain(observed, norm_sq, dt, tolerance)
         correction = gain[0] * mx
     else:
         mx = jnp.diagonal(metric) * x
         norm_sq = x * mx
-        gain, active = pc_gain(observed, norm_sq, dt)
+        gain, active = pc_gain(observed, norm_sq, dt, tolerance)
         correction = gain * mx
     return PCResult(correction, dt * gain * norm_sq, gain, active)

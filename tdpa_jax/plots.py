@@ -93,6 +93,64 @@ def wbc_case_figure(traj: dict, title: str) -> bytes:
     return _png(fig)
 
 
+def se3_teleop_figure(traj: dict, title: str) -> bytes:
+    """Figs. 5.1-5.5 for one case: (a) master and slave positions, (b) RPY orientations, (c) tool-frame
+    forces and (d) torques (master F_m, slave F_s), (e) energies: slave side E_in^M vs E_out^S - E_PC^S,
+    master side E_in^S vs E_out^M - E_PC^M; (f) position and rotation drift |p_E|, |phi_E|."""
+    plt = _plt()
+    t = traj["t"]
+    fig, axes = plt.subplots(6, 1, figsize=(8, 15), sharex=True)
+    for i, axis in enumerate("xyz"):
+        line, = axes[0].plot(t, traj["p_master"][:, i], label=f"master {axis}")
+        axes[0].plot(t, traj["p_slave"][:, i], "--", color=line.get_color(), lw=0.9, label=f"slave {axis}")
+        line, = axes[1].plot(t, np.unwrap(traj["rpy_master"][:, i]), label=f"master {['roll', 'pitch', 'yaw'][i]}")
+        axes[1].plot(t, np.unwrap(traj["rpy_slave"][:, i]), "--", color=line.get_color(), lw=0.9)
+        line, = axes[2].plot(t, traj["wrench_master"][:, 3 + i], lw=0.7, label=f"$F_m$ {axis}")
+        axes[2].plot(t, traj["wrench_slave"][:, 3 + i], "--", color=line.get_color(), lw=0.7, label=f"$F_s$ {axis}")
+        line, = axes[3].plot(t, traj["wrench_master"][:, i], lw=0.7, label=f"master {axis}")
+        axes[3].plot(t, traj["wrench_slave"][:, i], "--", color=line.get_color(), lw=0.7, label=f"slave {axis}")
+    axes[0].set_ylabel("(a) position [m]")
+    axes[1].set_ylabel("(b) RPY [rad]")
+    axes[2].set_ylabel("(c) force [N]")
+    axes[3].set_ylabel("(d) torque [N m]")
+    axes[4].plot(t, traj["energy_in_master"], label=r"$E_{in}^M$")
+    axes[4].plot(t, traj["energy_out_slave"] - traj["energy_pc_slave"], label=r"$E_{out}^S - E_{PC}^S$")
+    axes[4].plot(t, traj["energy_in_slave"], label=r"$E_{in}^S$")
+    axes[4].plot(t, traj["energy_out_master"] - traj["energy_pc_master"], label=r"$E_{out}^M - E_{PC}^M$")
+    axes[4].set_ylabel("(e) energy [J]")
+    axes[5].plot(t, traj["pos_drift"], label=r"$|p_E|$ [m]")
+    axes[5].plot(t, traj["rot_drift"], label=r"$|\varphi_E|$ [rad]")
+    axes[5].set_ylabel("(f) drift")
+    axes[5].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=6, ncol=3)
+    fig.suptitle(title + " (dashed: slave)")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def delay_figure(rows: list[dict]) -> bytes:
+    """Final position drift and peak slave force against RTT, one line per (compensator, loss)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    groups = sorted({(r["compensator"], r["loss"]) for r in rows})
+    for comp, loss in groups:
+        sel = sorted((r for r in rows if r["compensator"] == comp and r["loss"] == loss), key=lambda r: r["rtt_ms"])
+        rtt = [r["rtt_ms"] for r in sel]
+        style = "-" if comp != "none" else "--"
+        axes[0].plot(rtt, [r["pos_drift_final"] for r in sel], style, marker="o", ms=3, label=f"{comp}, loss {loss:g}")
+        axes[1].plot(rtt, [r["peak_force_slave"] for r in sel], style, marker="o", ms=3, label=f"{comp}, loss {loss:g}")
+    axes[0].set_ylabel("final position drift [m]")
+    axes[1].set_ylabel("peak slave force [N]")
+    for ax in axes:
+        ax.set_xlabel("round-trip delay [ms]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)
+
+
 def overview_figure(traj: dict, rows: list[dict]) -> bytes:
     """Drift |x_err| over time for every case, and peak slave force / final drift per case."""
     plt = _plt()

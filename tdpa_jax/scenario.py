@@ -80,7 +80,8 @@ def _steps(ms, dt):
     return np.round(np.asarray(ms) * 1e-3 / dt).astype(np.int32)
 
 
-def _channel(cols, direction, keys, sim):
+def channel_params(cols, direction, keys, sim):
+    """One direction's ChannelParams from columns (rtt_ms, channel.DIRECTION.*) and per-case raw keys."""
     c = lambda name: cols[f"channel.{direction}.{name}"]
     dt = sim.dt
     base_ms = np.where(np.isnan(c("delay_ms")), cols["rtt_ms"] / 2.0, c("delay_ms"))
@@ -141,8 +142,8 @@ def batch_params(cols: dict[str, np.ndarray], sim: SimSpec, keys=None) -> teleop
                                 scalar("wall.stiffness"), scalar("wall.damping")),
         slave_pd=devices.PDParams(ax("slave_pd.stiffness"), ax("slave_pd.damping")),
         comp_gain=compensator_gains(cols, batch, n),
-        forward=_channel(cols, "forward", keys[0], sim),
-        backward=_channel(cols, "backward", keys[1], sim),
+        forward=channel_params(cols, "forward", keys[0], sim),
+        backward=channel_params(cols, "backward", keys[1], sim),
     )
 
 

@@ -3,6 +3,7 @@ and figures into DIR atomically (a failed run leaves DIR as it was)."""
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import time
@@ -46,10 +47,31 @@ def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
     return rows
 
 
-def _write_all(out_dir: Path, files: dict[str, bytes]):
+def write_all(out_dir: Path, files: dict[str, bytes]):
     """Each file atomically; a failure before this point leaves DIR as it was."""
     for name, data in files.items():
         atomic_write(Path(out_dir) / name, data)
+
+
+def compile_and_run(fn, params, batch: int, steps: int):
+    """AOT-compile ``fn(params)``, run it once; (outputs, timing dict). Shared by every study kind."""
+    t0 = time.perf_counter()
+    compiled = fn.lower(params).compile()
+    t1 = time.perf_counter()
+    outputs = jax.block_until_ready(compiled(params))
+    t2 = time.perf_counter()
+    timing = {"compile_s": t1 - t0, "run_s": t2 - t1, "instance_steps_per_s": batch * steps / max(t2 - t1, 1e-12),
+              "backend": jax.default_backend()}
+    return outputs, timing
+
+
+def table_files(result: dict, rows: list[dict]) -> dict[str, bytes]:
+    """summary.json and metrics.csv (one row a case)."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    return {"summary.json": json.dumps(result, indent=2).encode(), "metrics.csv": buf.getvalue().encode()}
 
 
 def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, progress=print) -> dict:
@@ -60,34 +82,20 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     params, in_axes = scenario.study_params(study)
     batch = len(study.cases)
     progress(f"study {study.name}: {batch} cases x {cfg.steps} steps (dof {cfg.dof}, {'coupled' if cfg.coupled else 'concatenated'} PC)")
-    t0 = time.perf_counter()
-    compiled = teleop.batched_rollout.lower(cfg, params, in_axes).compile()
-    t1 = time.perf_counter()
-    summary, trajectory = jax.block_until_ready(compiled(params))
-    t2 = time.perf_counter()
+    fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
+    (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps)
     rows = case_rows(study, summary)
-    timing = {
-        "compile_s": t1 - t0,
-        "run_s": t2 - t1,
-        "instance_steps_per_s": batch * cfg.steps / max(t2 - t1, 1e-12),
-        "backend": jax.default_backend(),
-    }
     result = {"study": study.name, "description": study.description, "cases": rows, "timing": timing, "versions": package_versions()}
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s)")
     if out_dir is None:
         return result
-    files = {"summary.json": json.dumps(result, indent=2).encode()}
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    files["metrics.csv"] = buf.getvalue().encode()
+    files = table_files(result, rows)
     if figures and trajectory is not None:
         traj = {k: np.asarray(v) for k, v in trajectory._asdict().items()}
         for i, case in enumerate(study.cases):
             files[f"case-{case.name}.png"] = plots.euclidean_case_figure(
                 {k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}", rotary=cfg.dof == 1)
         files["overview.png"] = plots.overview_figure(traj, rows)
-    _write_all(out_dir, files)
+    write_all(out_dir, files)
     progress(f"wrote {len(files)} files to {out_dir}")
     return result

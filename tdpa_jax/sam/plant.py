@@ -141,6 +141,15 @@ def c_api_dynamics(model: mujoco.MjModel, q, qd):
     return M, d.qfrc_bias.copy(), np.vstack([R.T @ jacr, R.T @ jacp])
 
 
+def c_api_tool_pose(model: mujoco.MjModel, q):
+    """(R_world_tool, p_world_tool) at q from MuJoCo's C kinematics."""
+    d = mujoco.MjData(model)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(model, d)
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tool")
+    return d.site_xmat[site].reshape(3, 3).copy(), d.site_xpos[site].copy()
+
+
 def semi_implicit_euler(M, bias, damping, q, qd, tau, dt):
     """One step of MuJoCo's Euler integrator for hinge/slide joints, from the controller's M and bias.
 

@@ -13,10 +13,6 @@ the explicit-damping stability bound dt * max eig(Lambda_x^-1 K_D) < 2 at the in
 """
 from __future__ import annotations
 
-import csv
-import io
-import json
-import time
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -24,7 +20,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..config import StudyError, as_gain_matrix, check_out_dir, expand_cases
-from ..storage import atomic_write, package_versions
+from ..storage import package_versions
 
 NonNeg = Annotated[float, Field(ge=0.0)]
 Pos = Annotated[float, Field(gt=0.0)]
@@ -64,8 +60,9 @@ class ReferenceSpec(_Strict):
     rotations: list[list[float]] = [[0, 0, 0], [0, 0, 0], [0, 0.3, 0.3], [0, 0.3, 0.3], [0, 0, 0]]
 
 
-class WbcCaseSpec(_Strict):
-    name: str = ""
+class WbcGainsSpec(_Strict):
+    """The whole-body controller: structure and the gains of Tables 4.1 and 4.2."""
+
     projection: Literal["nullspace", "identity"] = "nullspace"  # N^T Z (4.8), or I_13 (controller no. 1)
     tau_mu: bool = True  # the decoupling torque (4.9)
     k_v: Pos = 500.0  # Table 4.1
@@ -77,6 +74,10 @@ class WbcCaseSpec(_Strict):
     K_d10: NonNeg = 2.0
     mass_scale: Pos = 1.0  # every body's mass and inertia
     q0: list[float] | Literal["home"] = "home"
+
+
+class WbcCaseSpec(WbcGainsSpec):
+    name: str = ""
     reference: ReferenceSpec = ReferenceSpec()
 
 
@@ -102,32 +103,35 @@ def _symmetric(field: str, K, definite: bool) -> np.ndarray:
     return mat
 
 
-def _check_case(case: WbcCaseSpec):
+def check_gains(case: WbcGainsSpec):
     _symmetric("K_D", case.K_D, definite=True)
     _symmetric("K_Pb", case.K_Pb, definite=False)
     _symmetric("K_Db", case.K_Db, definite=False)
-    ref = case.reference
+    if case.q0 != "home" and len(case.q0) != 13:
+        raise StudyError(f"field 'q0': needs 13 joint values (or \"home\"), got {len(case.q0)}")
+
+
+def check_reference(ref: ReferenceSpec, where: str = "reference"):
     if len(ref.times) < 2 or np.any(np.diff(ref.times) <= 0):
-        raise StudyError(f"field 'reference.times': needs at least 2 strictly increasing times, got {ref.times}")
+        raise StudyError(f"field '{where}.times': needs at least 2 strictly increasing times, got {ref.times}")
     for field in ("translations", "rotations"):
         rows = getattr(ref, field)
         if len(rows) != len(ref.times) or any(len(r) != 3 for r in rows):
-            raise StudyError(f"field 'reference.{field}': needs one [x, y, z] row per time ({len(ref.times)}), got {rows}")
-    if case.q0 != "home" and len(case.q0) != 13:
-        raise StudyError(f"field 'q0': needs 13 joint values (or \"home\"), got {len(case.q0)}")
+            raise StudyError(f"field '{where}.{field}': needs one [x, y, z] row per time ({len(ref.times)}), got {rows}")
 
 
 def parse_wbc_study(raw: dict) -> WbcStudySpec:
     cases, sim = expand_cases(raw, WbcCaseSpec, WbcSimSpec)
     for case in cases:
         try:
-            _check_case(case)
+            check_gains(case)
+            check_reference(case.reference)
         except StudyError as err:
             raise StudyError(f"case '{case.name}': {err}") from None
     return WbcStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
 
 
-def _model(study: WbcStudySpec):
+def model_of(study):
     from . import plant
 
     try:
@@ -136,7 +140,7 @@ def _model(study: WbcStudySpec):
         raise StudyError(f"field 'sim.model': {err}") from None
 
 
-def _initial_q(model, case: WbcCaseSpec) -> np.ndarray:
+def initial_q(model, case: WbcGainsSpec) -> np.ndarray:
     return np.array(model.key_qpos[0] if case.q0 == "home" else case.q0, dtype=float)
 
 
@@ -151,45 +155,63 @@ def damping_step_ratio(model, q, K_D, dt) -> float:
 
 def build(study: WbcStudySpec):
     """(model, config, params, in_axes, stability ratios): everything checked, nothing compiled."""
-    import jax
-    import jax.numpy as jnp
+    from . import plant, simulate
 
-    from . import plant, simulate, thrust, wbc
-    from .. import trajectory
-
-    model = _model(study)
-    try:
-        B = thrust.allocation_matrix(thrust.OctarotorGeometry(**study.sim.octarotor.model_dump()))
-    except thrust.AllocationError as err:
-        raise StudyError(f"field 'sim.octarotor': {err}") from None
+    model = model_of(study)
+    B = allocation(study)
     ratios = []
     for case in study.cases:
-        ratio = damping_step_ratio(model, _initial_q(model, case), _symmetric("K_D", case.K_D, True), study.sim.dt)
+        ratio = damping_step_ratio(model, initial_q(model, case), _symmetric("K_D", case.K_D, True), study.sim.dt)
         if ratio >= 2.0:
             raise StudyError(f"case '{case.name}': field 'K_D': dt * max eig(Lambda_x^-1 K_D) = {ratio:.3g} at q0, "
                              f"must be < 2 for the explicit 1/dt loop to be stable; lower K_D or sim.dt")
         ratios.append(ratio)
 
     def per_case(case: WbcCaseSpec):
-        gains = wbc.WbcGains(
-            k_v=case.k_v, k_w=case.k_w, K_D=_symmetric("K_D", case.K_D, True), K_Pb=_symmetric("K_Pb", case.K_Pb, False),
-            K_Db=_symmetric("K_Db", case.K_Db, False), K_m=case.K_m, K_d10=case.K_d10,
-            null_space_projection=float(case.projection == "nullspace"), coriolis_decoupling=float(case.tau_mu))
-        ref = trajectory.PoseWaypoints(np.array(case.reference.times), np.array(case.reference.translations, float),
-                                       np.array(case.reference.rotations, float))
         nominal = plant.nominal_params(model)
         return simulate.TrackingParams(
-            gains=gains, reference=ref, plant=nominal._replace(mass_scale=nominal.mass_scale * case.mass_scale),
-            q0=_initial_q(model, case), qd0=np.zeros(model.nv), thrust_pinv=np.linalg.pinv(B),
+            gains=wbc_gains(case), reference=waypoints(case.reference),
+            plant=nominal._replace(mass_scale=nominal.mass_scale * case.mass_scale),
+            q0=initial_q(model, case), qd0=np.zeros(model.nv), thrust_pinv=np.linalg.pinv(B),
             u_max=study.sim.octarotor.u_max, torque_limits=torque_limits(model))
 
-    cases = [per_case(c) for c in study.cases]
-    params = jax.tree.map(lambda *xs: jnp.asarray(np.stack([np.asarray(x, float) for x in xs])), *cases)
-    # Leaves equal across cases stay unbatched (smaller programs, less memory).
-    in_axes = jax.tree.map(lambda *xs: None if all(np.array_equal(np.asarray(xs[0]), np.asarray(x)) for x in xs) else 0, *cases)
-    params = jax.tree.map(lambda p, ax: p if ax == 0 else p[0], params, in_axes)
+    params, in_axes = stack_cases([per_case(c) for c in study.cases])
     config = simulate.TrackingConfig(steps=study.sim.steps, dt=study.sim.dt, record_every=study.sim.record_every)
     return model, config, params, in_axes, ratios
+
+
+def wbc_gains(case: WbcGainsSpec):
+    from . import wbc
+
+    return wbc.WbcGains(
+        k_v=case.k_v, k_w=case.k_w, K_D=_symmetric("K_D", case.K_D, True), K_Pb=_symmetric("K_Pb", case.K_Pb, False),
+        K_Db=_symmetric("K_Db", case.K_Db, False), K_m=case.K_m, K_d10=case.K_d10,
+        null_space_projection=float(case.projection == "nullspace"), coriolis_decoupling=float(case.tau_mu))
+
+
+def waypoints(ref: ReferenceSpec):
+    from .. import trajectory
+
+    return trajectory.PoseWaypoints(np.array(ref.times, float), np.array(ref.translations, float), np.array(ref.rotations, float))
+
+
+def allocation(study) -> np.ndarray:
+    """B of the study's octarotor, or StudyError."""
+    from . import thrust
+
+    try:
+        return thrust.allocation_matrix(thrust.OctarotorGeometry(**study.sim.octarotor.model_dump()))
+    except thrust.AllocationError as err:
+        raise StudyError(f"field 'sim.octarotor': {err}") from None
+
+
+def stack_cases(cases):
+    """Per-case parameter trees -> (batched params, in_axes): leaves equal across cases stay unbatched."""
+    import jax
+
+    from ..scenario import unbatch_shared
+
+    return unbatch_shared(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *cases))
 
 
 def torque_limits(model) -> np.ndarray:
@@ -241,37 +263,26 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     model, config, params, in_axes, ratios = build(study)
     import jax
 
+    from ..study import compile_and_run, table_files, write_all
     from . import plant, simulate
 
     mx, sites = plant.put(model)
     progress(f"study {study.name}: {len(study.cases)} cases x {config.steps} steps (SAM whole-body control, MJX)")
-    t0 = time.perf_counter()
-    compiled = simulate.batched_rollout(mx, sites, config, in_axes).lower(params).compile()
-    t1 = time.perf_counter()
-    summary, records = jax.block_until_ready(compiled(params))
-    t2 = time.perf_counter()
+    (summary, records), timing = compile_and_run(simulate.batched_rollout(mx, sites, config, in_axes), params, len(study.cases), config.steps)
     rows = case_rows(study, summary, ratios)
-    timing = {"compile_s": t1 - t0, "run_s": t2 - t1, "backend": jax.default_backend(),
-              "instance_steps_per_s": len(rows) * config.steps / max(t2 - t1, 1e-12)}
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows,
               "timing": timing, "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))}
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s)")
     progress(markdown_table(rows))
     if out_dir is None:
         return result
-    files = {"summary.json": json.dumps(result, indent=2).encode(), "table.md": markdown_table(rows).encode()}
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
-    files["metrics.csv"] = buf.getvalue().encode()
+    files = {**table_files(result, rows), "table.md": markdown_table(rows).encode()}
     if figures:
         from .. import plots
 
         traj = {k: np.asarray(v) for k, v in records._asdict().items()}
         for i, case in enumerate(study.cases):
             files[f"case-{case.name}.png"] = plots.wbc_case_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
-    for name, data in files.items():
-        atomic_write(Path(out_dir) / name, data)
+    write_all(out_dir, files)
     progress(f"wrote {len(files)} files to {out_dir}")
     return result
