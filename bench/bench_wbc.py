@@ -1,13 +1,15 @@
-"""Closed-loop whole-body control step of the SAM (ch4-wbc controller no. 3) beside raw mjx.step on
-models/sam.xml, same batch, same process: instance-steps/s and their ratio.
+"""Closed-loop whole-body control step of the SAM (ch4-wbc controller no. 3), or with ``--loop teleop``
+the full SE(3) teleoperation step (ch5-sam-teleop with the compensator: master, channel both ways,
+coupled PCs, SE(3) compensator, WBC, MJX physics), beside raw mjx.step on models/sam.xml, same batch,
+same process: instance-steps/s and their ratio.
 
 The WBC step: one linearised MJX position pass (M, J, J-dot, N, N-dot, dJ/dq_10), the velocity pass
 and RNE (bias, gravity, two C w products), the SE(3) PD, the secondary task, tau (4.6)-(4.9), the
 thrust allocation and the semi-implicit Euler step; metrics accumulated on the fly, no recording.
 Raw: jit(vmap(scan(mjx.step))) with zero control. Each batch gets distinct initial states.
 
-    python bench/bench_wbc.py [--batches 1,1024,4096,16384] [--steps 1000] [--precision float32|float64]
-             [--json OUT.json]
+    python bench/bench_wbc.py [--loop wbc|teleop] [--batches 1,1024,4096,16384] [--steps 1000]
+             [--precision float32|float64] [--json OUT.json]
 """
 import argparse
 import json
@@ -15,6 +17,7 @@ import os
 import time
 
 parser = argparse.ArgumentParser()
+parser.add_argument("--loop", choices=["wbc", "teleop"], default="wbc")
 parser.add_argument("--batches", default="1,1024,4096,16384")
 parser.add_argument("--steps", type=int, default=1000)
 parser.add_argument("--precision", choices=["float32", "float64"], default="float32")
@@ -31,13 +34,24 @@ from tdpa_jax import config  # noqa: E402
 from tdpa_jax.sam import plant, simulate  # noqa: E402
 from tdpa_jax.sam import study as wbc_study  # noqa: E402
 
-study = config.resolve_study("ch4-wbc")
-study = study.model_copy(update={"cases": study.cases[2:]})  # controller no. 3
-model, _, params, in_axes, _ = wbc_study.build(study)
-mx, sites = plant.put(model)
-cfg = simulate.TrackingConfig(steps=args.steps, dt=study.sim.dt, record_every=0)
+if args.loop == "wbc":
+    study = config.resolve_study("ch4-wbc")
+    study = study.model_copy(update={"cases": study.cases[2:]})  # controller no. 3
+    model, _, params, in_axes, _ = wbc_study.build(study)
+    mx, sites = plant.put(model)
+    cfg = simulate.TrackingConfig(steps=args.steps, dt=study.sim.dt, record_every=0)
+    batched_rollout = simulate.batched_rollout
+else:
+    from tdpa_jax.sam import teleop, teleop_study  # noqa: E402
+
+    study = config.resolve_study("ch5-sam-teleop")
+    study = study.model_copy(update={"cases": study.cases[1:]})  # with the SE(3) compensator
+    model, cfg, params, in_axes = teleop_study.build(study)
+    mx, sites = plant.put(model)
+    cfg = cfg._replace(steps=args.steps, record_every=0)
+    batched_rollout = teleop.batched_rollout
 in_axes = jax.tree.map(lambda _: None, in_axes)._replace(q0=0)
-wbc_fn = simulate.batched_rollout(mx, sites, cfg, in_axes)
+wbc_fn = batched_rollout(mx, sites, cfg, in_axes)
 
 
 @jax.jit
@@ -74,11 +88,11 @@ for batch in [int(b) for b in args.batches.split(",")]:
            "raw_compile_s": raw_compile, "raw_run_s": raw_run, "raw_instance_steps_per_s": batch * args.steps / raw_run,
            "ratio_wbc_to_raw": raw_run / wbc_run, "finite_fraction": finite}
     rows.append(row)
-    print(f"batch {batch:6d}  wbc {row['wbc_instance_steps_per_s']:10.3e}/s (compile {wbc_compile:5.1f} s)  "
+    print(f"batch {batch:6d}  {args.loop} {row['wbc_instance_steps_per_s']:10.3e}/s (compile {wbc_compile:5.1f} s)  "
           f"raw mjx.step {row['raw_instance_steps_per_s']:10.3e}/s (compile {raw_compile:5.1f} s)  "
           f"ratio {row['ratio_wbc_to_raw']:.3f}  finite {finite:.3f}", flush=True)
     info = {"device": str(jax.devices()[0]), "backend": jax.default_backend(), "jax": jax.__version__,
-            "precision": args.precision, "rows": rows}
+            "precision": args.precision, "loop": args.loop, "rows": rows}
     if args.json:  # after every batch, so a run cut short keeps what it measured
         with open(args.json, "w") as f:
             json.dump(info, f, indent=2)
