@@ -102,7 +102,8 @@ class TrackingSummary(NamedTuple):
 
 
 def init(mx, sites: plant.Sites, params: TrackingParams) -> TrackingState:
-    d = plant.position_pass(plant.apply_params(mx, params.plant), params.q0)
+    """The initial state; ``mx`` has ``params.plant`` applied (as in ``step``)."""
+    d = plant.position_pass(mx, params.q0)
     dtype = params.q0.dtype
     zero = jnp.zeros((), dtype)
     return TrackingState(
@@ -114,8 +115,9 @@ def init(mx, sites: plant.Sites, params: TrackingParams) -> TrackingState:
 
 
 def step(mx, sites: plant.Sites, config: TrackingConfig, params: TrackingParams, state: TrackingState):
-    """One 1 kHz control and integration step; returns (state, TrackingRecord)."""
-    mx = plant.apply_params(mx, params.plant)
+    """One 1 kHz control and integration step; returns (state, TrackingRecord).
+
+    ``mx`` must already carry ``params.plant`` (``rollout`` applies it once, outside the scan)."""
     q, qd = state.q, state.qd
     t = state.k.astype(q.dtype) * config.dt
     wb = wbc.whole_body(mx, sites, q, qd)
@@ -163,6 +165,7 @@ def summarize(state: TrackingState, steps: int) -> TrackingSummary:
 
 def rollout(mx, sites: plant.Sites, config: TrackingConfig, params: TrackingParams):
     """(final state, TrackingSummary, TrackingRecord trajectory or None)."""
+    mx = plant.apply_params(mx, params.plant)
     body = functools.partial(step, mx, sites, config, params)
     state, records = recorded_scan(body, init(mx, sites, params), config.steps, config.record_every)
     return state, summarize(state, config.steps), records

@@ -17,18 +17,12 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from ..config import StudyError, as_gain_matrix, check_out_dir, expand_cases
+from ..config import NonNeg, Pos, StudyError, _Strict, as_gain_matrix, check_out_dir, expand_cases
 from ..storage import package_versions
 
-NonNeg = Annotated[float, Field(ge=0.0)]
-Pos = Annotated[float, Field(gt=0.0)]
 Gain = float | list[float] | list[list[float]]  # scalar, diagonal or matrix; definiteness checked below
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
 
 
 class OctarotorSpec(_Strict):

@@ -132,7 +132,7 @@ def _tool_pose(mx, sites, q) -> lie.SE3:
 
 
 def init(mx, sites, config: SamTeleopConfig, params: SamTeleopParams) -> SamTeleopState:
-    mx = plant.apply_params(mx, params.plant)
+    """The initial state; ``mx`` has ``params.plant`` applied (as in ``step``)."""
     dtype = params.q0.dtype
     g0 = _tool_pose(mx, sites, params.q0)
     zero, izero = jnp.zeros((), dtype), jnp.array(0, jnp.int32)
@@ -146,8 +146,9 @@ def init(mx, sites, config: SamTeleopConfig, params: SamTeleopParams) -> SamTele
 
 
 def step(mx, sites, config: SamTeleopConfig, params: SamTeleopParams, state: SamTeleopState):
-    """One P-F step on SE(3) (module docstring). Returns (state, SamTeleopOutput)."""
-    mx = plant.apply_params(mx, params.plant)
+    """One P-F step on SE(3) (module docstring). Returns (state, SamTeleopOutput).
+
+    ``mx`` must already carry ``params.plant`` (``rollout`` applies it once, outside the scan)."""
     k, dt = state.k, jnp.asarray(config.dt, state.q.dtype)
     wb = wbc.whole_body(mx, sites, state.q, state.qd)
     g_tool = lie.SE3(wb.R_world_tool, wb.p_world_tool)
@@ -176,7 +177,7 @@ def step(mx, sites, config: SamTeleopConfig, params: SamTeleopParams, state: Sam
     pc_m = passivity.pc_correction(observed_m, v_master, params.master.inertia, dt, True, rounding)
     wrench_master = -force_hat - pc_m.correction
     observed_s = passivity.observe(port_s, energy_in_master_rx)
-    pc_s = passivity.pc_correction(observed_s, force_slave, jnp.linalg.inv(wb.Lambda_x), dt, True, rounding)
+    pc_s = passivity.pc_correction(observed_s, force_slave, wb.Lambda_x_inv, dt, True, rounding)
     V_ref = v_in - pc_s.correction
     port_m = port_m._replace(energy_pc=port_m.energy_pc + pc_m.dissipated)
     port_s = port_s._replace(energy_pc=port_s.energy_pc + pc_s.dissipated)
@@ -241,6 +242,7 @@ def summarize(state: SamTeleopState, steps: int) -> SamSummary:
 
 def rollout(mx, sites, config: SamTeleopConfig, params: SamTeleopParams):
     """(final state, SamSummary, SamTeleopOutput trajectory or None)."""
+    mx = plant.apply_params(mx, params.plant)
     body = functools.partial(step, mx, sites, config, params)
     state, records = recorded_scan(body, init(mx, sites, config, params), config.steps, config.record_every)
     return state, summarize(state, config.steps), records

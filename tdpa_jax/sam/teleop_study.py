@@ -30,9 +30,9 @@ from .. import config
 from ..config import ChannelsSpec, StudyError, check_out_dir, expand_cases
 from ..storage import package_versions
 from . import study as wbc_study
-from .study import Gain, NonNeg, OctarotorSpec, Pos, ReferenceSpec, WbcGainsSpec, _Strict, _symmetric
+from ..config import NonNeg, Pos, Prob, _Strict
+from .study import Gain, ReferenceSpec, WbcGainsSpec, WbcSimSpec, _symmetric
 
-Prob = Annotated[float, Field(ge=0.0, le=1.0)]
 Six = Annotated[list[float], Field(min_length=6, max_length=6)]
 Three = Annotated[list[float], Field(min_length=3, max_length=3)]
 
@@ -76,17 +76,8 @@ class TeleopCaseSpec(_Strict):
     slave: WbcGainsSpec = WbcGainsSpec()
 
 
-class TeleopSimSpec(_Strict):
-    dt: Pos = 0.001
-    duration: Pos = 10.0
-    record_every: Annotated[int, Field(ge=1)] = 10
-    max_delay_ms: NonNeg | None = None
-    model: str | None = None
-    octarotor: OctarotorSpec = OctarotorSpec()
-
-    @property
-    def steps(self) -> int:
-        return int(round(self.duration / self.dt))
+class TeleopSimSpec(WbcSimSpec):
+    max_delay_ms: NonNeg | None = None  # channel buffer (one way); default: the largest delay a case can draw
 
 
 class TeleopStudySpec(_Strict):

@@ -11,8 +11,9 @@ bias minus gravity, is quadratic in qd with symmetric Christoffel symbols, so th
 jvp of the velocity pass per vector.
 
 Symbols -> names: J -> ``J_tool`` (6, n); J_2 (4.18) -> ``secondary_selection()``; Z (n-6, n) ->
-``Z``; N (4.2) -> ``N``; Jbar (4.1) -> ``extended_jacobian``; Lambda (4.3) -> diag(``Lambda_x``,
-``Lambda_n``) (4.5); mu (4.4) appears only in the products ``mu_xn_Vn`` and ``mu_nx_V`` of (4.9).
+``Z``; N (4.2) -> ``N``; Jbar (4.1) = [J; N] (never formed: its inverse is [M^-1 J^T Lambda_x, Z^T]);
+Lambda (4.3) -> diag(``Lambda_x``, ``Lambda_n``) (4.5); mu (4.4) appears only in the products
+``mu_xn_Vn`` and ``mu_nx_V`` of (4.9).
 
 Used standalone (``sam.simulate``: regulation/tracking of a desired tool pose and twist) and as the
 slave controller of the teleoperation loop: ``torques(wb, F_x, F_n, gains)`` takes any tool-frame
@@ -76,16 +77,6 @@ def dynamic_nullspace_map(Z, M):
     return jnp.linalg.solve(ZM @ Z.T, ZM)
 
 
-def extended_jacobian(J_tool, N):
-    """Jbar = [J; N] (4.1): (n, n), invertible where J has full rank."""
-    return jnp.concatenate([J_tool, N], axis=0)
-
-
-def task_inertia(J_ext, M):
-    """Lambda = (Jbar M^-1 Jbar^T)^-1 (4.3) as a dense matrix (tests; the controller uses the blocks)."""
-    return jnp.linalg.inv(J_ext @ jnp.linalg.solve(M, J_ext.T))
-
-
 class WholeBody(NamedTuple):
     """The controller's quantities at (q, qd), all from one linearised pass."""
 
@@ -100,6 +91,7 @@ class WholeBody(NamedTuple):
     Z: jnp.ndarray  # (n-6, n)
     N: jnp.ndarray  # (n-6, n) (4.2)
     Lambda_x: jnp.ndarray  # (6, 6) (4.5)
+    Lambda_x_inv: jnp.ndarray  # (6, 6) J M^-1 J^T, the metric of the admittance PC (3.21)
     Lambda_n: jnp.ndarray  # (n-6, n-6) (4.5), = Z M Z^T
     V: jnp.ndarray  # (6,) tool body twist J qd
     V_n: jnp.ndarray  # (n-6,) null-space velocity N qd
@@ -144,7 +136,8 @@ def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joi
 
     bias, gravity = bias_at(qd), bias_at(jnp.zeros_like(qd))
     M_chol = jsl.cho_factor(M)
-    Lambda_x = jnp.linalg.inv(J @ jsl.cho_solve(M_chol, J.T))
+    Lambda_x_inv = J @ jsl.cho_solve(M_chol, J.T)
+    Lambda_x = jnp.linalg.inv(Lambda_x_inv)
     Lambda_n = Z @ M @ Z.T
     V, V_n = J @ qd, N @ qd
     w1 = Z.T @ V_n
@@ -160,7 +153,7 @@ def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joi
     return WholeBody(
         M=M, bias=bias, gravity=gravity, R_world_tool=d.site_xmat[sites.tool], p_world_tool=d.site_xpos[sites.tool],
         J_tool=J, J_tool_dot=J_dot, J_platform=plant.site_jacobian(mx, d, sites.platform), Z=Z, N=N,
-        Lambda_x=Lambda_x, Lambda_n=Lambda_n, V=V, V_n=V_n, mu_xn_Vn=mu_xn_Vn, mu_nx_V=mu_nx_V,
+        Lambda_x=Lambda_x, Lambda_x_inv=Lambda_x_inv, Lambda_n=Lambda_n, V=V, V_n=V_n, mu_xn_Vn=mu_xn_Vn, mu_nx_V=mu_nx_V,
         manipulability=w, manipulability_gradient=dw,
     )
 
