@@ -45,7 +45,7 @@ else:
     from tdpa_jax.sam import teleop, teleop_study  # noqa: E402
 
     study = config.resolve_study("ch5-sam-teleop")
-    study = study.model_copy(update={"cases": study.cases[1:]})  # with the SE(3) compensator
+    study = study.model_copy(update={"cases": [c for c in study.cases if c.name == "tdpa-se3-compensator"]})
     model, cfg, params, in_axes = teleop_study.build(study)
     mx, sites = plant.put(model)
     cfg = cfg._replace(steps=args.steps, record_every=0)

@@ -1,17 +1,27 @@
-import jax
+import os
+import subprocess
+import sys
+
+# The in-process tests compile MJX programs on the CPU: with XLA fusion off they compile in the same
+# time and run about 4x faster (tdpa_jax.cli._unfused_cpu_compilation). Set before jax is imported;
+# the CLI subprocesses get the user's flags back (run_cli), so the committed 1-DoF baselines are
+# checked under the default flags, as a user's CI would.
+USER_XLA_FLAGS = os.environ.get("XLA_FLAGS")
+os.environ["XLA_FLAGS"] = ((USER_XLA_FLAGS or "") + " --xla_disable_hlo_passes=fusion").strip()
+
+import jax  # noqa: E402
 
 # Tests run in float64 (DESIGN section 4); the library itself never touches jax.config.
 jax.config.update("jax_enable_x64", True)
 
 
-import os  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-
-
 def run_cli(*args, cwd, env_extra=None, popen=False, timeout=900):
     """Run ``python -m tdpa_jax ARGS`` in a subprocess on the CPU (as a user's shell would)."""
-    env = dict(os.environ, JAX_PLATFORMS="cpu", **(env_extra or {}))
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("XLA_FLAGS")
+    if USER_XLA_FLAGS is not None:
+        env["XLA_FLAGS"] = USER_XLA_FLAGS
+    env.update(env_extra or {})
     cmd = [sys.executable, "-m", "tdpa_jax", *map(str, args)]
     if popen:
         return subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

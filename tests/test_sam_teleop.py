@@ -1,5 +1,6 @@
 """The SE(3) P-F loop with the SAM as slave through the ch5-sam-teleop study (shortened): one compiled batch
-of three cases, zero delay (compensator on), 700 ms RTT without and with the SE(3) compensator (float64)."""
+of five cases, zero delay (compensator on), 700 ms RTT without and with the SE(3) compensator, a jittery
+lossy channel, and a wall contact (float64); and forward-mode derivatives of the drift in k_R, K_T."""
 import copy
 import json
 import tomllib
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 
 from tdpa_jax import config, lie
-from tdpa_jax.sam import teleop_study
+from tdpa_jax.sam import plant, teleop, teleop_study
 
 ROOT = Path(__file__).resolve().parents[1]
 RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "ch5-sam-teleop.toml").read_text())
@@ -19,14 +20,18 @@ K_COMP = 0.02
 
 
 def study_with(**sim):
-    """ch5-sam-teleop shortened to 4 s (the operator's motion compressed) plus a zero-delay case."""
+    """ch5-sam-teleop shortened to 5 s (the operator's motion compressed), plus a jittery lossy case and a wall."""
     raw = copy.deepcopy(RAW)
     raw["sim"].update(sim)
     raw["defaults"]["operator"] = {"reference": {
         "times": [0.0, 0.3, 2.0, 2.5, 3.5],
         "translations": [[0, 0, 0], [0, 0, 0], [0.3, 0.1, -0.2], [0.3, 0.1, -0.2], [0.1, 0.0, -0.1]],
         "rotations": [[0, 0, 0], [0, 0, 0], [0.0, 0.3, 0.3], [0.0, 0.3, 0.3], [0.1, 0.1, 0.0]]}}
-    raw["cases"] = [{"name": "zero-delay", "rtt_ms": 0.0, "compensator": "se3"}] + raw["cases"]
+    assert raw["cases"][0]["rtt_ms"] == 0.0  # the study's zero-delay reference comes first
+    raw["cases"] = raw["cases"] + [
+        {"name": "jitter-loss", "rtt_ms": 300.0, "compensator": "se3", "loss": 0.2, "seed": 3,
+         "channel": {"forward": {"jitter_ms": 30.0}, "backward": {"jitter_ms": 30.0}}},
+        {"name": "wall", "compensator": "se3", "wall": {"point": [0.0, 0.0, -0.08], "stiffness": 5000.0, "damping": 50.0}}]
     return config.parse_any_study(raw)
 
 
@@ -34,14 +39,15 @@ def study_with(**sim):
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("ch5")
     result, summary, records = teleop_study.run_teleop_study(
-        study_with(duration=4.0, record_every=5), out, figures=True, progress=lambda *_: None, return_arrays=True)
+        study_with(duration=5.0, record_every=5), out, figures=True, progress=lambda *_: None, return_arrays=True)
     return summary, records, result, out
 
 
 def test_study_outputs(runs):
     _, _, result, out = runs
     summary = json.loads((out / "summary.json").read_text())
-    assert [c["name"] for c in summary["cases"]] == ["zero-delay", "tdpa-no-compensator", "tdpa-se3-compensator"]
+    assert [c["name"] for c in summary["cases"]] == ["no-delay", "tdpa-no-compensator", "tdpa-se3-compensator",
+                                                     "jitter-loss", "wall"]
     required = {"name", "rtt_ms", "compensator", "pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drift_max",
                 "peak_force_master", "peak_torque_master", "peak_force_slave", "peak_torque_slave",
                 "min_passivity_margin", "passive", "thrust_feasible_fraction"}
@@ -77,8 +83,12 @@ def test_zero_delay_synchronises_and_the_pcs_stay_inactive(runs):
     # the slave reference is the master pose one step earlier: within dT x the master speed
     speed = np.abs(np.diff(rec.p_master[0], axis=0)).max() / 5
     assert np.abs(rec.p_ref[0] - rec.p_master[0]).max() <= 1.5 * speed + 1e-12
-    # the WBC follows it with the lag of a PD without feedforward (section 4.4.2): centimetres here
-    assert np.abs(rec.p_slave[0] - rec.p_ref[0]).max() < 0.05
+    # the tool follows it with the lag of a PD without twist feedforward: time constant K_D / k_v (4.16)
+    lag = 230.0 / 500.0
+    ref_speed = np.linalg.norm(np.diff(rec.p_ref[0], axis=0), axis=1).max() / (5 * 0.001)
+    error = np.linalg.norm(rec.p_slave[0] - rec.p_ref[0], axis=1)
+    assert error.max() < lag * ref_speed
+    assert error[-1] < 0.1 * error.max()  # and converges once the operator holds
 
 
 def test_delay_causes_drift_and_the_compensator_reduces_it(runs):
@@ -107,3 +117,63 @@ def test_se3_drift_contraction_where_the_compensator_acts_unhindered(runs):
     R_ad = np.asarray(jax.vmap(lie.so3_exp)(rec.v_drift_comp[case][:, :3] * dt))
     contracted = np.asarray(jax.vmap(lie.so3_distance)(jnp.einsum("kij,kjl->kil", R_ad, rec.drift_prev.R[case])))
     np.testing.assert_allclose(contracted[prev_angle > 1e-6], (1 - K_COMP) * prev_angle[prev_angle > 1e-6], rtol=1e-9)
+
+
+def test_jittery_lossy_channel_stays_passive_and_the_compensator_still_acts(runs):
+    summary, rec = runs[:2]
+    case = 3
+    assert summary.pc_fraction_slave[case] > 0.01 and summary.pc_fraction_master[case] > 0.01
+    assert summary.min_passivity_margin[case] >= -1e-9
+    # the compensator contracts whatever drift the PC and the lost packets left: final below the peak
+    assert summary.pos_drift_final[case] < 0.5 * summary.pos_drift_max[case]
+    assert np.abs(rec.v_drift_comp[case]).max() > 0
+
+
+def test_wall_contact_is_felt_on_the_master_and_stops_the_tool(runs):
+    """The operator pushes the slave 0.12 m into a 5000 N/m wall (world -z): the wall pushes back, holds the
+    tool within millimetres, and the master feels far more force than in the same case without the wall."""
+    summary, rec, result = runs[:3]
+    case, free = 4, 2
+    z_wall = rec.p_slave[case, 0, 2] - 0.08
+    push = np.linalg.norm(rec.wrench_env[case][:, 3:], axis=1)  # the wall's normal force (body frame)
+    assert push.max() > 20.0 and np.all(np.abs(rec.wrench_env[case][:, :3]) == 0.0)
+    assert rec.p_slave[case][:, 2].min() > z_wall - 0.02
+    assert np.all(push[rec.p_slave[case][:, 2] > z_wall + 1e-6] == 0.0)  # only in contact
+    assert summary.peak_force_master[case] > 2.0 * summary.peak_force_master[free]
+    assert result["cases"][case]["passive"]
+
+
+@pytest.fixture(scope="module")
+def drift_jvp():
+    """Final position + rotation drift of a 0.5 s rollout (100 ms RTT, the operator moving from t = 0) as a
+    function of theta = (k_R, K_T scale), with its directional derivative (forward mode, exact PC law)."""
+    raw = copy.deepcopy(RAW)
+    raw["sim"].update(duration=0.5)
+    raw["defaults"].update(rtt_ms=100.0, operator={"reference": {
+        "times": [0.0, 0.5], "translations": [[0, 0, 0], [0.1, 0.05, -0.05]], "rotations": [[0, 0, 0], [0.0, 0.1, 0.1]]}})
+    raw["cases"] = [{"name": "gradient", "compensator": "se3"}]
+    study = config.parse_any_study(raw)
+    model, cfg, params, _ = teleop_study.build(study)
+    cfg = cfg._replace(record_every=0)
+    mx, sites = plant.put(model)
+
+    def cost(theta):
+        p = params._replace(k_rot=theta[0], K_trans=theta[1] * jnp.eye(3))
+        summary = teleop.rollout(mx, sites, cfg, p)[1]
+        return summary.pos_drift_final + summary.rot_drift_final, summary.pc_fraction_slave
+
+    return jax.jit(lambda theta, direction: jax.jvp(cost, (theta,), (direction, ))[::1])
+
+
+def test_drift_derivatives_in_k_R_and_K_T_match_finite_differences(drift_jvp):
+    theta = np.array([0.02, 0.02])
+    (value, pc_fraction), (derivative, _) = drift_jvp(theta, np.array([1.0, 0.0]))
+    assert pc_fraction > 0.01  # the PC switches inside the horizon: the exact law is differentiated
+    for direction in (np.array([1.0, 0.0]), np.array([0.0, 1.0]), np.array([0.6, -0.8])):
+        (value, _), (derivative, _) = drift_jvp(theta, direction)
+        h = 1e-6
+        plus = float(drift_jvp(theta + h * direction, direction)[0][0])
+        minus = float(drift_jvp(theta - h * direction, direction)[0][0])
+        fd = (plus - minus) / (2 * h)
+        assert np.isfinite(float(value)) and np.isfinite(float(derivative))
+        np.testing.assert_allclose(float(derivative), fd, rtol=1e-3, atol=1e-9)

@@ -13,6 +13,18 @@ Frames: each port uses its own coordinates consistently (master port: F^ . V_m i
 frame; slave port: F_s . V_sd in D, the tool's reference frame), which is all the energy
 bookkeeping of the TDPN needs. g_E of step k-1 gives Ad in (3.37), as V_ad (3.39) uses it.
 
+The slave's local controller: F_s = -[k_w log R_DT; k_v R_DT^T p_DT] - K_D (V_tool - c Ad V_sd(k-1)),
+(4.16) with the desired twist scaled by ``twist_feedforward`` c. Default c = 0 (damping on the tool
+twist, the desired pose carries the motion): the slave port (spring + damper to ground + the
+decoupled task dynamics) is then passive in discrete time up to the spring's k dT^2 |V_sd|^2 / 2 a
+step. With c = 1 ((4.16) verbatim) the damper sees the PC-corrected twist one step late, and
+sum_k F_s(k) . V_sd(k) contains c K_D V_sd(k-1) . V_sd(k), which is negative wherever the PC makes
+V_sd chatter: the slave port becomes ACTIVE. Measured at 700 ms RTT (ch5-sam-teleop, float64):
+c = 1 emitted E_in^S = 75 J against 16 J received, both PCs removed ~300 J, and master and slave
+kept oscillating (0.1 m) after the motion; c = 0 emitted 0.1 J and settled. Solving the PD and the
+PC in the same step (an exact feedthrough admittance PC) was tried and dropped: the damper's power
+K_D V_sd . V_sd then has to come from the master's energy and the slave locked (PC active 90 %).
+
 Order within step k as in ``teleop`` (two-phase packets): samples, ports, energies, PCs, references,
 physics (master device; SAM with tau (4.6)-(4.9) + J^T F_env, semi-implicit Euler).
 """
@@ -45,6 +57,7 @@ class SamTeleopParams(NamedTuple):
     q0: jnp.ndarray  # (13,) the slave's initial configuration; the master starts at its tool pose
     k_rot: jnp.ndarray  # () k_R of (3.39), in (0, 2); 0 disables
     K_trans: jnp.ndarray  # (3, 3) K_T of (3.40), eigenvalues in (0, 2); 0 disables
+    twist_feedforward: jnp.ndarray  # () c in [0, 1]: the slave PD damps V_tool - c Ad V_sd(k-1); see the module docstring
     wall: cartesian.PlaneWallParams
     forward: channel.ChannelParams
     backward: channel.ChannelParams
@@ -153,7 +166,8 @@ def step(mx, sites, config: SamTeleopConfig, params: SamTeleopParams, state: Sam
     wb = wbc.whole_body(mx, sites, state.q, state.qd)
     g_tool = lie.SE3(wb.R_world_tool, wb.p_world_tool)
     # 1. samples: F_s toward the reference of step k-1, the master twist
-    force_slave = geometric_pd.pd_wrench(state.g_ref, state.V_ref, g_tool, wb.V, params.wbc.k_v, params.wbc.k_w, params.wbc.K_D)
+    force_slave = geometric_pd.pd_wrench(state.g_ref, params.twist_feedforward * state.V_ref, g_tool, wb.V,
+                                         params.wbc.k_v, params.wbc.k_w, params.wbc.K_D)
     v_master = state.master.twist
     fwd = channel.send_sample(state.forward, v_master, k, params.forward)
     bwd = channel.send_sample(state.backward, force_slave, k, params.backward)

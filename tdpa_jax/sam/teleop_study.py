@@ -67,6 +67,7 @@ class TeleopCaseSpec(_Strict):
     compensator: Literal["none", "se3"] = "se3"
     k_R: float = 0.02
     K_T: float | list[float] | list[list[float]] = 0.02
+    twist_feedforward: Prob = 0.0  # c: the slave PD damps V_tool - c V_sd; c > 0 makes the slave port active (sam.teleop)
     loss: Prob | None = None  # both directions (overrides channel.*.loss)
     seed: Annotated[int, Field(ge=0)] = 0
     channel: ChannelsSpec = ChannelsSpec()
@@ -174,7 +175,7 @@ def build(study: TeleopStudySpec):
             wbc=wbc_study.wbc_gains(case.slave), plant=plant.nominal_params(model)._replace(
                 mass_scale=np.full(model.nbody, case.slave.mass_scale)),
             q0=q0, k_rot=case.k_R if se3 else 0.0,
-            K_trans=config.gain_matrix(case.K_T, 3) if se3 else np.zeros((3, 3)),
+            K_trans=config.gain_matrix(case.K_T, 3) if se3 else np.zeros((3, 3)), twist_feedforward=case.twist_feedforward,
             wall=cartesian.PlaneWallParams(tool + np.asarray(case.wall.point), np.asarray(case.wall.normal, float),
                                            case.wall.stiffness, case.wall.damping),
             forward=jax.tree.map(lambda x: x[i], forward), backward=jax.tree.map(lambda x: x[i], backward),
