@@ -46,11 +46,18 @@ else:
 
     study = config.resolve_study("ch5-sam-teleop")
     study = study.model_copy(update={"cases": [c for c in study.cases if c.name == "tdpa-se3-compensator"]})
-    model, cfg, params, in_axes = teleop_study.build(study)
+    batches, model = teleop_study.build(study)
+    _, params, in_axes, cfg = next(iter(batches.values()))
     mx, sites = plant.put(model)
     cfg = cfg._replace(steps=args.steps, record_every=0)
     batched_rollout = teleop.batched_rollout
-in_axes = jax.tree.map(lambda _: None, in_axes)._replace(q0=0)
+in_axes = jax.tree.map(lambda _: None, in_axes)
+if args.loop == "wbc":
+    in_axes = in_axes._replace(q0=0)
+    with_q0 = lambda q0: params._replace(q0=q0)  # noqa: E731
+else:
+    in_axes = in_axes._replace(slave=in_axes.slave._replace(q0=0))
+    with_q0 = lambda q0: params._replace(slave=params.slave._replace(q0=q0))  # noqa: E731
 wbc_fn = batched_rollout(mx, sites, cfg, in_axes)
 
 
@@ -80,7 +87,7 @@ rows = []
 home = np.asarray(model.key_qpos[0])
 for batch in [int(b) for b in args.batches.split(",")]:
     q0 = jnp.asarray(home + 0.05 * np.random.default_rng(batch).normal(size=(batch, 13)))
-    wbc_compile, wbc_run, (summary, _) = timed(wbc_fn, params._replace(q0=q0))
+    wbc_compile, wbc_run, (summary, _) = timed(wbc_fn, with_q0(q0))
     raw_compile, raw_run, _ = timed(raw_fn, q0)
     finite = float(np.mean(np.asarray(summary.finite)))
     row = {"batch": batch, "steps": args.steps,

@@ -80,6 +80,8 @@ def main(argv=None) -> int:
         elif kind == "sam-teleop":
             _unfused_cpu_compilation()
             from .sam.teleop_study import run_teleop_study as run_study
+        elif kind == "cartesian-teleop":
+            from .device_study import run_device_study as run_study
         else:
             from .study import run_study
 

@@ -310,11 +310,12 @@ def check_out_dir(out_dir: Path):
         raise StudyError(f"--out {out_dir}: exists and is not a directory")
 
 
-STUDY_KINDS = ("teleop", "sam-wbc", "sam-teleop")
+STUDY_KINDS = ("teleop", "sam-wbc", "sam-teleop", "cartesian-teleop")
 
 
 def parse_any_study(raw: dict):
-    """A study of any kind (top-level ``kind``, default "teleop"): StudySpec, sam.study.WbcStudySpec or sam.teleop_study.TeleopStudySpec."""
+    """A study of any kind (top-level ``kind``, default "teleop"): StudySpec, sam.study.WbcStudySpec,
+    sam.teleop_study.TeleopStudySpec or device_study.DeviceStudySpec."""
     kind = raw.get("kind", "teleop")
     if kind == "sam-wbc":
         from .sam.study import parse_wbc_study
@@ -324,6 +325,10 @@ def parse_any_study(raw: dict):
         from .sam.teleop_study import parse_teleop_study
 
         return parse_teleop_study(raw)
+    if kind == "cartesian-teleop":
+        from .device_study import parse_device_study
+
+        return parse_device_study(raw)
     if kind != "teleop":
         raise StudyError(f"field 'kind': {kind!r} is not a study kind; allowed: {', '.join(STUDY_KINDS)}")
     return parse_study(raw)

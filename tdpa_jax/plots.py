@@ -130,6 +130,22 @@ def se3_teleop_figure(traj: dict, title: str) -> bytes:
     return _png(fig)
 
 
+def spectrum_figure(freqs, spectra, names: list[str], title: str) -> bytes:
+    """Amplitude spectra (one line per case, log scale), e.g. of the master force: the impedance PC's
+    high-frequency oscillations show as the tail above a few Hz."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for spectrum, name in zip(spectra, names):
+        ax.semilogy(freqs[1:], spectrum[1:] + 1e-12, lw=0.7, label=name)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("amplitude [N]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)
+
+
 def delay_figure(rows: list[dict]) -> bytes:
     """Final position drift and peak slave force against RTT, one line per (compensator, loss)."""
     plt = _plt()

@@ -153,7 +153,8 @@ def drift_jvp():
         "times": [0.0, 0.5], "translations": [[0, 0, 0], [0.1, 0.05, -0.05]], "rotations": [[0, 0, 0], [0.0, 0.1, 0.1]]}})
     raw["cases"] = [{"name": "gradient", "compensator": "se3"}]
     study = config.parse_any_study(raw)
-    model, cfg, params, _ = teleop_study.build(study)
+    batches, model = teleop_study.build(study)
+    (_, params, _, cfg), = batches.values()
     cfg = cfg._replace(record_every=0)
     mx, sites = plant.put(model)
 

@@ -255,8 +255,6 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     if out_dir is not None:
         check_out_dir(Path(out_dir))
     model, config, params, in_axes, ratios = build(study)
-    import jax
-
     from ..study import compile_and_run, table_files, write_all
     from . import plant, simulate
 

@@ -1,0 +1,122 @@
+"""Cartesian device teleoperation studies (``kind = "cartesian-teleop"``): two 6-DoF Cartesian devices in
+the SE(3) P-F loop (``se3_teleop`` with ``DeviceSlave``), the simulated counterpart of the DLR
+Bimanual Haptic Device experiment of section 3.6.3 (ch3-6dof-hug).
+
+The slave is a device of the master's kind (constant NOMINAL LWR-like Cartesian inertia and damping,
+``cartesian``) under a Cartesian PD (4.16) toward the reference g_D, touching a plane spring-damper
+wall. A case has every field of ``se3_study.SE3CaseSpec`` plus ``slave``. Outputs: those of
+``se3_study`` plus ``comparison.md`` (drift, peak forces, dissipated energy and master-PC activity of
+every case side by side: coupled vs concatenated, with vs without compensator and filter) and
+``master_spectrum.png`` (amplitude spectrum of the master force per case).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from . import se3_study
+from .config import Pos, StudyError, _Strict
+from .se3_study import SE3CaseSpec, SE3SimSpec, Six, Three
+from .sam.study import Gain, _symmetric
+
+
+class DeviceSlaveSpec(_Strict):
+    """The slave device and its Cartesian PD (4.16); damping ratios ~0.7 for the default inertia."""
+
+    inertia: Six = [1.0, 1.0, 1.0, 10.0, 10.0, 10.0]  # [kg m^2] x3, [kg] x3 (NOMINAL, LWR-like)
+    damping: Six = [1.0, 1.0, 1.0, 10.0, 10.0, 10.0]
+    k_v: Pos = 1000.0  # [N/m]
+    k_w: Pos = 50.0  # [N m/rad]
+    K_D: Gain = [10.0, 10.0, 10.0, 150.0, 150.0, 150.0]  # on [omega; v]
+    position: Three = [0.6, 0.0, 0.4]  # initial tool position [m]; the tool starts aligned with the world
+
+
+class DeviceCaseSpec(SE3CaseSpec):
+    slave: DeviceSlaveSpec = DeviceSlaveSpec()
+
+
+class DeviceStudySpec(_Strict):
+    name: str
+    description: str = ""
+    kind: Literal["cartesian-teleop"] = "cartesian-teleop"
+    sim: SE3SimSpec = SE3SimSpec()
+    cases: list[DeviceCaseSpec]
+
+
+def _check_slave(case: DeviceCaseSpec, sim: SE3SimSpec):
+    s = case.slave
+    if min(s.inertia) <= 0 or min(s.damping) < 0:
+        raise StudyError("field 'slave.inertia' must be > 0 and 'slave.damping' >= 0 on every axis")
+    K_D = _symmetric("slave.K_D", s.K_D, True)
+    ratio = float(sim.dt * np.max(np.linalg.eigvals(np.linalg.solve(np.diag(s.inertia), K_D)).real))
+    if ratio >= 1.0:
+        raise StudyError(f"field 'slave.K_D': dt * max eig(Lambda^-1 K_D) = {ratio:.3g}, must be < 1 for the explicit PD")
+    se3_study.check_explicit_bounds(case, K_D, sim.dt)
+
+
+def parse_device_study(raw: dict) -> DeviceStudySpec:
+    cases, sim = se3_study.parse_cases(raw, DeviceCaseSpec, SE3SimSpec, _check_slave)
+    return DeviceStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
+
+
+def build(study: DeviceStudySpec):
+    """{(pc, filter): (indices, params, in_axes, config)}: every check done, nothing compiled."""
+    from . import cartesian, lie, se3_teleop
+
+    def per_case(i, case, forward, backward):
+        s = case.slave
+        position = np.asarray(s.position, float)
+        slave = se3_teleop.DeviceSlaveParams(cartesian.CartesianDeviceParams(np.diag(s.inertia), np.diag(s.damping)),
+                                             lie.SE3(np.eye(3), position))
+        pd = se3_study.slave_pd(s.k_v, s.k_w, _symmetric("slave.K_D", s.K_D, True), case)
+        return se3_study.case_params(case, pd, slave, forward, backward, position)
+
+    return se3_study.groups(study, per_case)
+
+
+def comparison_table(rows: list[dict]) -> str:
+    """Markdown: the constructions and options side by side."""
+    head = ["case", "pc", "comp.", "filter", "p_E final [mm]", "phi_E final [mrad]", "p_E max [mm]", "F_s peak [N]",
+            "F_m peak [N]", "T_m peak [N m]", "E_PC^M [J]", "E_PC^S [J]", "PC^M on/s", "rms dF_m/dt [N/s]", "passive"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["name"], r["pc"], r["compensator"], "on" if r["master_filter"] else "off",
+                 f"{1e3 * r['pos_drift_final']:.2f}", f"{1e3 * r['rot_drift_final']:.2f}", f"{1e3 * r['pos_drift_max']:.1f}",
+                 f"{r['peak_force_slave']:.1f}", f"{r['peak_force_master']:.1f}", f"{r['peak_torque_master']:.2f}",
+                 f"{r['energy_pc_master']:.3g}", f"{r['energy_pc_slave']:.3g}", f"{r['pc_onset_rate_master']:.2f}",
+                 f"{r['master_wrench_rate_rms']:.3g}", "yes" if r["passive"] else "NO"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def master_spectra(traj: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(frequencies [Hz], amplitude spectra (cases, f)) of |force part of F_m| at the recording rate."""
+    t = traj["t"][0]
+    force = np.linalg.norm(traj["wrench_master"][..., 3:], axis=-1)
+    force = force - force.mean(axis=-1, keepdims=True)
+    spectrum = np.abs(np.fft.rfft(force * np.hanning(force.shape[-1]), axis=-1)) * 2 / force.shape[-1]
+    return np.fft.rfftfreq(force.shape[-1], d=float(t[1] - t[0])), spectrum
+
+
+def _extra_files(study, rows, traj, figures: bool) -> dict[str, bytes]:
+    files = {"comparison.md": comparison_table(rows).encode()}
+    if figures:
+        from . import plots
+
+        freqs, spectra = master_spectra(traj)
+        files["master_spectrum.png"] = plots.spectrum_figure(freqs, spectra, [c.name for c in study.cases],
+                                                             "|F_m| amplitude spectrum (master force)")
+    return files
+
+
+def run_device_study(study: DeviceStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):
+    """Run every case (one batch per PO-PC construction and filter setting); write results to ``out_dir``."""
+    from .se3_teleop import DeviceSlave
+
+    def build_all(study):
+        return build(study), lambda params: DeviceSlave(), "two Cartesian devices on SE(3)"
+
+    result = se3_study.run(study, out_dir, build_all, None, figures, progress, return_arrays, extra_files=_extra_files)
+    return result

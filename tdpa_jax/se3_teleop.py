@@ -1,0 +1,353 @@
+"""Time-delayed bilateral teleoperation on SE(3), one scan step, for any 6-DoF Cartesian slave.
+
+P-F architecture: a 6-DoF Cartesian master (``cartesian``) driven by an SE(3) operator impedance;
+master body twist V_m and its input energy go through the forward channel; on the slave side the
+SE(3) compensator twist V_ad (3.39)-(3.40) is added to the delayed twist V~_sd (frame D~, the
+delayed master frame), the sum is mapped to the slave reference frame D by Ad_{g_E}^-1 (3.37), the
+admittance PC removes what the PO requires, and the slave reference g_D integrates V_sd (3.34); the
+slave's Cartesian PD wrench F_s toward g_D (4.16) and its energy go back; the impedance PC acts on
+the master. Drift g_E = g_D~^-1 g_D (3.36). PO-PC coupled (3.17)-(3.24), with the master inertia
+and the slave's Lambda^-1, or concatenated (3.13)-(3.16), one per DoF of [omega; v]
+(``SE3TeleopConfig.coupled``).
+
+The slave is a model object (``Slave``): the SAM under its whole-body controller
+(``sam.teleop.SamSlave``) or a Cartesian device (``DeviceSlave``, the HUG-like slave of section 3.6.3).
+
+Frames: each port uses its own coordinates consistently (master port: F^ . V_m in the master body
+frame; slave port: F_s . V_sd in D, the tool's reference frame), which is all the energy
+bookkeeping of the TDPN needs. g_E of step k-1 gives Ad in (3.37), as V_ad (3.39) uses it.
+
+The slave's PD: F_s = -[k_w log R_DT; k_v R_DT^T p_DT] - K_D (V_tool - c Ad V_sd(k-1)), (4.16) with the
+desired twist scaled by ``twist_feedforward`` c. Default c = 0 (damping on the tool twist, the
+desired pose carries the motion): the slave port (spring + damper to ground + passive slave
+dynamics) is then passive in discrete time up to the spring's k dT^2 |V_sd|^2 / 2 a step. With c = 1
+((4.16) verbatim) the damper sees the PC-corrected twist one step late, and sum_k F_s(k) . V_sd(k)
+contains c K_D V_sd(k-1) . V_sd(k), negative wherever the PC makes V_sd chatter: the slave port
+becomes ACTIVE. Measured on the SAM at 700 ms RTT (ch5-sam-teleop, float64): c = 1 emitted
+E_in^S = 75 J against 16 J received, both PCs removed ~300 J, and master and slave kept oscillating
+(0.1 m) after the motion; c = 0 emitted 0.1 J and settled. Solving the PD and the PC in the same step
+(an exact feedthrough admittance PC) was tried and dropped: the damper's power K_D V_sd . V_sd then
+has to come from the master's energy and the slave locked (PC active 90 % of the steps).
+
+Master filter (``SE3TeleopConfig.master_filter``): the passive filter the thesis suggests for the
+impedance PC's high-frequency master forces (section 3.6.3). The network's master port is a virtual
+proxy (inertia Lambda_p) instead of the device; the PC acts on the proxy, and the device is coupled
+to it by an SE(3) spring-damper (4.16) with the exact reaction on the proxy. Mass, spring and damper
+are passive, so the loop's passivity argument is unchanged; the device feels the PC's chatter
+through a second-order low-pass.
+
+Order within step k as in ``teleop`` (two-phase packets): samples, ports, energies, PCs, references,
+physics (master device and proxy; the slave model with F_s + F_env).
+"""
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import cartesian, channel, drift, geometric_pd, lie, passivity
+from .scanning import recorded_scan
+from .teleop import passivity_tolerance
+
+
+class SE3TeleopConfig(NamedTuple):
+    steps: int
+    dt: float = 0.001
+    max_delay_steps: int = 512
+    record_every: int = 10
+    coupled: bool = True  # coupled PO-PC (3.17)-(3.24); False: concatenated per DoF (3.13)-(3.16)
+    master_filter: bool = False  # the proxy + spring-damper between the network and the master
+
+
+class SlavePD(NamedTuple):
+    """The slave's Cartesian PD (4.16) toward the reference g_D."""
+
+    k_v: jnp.ndarray  # () [N/m]
+    k_w: jnp.ndarray  # () [N m/rad]
+    K_D: jnp.ndarray  # (6, 6) on [omega; v]
+    twist_feedforward: jnp.ndarray  # () c in [0, 1], see the module docstring
+
+
+class MasterFilterParams(NamedTuple):
+    proxy: cartesian.CartesianDeviceParams  # the proxy's inertia (and damping)
+    coupling: SlavePD  # the device-proxy spring-damper (its twist_feedforward is 1: a relative damper)
+
+
+class SE3TeleopParams(NamedTuple):
+    master: cartesian.CartesianDeviceParams
+    operator: cartesian.PoseOperatorParams
+    slave_pd: SlavePD
+    slave: Any  # the slave model's parameters
+    k_rot: jnp.ndarray  # () k_R of (3.39), in (0, 2); 0 disables
+    K_trans: jnp.ndarray  # (3, 3) K_T of (3.40), eigenvalues in (0, 2); 0 disables
+    wall: cartesian.PlaneWallParams
+    forward: channel.ChannelParams
+    backward: channel.ChannelParams
+    master_filter: MasterFilterParams  # used when SE3TeleopConfig.master_filter
+
+
+class SlaveSense(NamedTuple):
+    """What the loop needs from the slave at the start of a step."""
+
+    pose: lie.SE3  # tool frame in the world
+    twist: jnp.ndarray  # (6,) tool body twist
+    inertia_inv: jnp.ndarray  # (6, 6) Lambda^-1 of the tool, the admittance PC's metric (3.21)
+    cache: Any  # model-specific (the SAM's WholeBody), handed back to ``advance``
+
+
+class DeviceSlave(NamedTuple):
+    """A Cartesian device as slave (``cartesian``): params are CartesianDeviceParams and the initial pose."""
+
+    def init(self, params):
+        return cartesian.CartesianState(params.pose0, jnp.zeros(6, params.pose0.p.dtype))
+
+    def sense(self, params, state) -> SlaveSense:
+        return SlaveSense(state.pose, state.twist, jnp.linalg.inv(params.device.inertia), None)
+
+    def advance(self, params, state, sense, wrench_control, wrench_env, dt):
+        return cartesian.cartesian_step(state, wrench_control + wrench_env, params.device, dt), jnp.array(True)
+
+
+class DeviceSlaveParams(NamedTuple):
+    device: cartesian.CartesianDeviceParams
+    pose0: lie.SE3
+
+
+class Metrics(NamedTuple):
+    min_passivity_margin: jnp.ndarray
+    pos_drift_max: jnp.ndarray
+    rot_drift_max: jnp.ndarray
+    peak_force_master: jnp.ndarray  # |force part| of the wrench the master device feels [N]
+    peak_torque_master: jnp.ndarray  # [N m]
+    peak_force_slave: jnp.ndarray  # of F_s, tool frame
+    peak_torque_slave: jnp.ndarray
+    pc_steps_master: jnp.ndarray
+    pc_steps_slave: jnp.ndarray
+    pc_onsets_master: jnp.ndarray  # steps where the master PC switches on: its activation rate
+    master_wrench_rate_sq: jnp.ndarray  # sum |F_m(k) - F_m(k-1)|^2: high-frequency content of the master wrench
+    slave_feasible_steps: jnp.ndarray  # the slave model's own check (the SAM: thrusts in range)
+    finite: jnp.ndarray
+
+
+class State(NamedTuple):
+    k: jnp.ndarray
+    master: cartesian.CartesianState
+    proxy: cartesian.CartesianState  # the master filter's proxy (follows the master when unused)
+    master_pose0: lie.SE3
+    slave: Any
+    g_ref: lie.SE3  # g_D, the slave reference
+    V_ref: jnp.ndarray  # D V_sd of the last step
+    g_delayed: lie.SE3  # g_D~, the delayed master pose
+    forward: channel.ChannelState
+    backward: channel.ChannelState
+    port_master: passivity.PortEnergy
+    port_slave: passivity.PortEnergy
+    wrench_master: jnp.ndarray  # what the master device felt last step
+    pc_active_master: jnp.ndarray
+    metrics: Metrics
+
+
+class Output(NamedTuple):
+    t: jnp.ndarray
+    p_master: jnp.ndarray
+    rpy_master: jnp.ndarray
+    p_slave: jnp.ndarray
+    rpy_slave: jnp.ndarray
+    p_ref: jnp.ndarray
+    rpy_ref: jnp.ndarray
+    wrench_master: jnp.ndarray  # F_m the master device feels (6,)
+    wrench_slave: jnp.ndarray  # F_s (6,)
+    wrench_env: jnp.ndarray  # F_env on the tool (6,)
+    energy_in_master: jnp.ndarray  # summed over DoFs for the concatenated PO-PC
+    energy_out_master: jnp.ndarray
+    energy_pc_master: jnp.ndarray
+    energy_in_slave: jnp.ndarray
+    energy_out_slave: jnp.ndarray
+    energy_pc_slave: jnp.ndarray
+    pos_drift: jnp.ndarray
+    rot_drift: jnp.ndarray
+    drift_prev: lie.SE3  # g_E(k-1): for checking the contraction (3.46)/(3.48)
+    drift_now: lie.SE3  # g_E(k)
+    v_delayed: jnp.ndarray  # D~ V~_sd(k)
+    v_drift_comp: jnp.ndarray  # D~ V_ad(k)
+    pc_active_master: jnp.ndarray
+    pc_active_slave: jnp.ndarray
+
+
+class Summary(NamedTuple):
+    pos_drift_final: jnp.ndarray
+    rot_drift_final: jnp.ndarray
+    pos_drift_max: jnp.ndarray
+    rot_drift_max: jnp.ndarray
+    peak_force_master: jnp.ndarray
+    peak_torque_master: jnp.ndarray
+    peak_force_slave: jnp.ndarray
+    peak_torque_slave: jnp.ndarray
+    min_passivity_margin: jnp.ndarray
+    energy_throughput: jnp.ndarray
+    energy_pc_master: jnp.ndarray
+    energy_pc_slave: jnp.ndarray
+    pc_fraction_master: jnp.ndarray
+    pc_fraction_slave: jnp.ndarray
+    pc_onset_rate_master: jnp.ndarray  # master PC activations per second
+    master_wrench_rate_rms: jnp.ndarray  # rms |dF_m/dt| [N/s (and N m/s)]
+    slave_feasible_fraction: jnp.ndarray
+    finite: jnp.ndarray
+
+
+def _energy_dim(config: SE3TeleopConfig) -> int:
+    return 1 if config.coupled else 6
+
+
+def init(slave, config: SE3TeleopConfig, params: SE3TeleopParams) -> State:
+    """The initial state: the master (and the proxy) start at the slave's tool pose, at rest."""
+    slave_state = slave.init(params.slave)
+    g0 = slave.sense(params.slave, slave_state).pose
+    dtype = g0.p.dtype
+    zero, izero = jnp.zeros((), dtype), jnp.array(0, jnp.int32)
+    ch = functools.partial(channel.init, 6, _energy_dim(config), config.max_delay_steps, dtype)
+    port = functools.partial(passivity.init_port, _energy_dim(config), dtype)
+    at_rest = cartesian.CartesianState(g0, jnp.zeros(6, dtype))
+    return State(
+        k=izero, master=at_rest, proxy=at_rest, master_pose0=g0, slave=slave_state, g_ref=g0, V_ref=jnp.zeros(6, dtype),
+        g_delayed=g0, forward=ch(), backward=ch(), port_master=port(), port_slave=port(), wrench_master=jnp.zeros(6, dtype),
+        pc_active_master=jnp.array(False),
+        metrics=Metrics(jnp.array(jnp.inf, dtype), zero, zero, zero, zero, zero, zero, izero, izero, izero, zero, izero,
+                        jnp.array(True)),
+    )
+
+
+def _coupling_wrenches(proxy: cartesian.CartesianState, master: cartesian.CartesianState, coupling: SlavePD):
+    """The device-proxy spring-damper (4.16): (wrench on the master, its exact reaction on the proxy),
+    each in its own body frame: F_P = -Ad_{g_MP}^T F_M (power-consistent, so the element is passive)."""
+    on_master = geometric_pd.pd_wrench(proxy.pose, proxy.twist, master.pose, master.twist, coupling.k_v, coupling.k_w,
+                                       coupling.K_D)
+    g_master_proxy = lie.compose(lie.inverse(master.pose), proxy.pose)
+    return on_master, -(lie.adjoint(g_master_proxy).T @ on_master)
+
+
+def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
+    """One P-F step on SE(3) (module docstring). Returns (state, Output)."""
+    k, dt = state.k, jnp.asarray(config.dt, state.g_ref.p.dtype)
+    coupled = config.coupled
+    sense = slave.sense(params.slave, state.slave)
+    pd = params.slave_pd
+    # the network's master port: the proxy when the filter is on, else the device
+    port_node = state.proxy if config.master_filter else state.master
+    port_inertia = params.master_filter.proxy.inertia if config.master_filter else params.master.inertia
+    # 1. samples: F_s toward the reference of step k-1, the master twist
+    force_slave = geometric_pd.pd_wrench(state.g_ref, pd.twist_feedforward * state.V_ref, sense.pose, sense.twist,
+                                         pd.k_v, pd.k_w, pd.K_D)
+    v_master = port_node.twist
+    fwd = channel.send_sample(state.forward, v_master, k, params.forward)
+    bwd = channel.send_sample(state.backward, force_slave, k, params.backward)
+    fwd, v_delayed = channel.receive_sample(fwd, k)
+    bwd, force_hat = channel.receive_sample(bwd, k)
+    # 2. ports; the compensator twist (D~ frame) mapped into D by Ad_{g_E}^-1 (3.37)
+    g_drift = drift.se3_drift(state.g_delayed, state.g_ref)
+    port_m = passivity.update_port(state.port_master, passivity.port_power(force_hat, v_master, coupled), dt)
+    v_drift_comp = drift.se3_velocity(g_drift, params.k_rot, params.K_trans, dt)
+    v_in = lie.adjoint(lie.inverse(g_drift)) @ (v_delayed + v_drift_comp)
+    port_s = passivity.update_port(state.port_slave, -passivity.port_power(force_slave, v_in, coupled), dt)
+    # 3. energies
+    fwd = channel.send_energy(fwd, port_m.energy_in)
+    bwd = channel.send_energy(bwd, port_s.energy_in)
+    fwd, energy_in_master_rx = channel.receive_energy(fwd)
+    bwd, energy_in_slave_rx = channel.receive_energy(bwd)
+    # 4. PCs: impedance with the master-port inertia, admittance with the slave's Lambda^-1 (3.21)
+    # rounding-level deficits pass (see passivity.pc_gain): a quarter of the verdict's tolerance
+    rounding = 0.25 * passivity_tolerance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
+    observed_m = passivity.observe(port_m, energy_in_slave_rx)
+    pc_m = passivity.pc_correction(observed_m, v_master, port_inertia, dt, coupled, rounding)
+    wrench_port = -force_hat - pc_m.correction
+    observed_s = passivity.observe(port_s, energy_in_master_rx)
+    pc_s = passivity.pc_correction(observed_s, force_slave, sense.inertia_inv, dt, coupled, rounding)
+    V_ref = v_in - pc_s.correction
+    port_m = port_m._replace(energy_pc=port_m.energy_pc + pc_m.dissipated)
+    port_s = port_s._replace(energy_pc=port_s.energy_pc + pc_s.dissipated)
+    margin = jnp.minimum((observed_m + pc_m.dissipated).min(), (observed_s + pc_s.dissipated).min())
+    # 5. references (3.34)-(3.36)
+    g_ref = lie.integrate_body(state.g_ref, V_ref, dt)
+    g_delayed = lie.integrate_body(state.g_delayed, v_delayed, dt)
+    g_drift_now = drift.se3_drift(g_delayed, g_ref)
+    # 6. physics
+    t = k.astype(dt.dtype) * dt
+    wrench_operator = cartesian.operator_wrench(t, state.master_pose0, state.master, params.operator)
+    if config.master_filter:
+        wrench_master, on_proxy = _coupling_wrenches(state.proxy, state.master, params.master_filter.coupling)
+        proxy = cartesian.cartesian_step(state.proxy, wrench_port + on_proxy, params.master_filter.proxy, dt)
+    else:
+        wrench_master = wrench_port
+    master = cartesian.cartesian_step(state.master, wrench_operator + wrench_master, params.master, dt)
+    if not config.master_filter:
+        proxy = master
+    wrench_env = cartesian.plane_wall_wrench(sense.pose, sense.twist, params.wall)
+    slave_state, feasible = slave.advance(params.slave, state.slave, sense, force_slave, wrench_env, dt)
+
+    pos_drift, rot_drift = jnp.linalg.norm(g_drift_now.p), lie.so3_distance(g_drift_now.R)
+    pc_on_m = jnp.any(pc_m.active)
+    m = state.metrics
+    metrics = Metrics(
+        min_passivity_margin=jnp.minimum(m.min_passivity_margin, margin),
+        pos_drift_max=jnp.maximum(m.pos_drift_max, pos_drift), rot_drift_max=jnp.maximum(m.rot_drift_max, rot_drift),
+        peak_force_master=jnp.maximum(m.peak_force_master, jnp.linalg.norm(wrench_master[3:])),
+        peak_torque_master=jnp.maximum(m.peak_torque_master, jnp.linalg.norm(wrench_master[:3])),
+        peak_force_slave=jnp.maximum(m.peak_force_slave, jnp.linalg.norm(force_slave[3:])),
+        peak_torque_slave=jnp.maximum(m.peak_torque_slave, jnp.linalg.norm(force_slave[:3])),
+        pc_steps_master=m.pc_steps_master + pc_on_m.astype(jnp.int32),
+        pc_steps_slave=m.pc_steps_slave + jnp.any(pc_s.active).astype(jnp.int32),
+        pc_onsets_master=m.pc_onsets_master + (pc_on_m & ~state.pc_active_master).astype(jnp.int32),
+        master_wrench_rate_sq=m.master_wrench_rate_sq + jnp.sum((wrench_master - state.wrench_master) ** 2),
+        slave_feasible_steps=m.slave_feasible_steps + feasible.astype(jnp.int32),
+        finite=m.finite & jnp.all(jnp.isfinite(sense.twist)) & jnp.all(jnp.isfinite(master.twist)),
+    )
+    new_state = State(k + 1, master, proxy, state.master_pose0, slave_state, g_ref, V_ref, g_delayed, fwd, bwd, port_m,
+                      port_s, wrench_master, pc_on_m, metrics)
+    out = Output(
+        t=t + dt, p_master=master.pose.p, rpy_master=lie.rpy(master.pose.R), p_slave=sense.pose.p,
+        rpy_slave=lie.rpy(sense.pose.R), p_ref=g_ref.p, rpy_ref=lie.rpy(g_ref.R), wrench_master=wrench_master,
+        wrench_slave=force_slave, wrench_env=wrench_env,
+        energy_in_master=port_m.energy_in.sum(), energy_out_master=port_m.energy_out.sum(),
+        energy_pc_master=port_m.energy_pc.sum(), energy_in_slave=port_s.energy_in.sum(),
+        energy_out_slave=port_s.energy_out.sum(), energy_pc_slave=port_s.energy_pc.sum(),
+        pos_drift=pos_drift, rot_drift=rot_drift, drift_prev=g_drift, drift_now=g_drift_now,
+        v_delayed=v_delayed, v_drift_comp=v_drift_comp, pc_active_master=pc_on_m, pc_active_slave=jnp.any(pc_s.active),
+    )
+    return new_state, out
+
+
+def summarize(state: State, config: SE3TeleopConfig) -> Summary:
+    m, n = state.metrics, float(max(config.steps, 1))
+    g_E = drift.se3_drift(state.g_delayed, state.g_ref)
+    return Summary(
+        pos_drift_final=jnp.linalg.norm(g_E.p), rot_drift_final=lie.so3_distance(g_E.R),
+        pos_drift_max=m.pos_drift_max, rot_drift_max=m.rot_drift_max,
+        peak_force_master=m.peak_force_master, peak_torque_master=m.peak_torque_master,
+        peak_force_slave=m.peak_force_slave, peak_torque_slave=m.peak_torque_slave,
+        min_passivity_margin=m.min_passivity_margin,
+        energy_throughput=state.port_master.energy_in.sum() + state.port_slave.energy_in.sum(),
+        energy_pc_master=state.port_master.energy_pc.sum(), energy_pc_slave=state.port_slave.energy_pc.sum(),
+        pc_fraction_master=m.pc_steps_master / n, pc_fraction_slave=m.pc_steps_slave / n,
+        pc_onset_rate_master=m.pc_onsets_master / (n * config.dt),
+        master_wrench_rate_rms=jnp.sqrt(m.master_wrench_rate_sq / n) / config.dt,
+        slave_feasible_fraction=m.slave_feasible_steps / n, finite=m.finite,
+    )
+
+
+def rollout(slave, config: SE3TeleopConfig, params: SE3TeleopParams):
+    """(final state, Summary, Output trajectory or None)."""
+    body = functools.partial(step, slave, config, params)
+    state, records = recorded_scan(body, init(slave, config, params), config.steps, config.record_every)
+    return state, summarize(state, config), records
+
+
+def batched_rollout(make_slave, config: SE3TeleopConfig, in_axes: SE3TeleopParams):
+    """A jitted function params -> (Summary, trajectory), vmapped over ``in_axes`` (0 / None leaves);
+    ``make_slave(params)`` builds the slave model inside the trace (e.g. with per-case plant parameters)."""
+    def run(params):
+        _, summary, records = rollout(make_slave(params), config, params)
+        return summary, records
+
+    return jax.jit(jax.vmap(run, in_axes=(in_axes,)))
