@@ -2,9 +2,10 @@
 
   tdpa-jax                      run the default study (ch3-1dof-wall) into ./tdpa-runs/ch3-1dof-wall
   tdpa-jax run STUDY [--out DIR] [--duration S] [--precision float32|float64] [--no-figures]
-  tdpa-jax studies              list the built-in studies and sweeps
+  tdpa-jax studies              list the built-in studies, sweeps and tuning configs
   tdpa-jax sweep CONFIG --out DIR [--quick] [--precision ...] [--distributed] [--no-progress]
   tdpa-jax check CONFIG --baseline FILE [--update-baseline] [--quick]
+  tdpa-jax tune CONFIG --out DIR [--no-progress]   tune gains by gradient (optax); rerun to resume
 
 STUDY is a built-in name or a TOML path. Bad input exits with status 2 and a message naming the
 field and the allowed range, before anything is compiled or written.
@@ -42,6 +43,10 @@ def _parser() -> argparse.ArgumentParser:
     ck.add_argument("--baseline", type=Path, required=True)
     ck.add_argument("--update-baseline", action="store_true")
     ck.add_argument("--quick", action="store_true")
+    tu = sub.add_parser("tune", help="tune gains by gradient over training scenarios (optax); rerun to resume")
+    tu.add_argument("config", help="tuning TOML path or built-in name")
+    tu.add_argument("--out", type=Path, required=True)
+    tu.add_argument("--no-progress", action="store_true")
     return p
 
 
@@ -65,9 +70,17 @@ def main(argv=None) -> int:
             sweep = load_sweep(name)
             first = sweep.description.strip().splitlines()[0] if sweep.description else ""
             print(f"sweep  {name:20s} {sweep.scenarios:7d} scenarios  {first}")
+        from .tune import builtin_tunes, load_tune
+
+        for name in builtin_tunes():
+            spec = load_tune(name)[0]
+            first = spec.description.strip().splitlines()[0] if spec.description else ""
+            print(f"tune   {name:20s} {spec.optimizer.steps:7d} iterations {first}")
         return 0
     if args.command in ("sweep", "check"):
         return _sweep_or_check(args)
+    if args.command == "tune":
+        return _tune(args)
     try:
         study = resolve_study(args.study)
         if args.duration is not None:
@@ -103,6 +116,23 @@ def _unfused_cpu_compilation():
         flags = os.environ.get("XLA_FLAGS", "")
         if "xla_disable_hlo_passes" not in flags:
             os.environ["XLA_FLAGS"] = (flags + " --xla_disable_hlo_passes=fusion").strip()
+
+
+def _tune(args) -> int:
+    from .config import StudyError, check_out_dir
+    from .tune import load_tune, run_tune
+
+    try:
+        spec, train, holdout = load_tune(args.config)
+        check_out_dir(args.out)
+        result = run_tune(spec, train, holdout, args.out, progress=not args.no_progress)
+    except StudyError as err:
+        print(f"tdpa-jax: error: {err}", file=sys.stderr)
+        return 2
+    ev = result["evaluation"]
+    print(f"tuned {result['tuned_gains']} (from {result['initial_gains']}); held-out objective "
+          f"{ev['initial_holdout']['objective']:.4g} -> {ev['tuned_holdout']['objective']:.4g}; results in {args.out}")
+    return 0
 
 
 def _sweep_or_check(args) -> int:

@@ -61,7 +61,7 @@ def observe(port: PortEnergy, energy_in_remote):
     return energy_in_remote - port.energy_out + port.energy_pc
 
 
-def pc_gain(observed, norm_sq, dt, tolerance=0.0):
+def pc_gain(observed, norm_sq, dt, tolerance=0.0, temperature=0.0):
     """The PC damping (3.13)/(3.14)/(3.18)/(3.22): 0 if W >= -tolerance, else -W / (dT |x|^2).
 
     Guarded by a double-where, so value and gradient are finite at |x| = 0 (where, in exact
@@ -69,7 +69,22 @@ def pc_gain(observed, norm_sq, dt, tolerance=0.0):
     lets rounding-level deficits pass: where two ports compute the same power in different
     floating-point ways (the SE(3) loop maps twists through Ad), W = -1e-17 would otherwise switch
     the PC on at zero delay; a run stays passive to within that tolerance.
+
+    ``temperature`` tau > 0 (a static float, J): a smooth relaxation of the switch, the deficit
+    max(-W, 0) times smoothstep(-W / tau) (C^1, zero for W >= 0, exactly -W for W <= -tau, so the PC
+    never acts where the exact one would not and resets W to 0 beyond the band). In the band it
+    removes too little (up to ~0.3 tau a step), so a relaxed run may miss passivity by that much.
+    Measured on the 1-DoF wall task (``tune``): it does NOT make rollouts smoother to differentiate;
+    the exact law does better (its W + dissipated = 0 reset cuts the energy state's memory, and its
+    reverse-mode gradient matched central differences at 0.5-2 s horizons), while a residual deficit
+    in the band keeps memory and the relaxed loss became rough (finite differences changing sign
+    with the step). tau = 0 is the exact law.
     """
+    if temperature > 0.0:
+        u = jnp.clip(-observed / temperature, 0.0, 1.0)
+        deficit = -observed * u * u * (3.0 - 2.0 * u)  # smoothstep activation: exact (-W) beyond W = -tau
+        active = (deficit > 0.0) & (norm_sq > tiny(norm_sq.dtype))
+        return jnp.where(active, safe_div(deficit, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype)), 0.0), active
     active = (observed < -tolerance) & (norm_sq > tiny(norm_sq.dtype))
     return jnp.where(active, safe_div(-observed, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype)), 0.0), active
 
@@ -81,23 +96,24 @@ class PCResult(NamedTuple):
     active: jnp.ndarray  # (energy_dim,) bool
 
 
-def pc_correction(observed, x, metric, dt, coupled: bool, tolerance=0.0) -> PCResult:
+def pc_correction(observed, x, metric, dt, coupled: bool, tolerance=0.0, temperature=0.0) -> PCResult:
     """Impedance (x = V_m, metric = Lambda) or admittance (x = F_s, metric = Lambda^-1) PC.
 
     Coupled (3.17)-(3.24): correction = d metric x with d from W and |x|^2_metric = x^T metric x.
     Concatenated (3.13)-(3.16): per DoF, correction_i = g_i m_i x_i with g_i from W_i and
     m_i x_i^2 (m_i = metric_ii). This is (3.13)-(3.14) exactly (alpha_i = g_i m_i = -W_i/(dT x_i^2)),
     written so that for one DoF both constructions perform the same floating-point operations.
-    The dissipated energy is exactly -W when the PC acts, so W + dissipated = max(W, 0).
+    The dissipated energy is exactly -W when the PC acts, so W + dissipated = max(W, 0) (with a
+    ``temperature``, the relaxed deficit: W + dissipated >= 0).
     """
     if coupled:
         mx = matvec(metric, x)
         norm_sq = vdot(x, mx)[None]
-        gain, active = pc_gain(observed, norm_sq, dt, tolerance)
+        gain, active = pc_gain(observed, norm_sq, dt, tolerance, temperature)
         correction = gain[0] * mx
     else:
         mx = jnp.diagonal(metric) * x
         norm_sq = x * mx
-        gain, active = pc_gain(observed, norm_sq, dt, tolerance)
+        gain, active = pc_gain(observed, norm_sq, dt, tolerance, temperature)
         correction = gain * mx
     return PCResult(correction, dt * gain * norm_sq, gain, active)

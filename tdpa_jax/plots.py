@@ -146,6 +146,46 @@ def spectrum_figure(freqs, spectra, names: list[str], title: str) -> bytes:
     return _png(fig)
 
 
+def tuning_figure(history: list[dict], names: list[str]) -> bytes:
+    """(a) training loss per iteration, (b) each tuned gain per iteration (log scale)."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    it = [h["iteration"] for h in history]
+    axes[0].semilogy(it, [h["loss"] for h in history])
+    axes[0].set_ylabel("(a) training objective")
+    for name in names:
+        axes[1].semilogy(it, [h[name] for h in history], label=name)
+    axes[1].set_ylabel("(b) gain")
+    axes[1].set_xlabel("iteration")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def before_after_figure(traces: dict, title: str) -> bytes:
+    """Master/slave positions and slave forces of one scenario, for each labelled run (first DoF)."""
+    plt = _plt()
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for label, tr in traces.items():
+        t = tr.t
+        line, = axes[0].plot(t, tr.x_slave[:, 0], label=f"slave ({label})")
+        axes[0].plot(t, tr.x_master[:, 0], ":", color=line.get_color(), lw=0.8, label=f"master ({label})")
+        axes[1].plot(t, tr.drift[:, 0], label=label)
+        axes[2].plot(t, tr.force_slave[:, 0], lw=0.8, label=label)
+    axes[0].set_ylabel("(a) position [m]")
+    axes[1].set_ylabel("(b) drift x_err [m]")
+    axes[2].set_ylabel("(c) slave force [N]")
+    axes[2].set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _png(fig)
+
+
 def delay_figure(rows: list[dict]) -> bytes:
     """Final position drift and peak slave force against RTT, one line per (compensator, loss)."""
     plt = _plt()

@@ -26,3 +26,24 @@ def recorded_scan(step, state, steps: int, record_every: int):
     if tail:
         state = jax.lax.scan(no_record, state, None, length=tail)[0]
     return state, trajectory
+
+
+def checkpointed_scan(step, state, steps: int, segment: int | None = None):
+    """The final state of ``steps`` applications of ``step: state -> (state, output)``, written for
+    reverse mode with bounded memory: an outer scan over segments of ``segment`` steps (default
+    ~sqrt(steps)), each segment rematerialised in the backward pass (``jax.checkpoint``), each step
+    too. Reverse mode then keeps about steps / segment + segment carries instead of ``steps`` of them
+    and their intermediates, for about one more forward pass of compute. Outputs are discarded."""
+    if segment is None:
+        segment = max(1, int(round(steps ** 0.5)))
+    one = jax.checkpoint(lambda s, _: (step(s)[0], None))
+
+    @jax.checkpoint
+    def run_segment(s, _):
+        return jax.lax.scan(one, s, None, length=segment)[0], None
+
+    blocks, tail = divmod(steps, segment)
+    state = jax.lax.scan(run_segment, state, None, length=blocks)[0]
+    if tail:
+        state = jax.lax.scan(one, state, None, length=tail)[0]
+    return state

@@ -41,6 +41,7 @@ class LoopConfig(NamedTuple):
     steps: int = 1000
     record_every: int = 10  # trajectory decimation; 0 records nothing
     drift_from_slave_velocity: bool = False  # (3.32) as printed (V_s) instead of (3.30) (V_sd)
+    pc_temperature: float = 0.0  # > 0: the smooth PC relaxation for training (passivity.pc_gain); 0: exact
 
     @property
     def energy_dim(self) -> int:
@@ -163,11 +164,12 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     bwd, energy_in_slave_rx = channel.receive_energy(bwd)
     # 4. passivity observers and controllers
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
-    pc_m = passivity.pc_correction(observed_m, v_master, devices.device_metric(params.master), dt, coupled)
+    tau = config.pc_temperature
+    pc_m = passivity.pc_correction(observed_m, v_master, devices.device_metric(params.master), dt, coupled, 0.0, tau)
     force_master = -force_hat - pc_m.correction
     observed_s = passivity.observe(port_s, energy_in_master_rx)
     metric_s_inv = jnp.diag(1.0 / params.slave.mass)
-    pc_s = passivity.pc_correction(observed_s, force_slave, metric_s_inv, dt, coupled)
+    pc_s = passivity.pc_correction(observed_s, force_slave, metric_s_inv, dt, coupled, 0.0, tau)
     v_ref = v_in - pc_s.correction
     port_m = port_m._replace(energy_pc=port_m.energy_pc + pc_m.dissipated)
     port_s = port_s._replace(energy_pc=port_s.energy_pc + pc_s.dissipated)

@@ -1,0 +1,87 @@
+"""Cost of one reverse-mode gradient of the 1-DoF wall objective (tune.objective) against one forward rollout of
+the same batch, and the compiled peak temporary memory of the gradient with and without checkpointing
+(scanning.checkpointed_scan vs a plain lax.scan), for a 20 s rollout at 1 kHz.
+
+    python bench/bench_tune.py [--batch 64] [--seconds 2] [--memory-batches 1,1024] [--json OUT.json]
+
+Memory is XLA's own accounting of the compiled program (``memory_analysis().temp_size_in_bytes``), so the
+20 s / batch 1024 figures need only a compilation, not a run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--batch", type=int, default=64)
+parser.add_argument("--seconds", type=float, default=2.0)
+parser.add_argument("--memory-batches", default="1,1024")
+parser.add_argument("--memory-seconds", type=float, default=20.0)
+parser.add_argument("--json", default=None)
+args = parser.parse_args()
+os.environ.setdefault("JAX_ENABLE_X64", "1")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from tdpa_jax import scanning, tune  # noqa: E402
+
+import tomllib  # noqa: E402
+
+raw = tomllib.loads(tune.builtin_tunes()["tune-1dof-wall"].read_text())
+
+
+def problem_for(batch, seconds):
+    r = {**raw, "train": {**raw["train"], "scenarios": batch, "sim": {**raw["train"]["sim"], "duration": seconds}},
+         "holdout": {**raw["holdout"], "scenarios": 1}}
+    spec, train, holdout = tune.parse_tune(r, None)
+    return spec, tune.Problem(spec, train, holdout)
+
+
+def timed(fn, *a):
+    jax.block_until_ready(fn(*a))  # compile + warm
+    times = []
+    for _ in range(3):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*a))
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))
+
+
+spec, prob = problem_for(args.batch, args.seconds)
+theta = {k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()}
+t_forward = timed(prob.evaluate_train, theta)
+t_grad = timed(prob.value_and_grad, theta)
+rows = {"device": str(jax.devices()[0]), "jax": jax.__version__, "batch": args.batch, "seconds": args.seconds,
+        "forward_s": t_forward, "value_and_grad_s": t_grad, "ratio": t_grad / t_forward, "memory": []}
+print(f"batch {args.batch}, {args.seconds} s: forward {t_forward:.3f} s, value+gradient {t_grad:.3f} s, ratio {t_grad / t_forward:.2f}")
+
+
+def plain_scan(step, state, steps, segment=None):
+    return jax.lax.scan(lambda s, _: (step(s)[0], None), state, None, length=steps)[0]
+
+
+for batch in [int(b) for b in args.memory_batches.split(",")]:
+    spec_m, prob_m = problem_for(batch, args.memory_seconds)
+    for label, scan in (("checkpointed", scanning.checkpointed_scan), ("plain", plain_scan)):
+        original = scanning.checkpointed_scan
+        scanning.checkpointed_scan = scan
+        try:
+            def loss(th):
+                params = tune.apply_gains(prob_m.train_params, tune.constrain(th), prob_m.dof)
+                return jnp.mean(jax.vmap(lambda p: tune.objective(prob_m.training_config, p, spec_m.objective)[0])(params))
+
+            compiled = jax.jit(jax.grad(loss)).lower(theta).compile()
+        finally:
+            scanning.checkpointed_scan = original
+        mem = compiled.memory_analysis()
+        temp = getattr(mem, "temp_size_in_bytes", None)
+        rows["memory"].append({"batch": batch, "seconds": args.memory_seconds, "scan": label, "temp_bytes": temp})
+        print(f"gradient of a {args.memory_seconds:g} s rollout, batch {batch}, {label}: temp {temp / 2**20:.1f} MiB")
+if args.json:
+    with open(args.json, "w") as f:
+        json.dump(rows, f, indent=2)
+print(json.dumps(rows))

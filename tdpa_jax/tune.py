@@ -1,0 +1,405 @@
+"""Gradient-based tuning of compensator and controller gains with optax: ``tdpa-jax tune CONFIG --out DIR``.
+
+A tuning config (TOML) names the task and its scenarios as two sweeps (the keys of sweep configs:
+``base``, ``scenarios``, ``seed``, ``sim``, ``defaults``, ``params``): ``[train]`` for the gradient and
+``[holdout]`` (other delays and losses) for validation; ``[tune]`` the parameters and their start
+values; ``[objective]`` the weights; ``[optimizer]`` the optax optimiser by name and its schedule.
+
+Tunable (1-DoF/3-DoF P-F loop of ``teleop``), each reparametrised so that every iterate is valid:
+  K        the gain-K compensator (3.32), comp_gain = K I; K = 2 sigmoid(theta) in (0, 2) (3.49)
+  slave_kp slave PD stiffness, softplus(theta) > 0
+  slave_kd slave PD damping, softplus(theta) > 0
+Every training scenario uses the tuned values (the sampled compensator type is replaced by gain-K).
+
+Objective per scenario, averaged over the batch (weights from ``[objective]``):
+  w_rms drift_rms + w_final |drift_final| + w_peak (P_p(F_s) + P_p(F_m)) + w_rate P_p(dF_s/dt)
+  + w_passivity max(-min margin, 0),   P_p(x) = (mean_k |x_k|^p)^(1/p), a smooth peak (p = ``peak_power``).
+Training differentiates the rollout by reverse mode through ``scanning.checkpointed_scan`` (memory
+~ sqrt(T) carries) with the exact PC law by default. Its gradient is the exact derivative between
+switching events (the PC law is continuous in W) and matched central differences on the wall task at
+0.5 s and 2 s horizons, but at 6 s it was 2960 against a finite difference of -121: the closed loop's
+sensitivity grows over long horizons. So train on short windows (``[train].sim.duration``, 2 s in the
+built-in config) and validate on the full horizon (``[holdout]``): the initial and the tuned gains are
+evaluated with the exact law on both sets. A smooth relaxation of the PC switch is available
+(``optimizer.temperature``, ``passivity.pc_gain``) but made matters worse on this task.
+
+Outputs in DIR: ``checkpoint.npz`` (parameters, optimiser state, history; written atomically every
+``checkpoint_every`` iterations: a killed run resumes where it stopped and ends where an
+uninterrupted one would), ``summary.json`` (before/after on train and holdout), ``history.csv``,
+``tuning.png`` (loss and gain trajectories) and ``before_after.png`` (one held-out scenario).
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import Field, ValidationError
+
+from .config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir, read_toml
+from .storage import atomic_write, package_versions
+
+BUILTIN_DIR = Path(__file__).parent / "studies" / "tune"
+THETA_LIMIT = 30.0  # |theta| clip: K stays in [2 sigmoid(-30), 2 sigmoid(30)], strictly inside (0, 2)
+
+
+class ObjectiveSpec(_Strict):
+    drift_rms: NonNeg = 100.0  # per m
+    drift_final: NonNeg = 100.0
+    force_peak: NonNeg = 0.01  # per N, slave + master smooth peaks
+    force_rate: NonNeg = 0.0  # per N/s
+    passivity: NonNeg = 1000.0  # per J of negative margin
+    peak_power: Annotated[float, Field(ge=2.0, le=64.0)] = 8.0
+
+
+class OptimizerSpec(_Strict):
+    name: str = "adam"  # any optax optimiser taking learning_rate
+    learning_rate: Pos = 0.1
+    schedule: Literal["constant", "cosine", "exponential", "warmup_cosine"] = "constant"
+    steps: Annotated[int, Field(ge=1)] = 50
+    clip_norm: Pos | None = 1.0  # global gradient-norm clipping (of the batch mean)
+    # per-scenario clipping to r x the batch median |gradient| (per parameter) before averaging: the closed loop's
+    # sensitivity explodes in a few scenarios now and then (gradients 1e3 x the median), which steered Adam at random
+    robust_clip: Pos | None = 3.0
+    temperature: NonNeg = 0.0  # J: 0 trains with the exact PC law (recommended, see the module docstring)
+    checkpoint_every: Annotated[int, Field(ge=1)] = 5
+    segment: Annotated[int, Field(ge=1)] | None = None  # checkpointed-scan segment (default ~sqrt(steps))
+
+
+class TuneSpec(_Strict):
+    name: str
+    description: str = ""
+    train: dict
+    holdout: dict
+    tune: dict[str, float]
+    objective: ObjectiveSpec = ObjectiveSpec()
+    optimizer: OptimizerSpec = OptimizerSpec()
+
+    def config_hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.model_dump(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+PARAMETERS = {"K": "(0, 2)", "slave_kp": "> 0", "slave_kd": "> 0"}
+
+
+def _sweep(raw: dict, which: str, name: str, base_dir):
+    from .sampling import parse_sweep
+
+    try:
+        sweep = parse_sweep({"name": f"{name}-{which}", **raw}, base_dir)
+    except StudyError as err:
+        raise StudyError(f"[{which}]: {err}") from None
+    if sweep.sim.dof not in (1, 3):
+        raise StudyError(f"[{which}]: field 'sim.dof' must be 1 or 3")
+    return sweep
+
+
+def parse_tune(raw: dict, base_dir: Path | None = None):
+    """(TuneSpec, train SweepSpec, holdout SweepSpec); every check before anything compiles."""
+    try:
+        spec = TuneSpec.model_validate(raw)
+    except ValidationError as err:
+        raise StudyError("invalid tuning config:\n  " + "\n  ".join(_format(err, ""))) from None
+    if not spec.tune:
+        raise StudyError(f"field 'tune': name at least one parameter ({', '.join(PARAMETERS)})")
+    for key, value in spec.tune.items():
+        if key not in PARAMETERS:
+            raise StudyError(f"field 'tune.{key}': not a tunable parameter; allowed: {', '.join(PARAMETERS)}")
+        if not np.isfinite(value) or value <= 0 or (key == "K" and value >= 2):
+            raise StudyError(f"field 'tune.{key}': start value {value} must be {PARAMETERS[key]}")
+    import optax
+
+    if not callable(getattr(optax, spec.optimizer.name, None)):
+        raise StudyError(f"field 'optimizer.name': {spec.optimizer.name!r} is not an optax optimiser")
+    train = _sweep(spec.train, "train", spec.name, base_dir)
+    holdout = _sweep(spec.holdout, "holdout", spec.name, base_dir)
+    for key in ("dt", "dof", "pc", "duration"):
+        if getattr(train.sim, key) != getattr(holdout.sim, key) and key != "duration":
+            raise StudyError(f"field 'holdout.sim.{key}': must equal train's ({getattr(train.sim, key)})")
+    return spec, train, holdout
+
+
+def builtin_tunes() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
+
+
+def load_tune(path_or_name: str):
+    builtins = builtin_tunes()
+    path = builtins.get(path_or_name, Path(path_or_name))
+    raw = read_toml(path, f"tuning config (built-ins: {', '.join(builtins)})", StudyError)
+    try:
+        return parse_tune(raw, path.parent)
+    except StudyError as err:
+        raise StudyError(f"{path}: {err}") from None
+
+
+# ------------------------------------------------------------------ parameters and objective
+def to_unconstrained(values: dict[str, float]) -> dict[str, float]:
+    """theta from gain values (inverse of ``constrain``)."""
+    out = {}
+    for key, v in values.items():
+        out[key] = float(np.log(v / (2.0 - v))) if key == "K" else float(v + np.log(-np.expm1(-v)))
+    return out
+
+
+def constrain(theta: dict):
+    """Gain values from theta: K = 2 sigmoid (in (0, 2), (3.49)), gains softplus (> 0)."""
+    import jax
+    import jax.numpy as jnp
+
+    out = {}
+    for key, t in theta.items():
+        t = jnp.clip(t, -THETA_LIMIT, THETA_LIMIT)
+        out[key] = 2.0 * jax.nn.sigmoid(t) if key == "K" else jax.nn.softplus(t)
+    return out
+
+
+def apply_gains(params, gains: dict, dof: int):
+    """Params with the tuned gains set on every scenario (batched leaves keep their batch axis)."""
+    import jax.numpy as jnp
+
+    if "K" in gains:
+        eye = jnp.eye(dof, dtype=params.comp_gain.dtype)
+        params = params._replace(comp_gain=jnp.broadcast_to(gains["K"] * eye, params.comp_gain.shape))
+    pd = params.slave_pd
+    if "slave_kp" in gains:
+        pd = pd._replace(stiffness=jnp.broadcast_to(gains["slave_kp"], pd.stiffness.shape).astype(pd.stiffness.dtype))
+    if "slave_kd" in gains:
+        pd = pd._replace(damping=jnp.broadcast_to(gains["slave_kd"], pd.damping.shape).astype(pd.damping.dtype))
+    return params._replace(slave_pd=pd)
+
+
+def objective(config, params, weights: ObjectiveSpec, segment=None):
+    """(J, terms) of one scenario; differentiable (checkpointed scan), exact law when config.pc_temperature == 0."""
+    import jax.numpy as jnp
+
+    from . import teleop
+    from .scanning import checkpointed_scan
+
+    p, dt = weights.peak_power, params.dt
+    zero = jnp.zeros((), params.x0.dtype)
+
+    def body(carry):
+        state, acc_slave, acc_master, acc_rate, previous = carry
+        state, out = teleop.step(config, state, params)
+        power = lambda x: jnp.sum((x * x) ** (p / 2))  # noqa: E731  |x|^p summed over DoFs, smooth at 0
+        rate = (out.force_slave - previous) / dt
+        return (state, acc_slave + power(out.force_slave), acc_master + power(out.force_master),
+                acc_rate + power(rate), out.force_slave), None
+
+    start = (teleop.init(config, params), zero, zero, zero, jnp.zeros_like(params.x0))
+    state, acc_slave, acc_master, acc_rate, _ = checkpointed_scan(body, start, config.steps, segment)
+    s = teleop.summarize(state, config.steps)
+    n, eps = float(config.steps), 1e-30  # eps: (0 + eps)^(1/p) keeps the smooth peaks' gradients finite at rest
+    smooth_peak = lambda acc: (acc / n + eps) ** (1.0 / p)  # noqa: E731
+    terms = {
+        "drift_rms": jnp.sqrt(state.metrics.drift_sq_sum / n + 1e-24),  # not sqrt(.)^2: finite gradient at 0
+        "drift_final": jnp.sqrt(jnp.sum(state.drift ** 2) + 1e-24),
+        "force_peak": smooth_peak(acc_slave) + smooth_peak(acc_master),
+        "force_rate": smooth_peak(acc_rate),
+        "passivity": jnp.maximum(-s.min_passivity_margin, 0.0),
+    }
+    J = sum(getattr(weights, k) * v for k, v in terms.items())
+    terms.update(peak_slave_force=s.peak_slave_force, peak_master_force=s.peak_master_force,
+                 min_passivity_margin=s.min_passivity_margin)
+    return J, terms
+
+
+class Problem:
+    """The compiled pieces of one tuning config: batched loss/gradient (relaxed) and exact evaluation."""
+
+    def __init__(self, spec: TuneSpec, train, holdout):
+        import jax
+        import jax.numpy as jnp
+
+        from . import scenario
+        from .sampling import sweep_study
+        from .sweep import ChunkRunner
+
+        self.spec, self.dof = spec, train.sim.dof
+        self.train_params = self._params(ChunkRunner, train)
+        self.holdout_params = self._params(ChunkRunner, holdout)
+        cfg = scenario.loop_config(sweep_study(train), record_every=0)
+        self.training_config = cfg._replace(pc_temperature=float(spec.optimizer.temperature))
+        self.exact_config = cfg
+        self.holdout_config = scenario.loop_config(sweep_study(holdout), record_every=0)
+        self.names = sorted(spec.tune)
+        weights, segment = spec.objective, spec.optimizer.segment
+
+        def batch_loss(theta, params, config):
+            gains = constrain(theta)
+            J, terms = jax.vmap(lambda prm: objective(config, prm, weights, segment))(apply_gains(params, gains, self.dof))
+            return jnp.mean(J), terms
+
+        robust = spec.optimizer.robust_clip
+
+        def one(theta, prm):
+            return objective(self.training_config, apply_gains(prm, constrain(theta), self.dof), weights, segment)
+
+        def value_and_grad(theta):
+            """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
+            scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
+            (J, terms), grads = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=(None, 0))(theta, self.train_params)
+            if robust:
+                grads = {k: jnp.clip(g, -robust * jnp.median(jnp.abs(g)), robust * jnp.median(jnp.abs(g)))
+                         for k, g in grads.items()}
+            return (jnp.mean(J), terms), {k: jnp.mean(g) for k, g in grads.items()}
+
+        self.value_and_grad = jax.jit(value_and_grad)
+        self.evaluate_train = jax.jit(lambda th: batch_loss(th, self.train_params, self.exact_config))
+        self.evaluate_holdout = jax.jit(lambda th: batch_loss(th, self.holdout_params, self.holdout_config))
+
+    @staticmethod
+    def _params(runner_cls, sweep):
+        import jax
+
+        from . import scenario
+
+        host, _ = runner_cls(sweep, chunk_size=sweep.scenarios).params(np.arange(sweep.scenarios))
+        return jax.tree.map(lambda x: scenario._as_jnp(np.asarray(x)), host)
+
+
+def optimizer(spec: OptimizerSpec):
+    import optax
+
+    lr, n = spec.learning_rate, spec.steps
+    schedule = {"constant": lambda: lr,
+                "cosine": lambda: optax.cosine_decay_schedule(lr, n),
+                "exponential": lambda: optax.exponential_decay(lr, n, 0.1),
+                "warmup_cosine": lambda: optax.warmup_cosine_decay_schedule(0.0, lr, max(1, n // 10), n)}[spec.schedule]()
+    opt = getattr(optax, spec.name)(learning_rate=schedule)
+    return optax.chain(optax.clip_by_global_norm(spec.clip_norm), opt) if spec.clip_norm else opt
+
+
+# ------------------------------------------------------------------ checkpoints
+def _save_checkpoint(path: Path, config_hash: str, iteration: int, theta, opt_state, history: list[dict]):
+    import jax
+
+    leaves = jax.tree.leaves(opt_state)
+    arrays = {f"opt_{i}": np.asarray(x) for i, x in enumerate(leaves)}
+    arrays.update({f"theta_{k}": np.asarray(v) for k, v in theta.items()})
+    meta = json.dumps({"config_hash": config_hash, "iteration": iteration, "history": history})
+
+    def writer(tmp):
+        with open(tmp, "wb") as f:
+            np.savez(f, meta=np.array(meta), **arrays)
+
+    atomic_write(path, writer=writer)
+
+
+def _load_checkpoint(path: Path, config_hash: str, theta_template, opt_template):
+    import jax
+    import jax.numpy as jnp
+
+    with np.load(path) as data:
+        meta = json.loads(str(data["meta"]))
+        if meta["config_hash"] != config_hash:
+            raise StudyError(f"{path}: made by a different tuning config (hash {meta['config_hash']}, this one "
+                             f"{config_hash}); use another --out or delete the checkpoint")
+        theta = {k: jnp.asarray(data[f"theta_{k}"]) for k in theta_template}
+        leaves, treedef = jax.tree.flatten(opt_template)
+        opt_state = jax.tree.unflatten(treedef, [jnp.asarray(data[f"opt_{i}"]) for i in range(len(leaves))])
+    return meta["iteration"], theta, opt_state, meta["history"]
+
+
+# ------------------------------------------------------------------ the run
+def _scalar_terms(terms) -> dict:
+    return {k: float(np.mean(np.asarray(v))) for k, v in terms.items()}
+
+
+def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = True, problem: Problem | None = None,
+             stop_after: int | None = None) -> dict:
+    """Run (or resume) the tuning into out_dir; returns summary.json's content.
+
+    ``stop_after`` ends the run after that many iterations of this call (as if killed right after a
+    checkpoint): for tests of resumption."""
+    import jax.numpy as jnp
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    check_out_dir(out_dir)
+    problem = problem or Problem(spec, train, holdout)
+    opt = optimizer(spec.optimizer)
+    theta = {k: jnp.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
+    opt_state = opt.init(theta)
+    start, history = 0, []
+    ckpt = out_dir / "checkpoint.npz"
+    if ckpt.exists():
+        start, theta, opt_state, history = _load_checkpoint(ckpt, spec.config_hash(), theta, opt_state)
+    theta_start = {k: jnp.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
+    n = spec.optimizer.steps
+    bar = tqdm(total=n, initial=start, desc=f"tune {spec.name}", unit="it", disable=not progress)
+    it = start
+    for it in range(start, n):
+        (loss, _), grads = problem.value_and_grad(theta)
+        updates, opt_state = opt.update(grads, opt_state, theta)
+        gains = {k: float(v) for k, v in constrain(theta).items()}
+        grad_norm = float(np.sqrt(sum(float(g) ** 2 for g in grads.values())))
+        history.append({"iteration": it, "loss": float(loss), "grad_norm": grad_norm, **gains})
+        theta = {k: theta[k] + updates[k] for k in theta}
+        bar.set_postfix(loss=f"{float(loss):.4g}", **{k: f"{v:.4g}" for k, v in gains.items()})
+        bar.update(1)
+        done = it + 1
+        if done % spec.optimizer.checkpoint_every == 0 or done == n:
+            _save_checkpoint(ckpt, spec.config_hash(), done, theta, opt_state, history)
+        if stop_after is not None and done - start >= stop_after and done < n:
+            bar.close()
+            return {"stopped_at": done}
+    bar.close()
+    return finalize(spec, problem, theta_start, theta, history, out_dir)
+
+
+def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_dir: Path) -> dict:
+    """Exact-law evaluation of the start and tuned gains on train and holdout; write the outputs."""
+    rows = {}
+    for label, th in (("initial", theta_start), ("tuned", theta)):
+        for which, fn in (("train", problem.evaluate_train), ("holdout", problem.evaluate_holdout)):
+            J, terms = fn(th)
+            rows[f"{label}_{which}"] = {"objective": float(J), **_scalar_terms(terms)}
+    tuned = {k: float(v) for k, v in constrain(theta).items()}
+    result = {
+        "name": spec.name, "description": spec.description, "config_hash": spec.config_hash(),
+        "initial_gains": dict(spec.tune), "tuned_gains": tuned, "iterations": len(history),
+        "training_loss_first": history[0]["loss"] if history else None,
+        "training_loss_last": history[-1]["loss"] if history else None,
+        "evaluation": rows,
+        "tuned_beats_initial_on_holdout": rows["tuned_holdout"]["objective"] < rows["initial_holdout"]["objective"],
+        "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "optax", "numpy")),
+    }
+    files = {"summary.json": (json.dumps(result, indent=2) + "\n").encode(), "history.csv": _history_csv(history)}
+    from . import plots
+
+    files["tuning.png"] = plots.tuning_figure(history, sorted(tuned))
+    files["before_after.png"] = _before_after(spec, problem, theta_start, theta)
+    for name, data in files.items():
+        atomic_write(Path(out_dir) / name, data)
+    return result
+
+
+def _history_csv(history: list[dict]) -> bytes:
+    if not history:
+        return b""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(history[0]))
+    writer.writeheader()
+    writer.writerows(history)
+    return buf.getvalue().encode()
+
+
+def _before_after(spec, problem: Problem, theta_start, theta) -> bytes:
+    """Positions and forces of held-out scenario 0 with the initial and the tuned gains (exact law)."""
+    import jax
+
+    from . import plots, teleop
+
+    cfg = problem.holdout_config._replace(record_every=10)
+    first = jax.tree.map(lambda x: x[0], problem.holdout_params)
+    traces = {}
+    for label, th in (("initial", theta_start), ("tuned", theta)):
+        params = apply_gains(first, constrain(th), problem.dof)
+        traces[label] = jax.tree.map(np.asarray, jax.jit(teleop.rollout, static_argnums=0)(cfg, params)[2])
+    return plots.before_after_figure(traces, f"{spec.name}: held-out scenario 0")

@@ -1,0 +1,142 @@
+"""Gradient-based tuning (tune.py): exact-law gradients match central differences, a small run lowers the
+objective and beats the start on held-out scenarios, a killed run resumes to the same result, gains
+stay in (3.49) / positive, bad input is named, and the CLI runs. One shared Problem (8 + 8 scenarios)."""
+import copy
+import json
+import tomllib
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from tdpa_jax import config, tune
+
+ROOT = Path(__file__).resolve().parents[1]
+RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "tune" / "tune-1dof-wall.toml").read_text())
+
+
+def small(train_s=1.0, holdout_s=4.0, scenarios=8, steps=12):
+    raw = copy.deepcopy(RAW)
+    raw["train"].update(scenarios=scenarios)
+    raw["train"]["sim"]["duration"] = train_s
+    raw["holdout"].update(scenarios=scenarios)
+    raw["holdout"]["sim"]["duration"] = holdout_s
+    raw["optimizer"].update(steps=steps, checkpoint_every=2)
+    return raw
+
+
+@pytest.fixture(scope="module")
+def problem():
+    spec, train, holdout = tune.parse_tune(small(), ROOT)
+    return spec, train, holdout, tune.Problem(spec, train, holdout)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(problem, tmp_path_factory):
+    spec, train, holdout, prob = problem
+    out = tmp_path_factory.mktemp("tune")
+    return tune.run_tune(spec, train, holdout, out, progress=False, problem=prob), out
+
+
+def test_exact_law_gradient_matches_central_differences(problem):
+    *_, prob = problem
+    theta = {"K": jnp.asarray(tune.to_unconstrained({"K": 0.0025})["K"])}
+    # the true gradient of the batch mean (the training step clips per scenario, robust_clip)
+    loss, grad = jax.jit(jax.value_and_grad(lambda th: prob.evaluate_train(th)[0]))(theta)
+    h = 1e-7  # h = 1e-5 already straddles a PC switching event in one of the 8 scenarios (0.46 % off)
+    plus = float(prob.evaluate_train({"K": theta["K"] + h})[0])
+    minus = float(prob.evaluate_train({"K": theta["K"] - h})[0])
+    assert np.isfinite(float(loss)) and abs(float(grad["K"])) > 0
+    np.testing.assert_allclose(float(grad["K"]), (plus - minus) / (2 * h), rtol=1e-4)
+
+
+def test_tuning_lowers_the_objective_and_beats_the_start_on_held_out_scenarios(uninterrupted):
+    result, out = uninterrupted
+    assert result["training_loss_last"] < result["training_loss_first"]
+    ev = result["evaluation"]
+    assert ev["tuned_train"]["objective"] < ev["initial_train"]["objective"]
+    assert result["tuned_beats_initial_on_holdout"]
+    assert ev["tuned_holdout"]["objective"] < ev["initial_holdout"]["objective"]
+    for name in ("summary.json", "history.csv", "tuning.png", "before_after.png", "checkpoint.npz"):
+        assert (out / name).stat().st_size > 0
+    assert json.loads((out / "summary.json").read_text())["tuned_gains"] == result["tuned_gains"]
+
+
+def test_killed_run_resumes_to_the_same_result(problem, uninterrupted, tmp_path):
+    spec, train, holdout, prob = problem
+    stopped = tune.run_tune(spec, train, holdout, tmp_path, progress=False, problem=prob, stop_after=5)
+    assert stopped == {"stopped_at": 5}  # checkpoints every 2: the run resumes from iteration 4
+    resumed = tune.run_tune(spec, train, holdout, tmp_path, progress=False, problem=prob)
+    assert resumed["tuned_gains"] == uninterrupted[0]["tuned_gains"]
+    assert resumed["evaluation"] == uninterrupted[0]["evaluation"]
+    assert (tmp_path / "history.csv").read_bytes() == (uninterrupted[1] / "history.csv").read_bytes()
+
+
+def test_a_checkpoint_of_another_config_is_refused(problem, uninterrupted):
+    spec, train, holdout, prob = problem
+    other = spec.model_copy(update={"tune": {"K": 0.01}})
+    with pytest.raises(config.StudyError, match="different tuning config"):
+        tune.run_tune(other, train, holdout, uninterrupted[1], progress=False, problem=prob)
+
+
+def test_constrained_gains_never_leave_3_49():
+    for t in (-1e6, -40.0, -1.0, 0.0, 1.0, 40.0, 1e6):
+        g = tune.constrain({"K": jnp.asarray(t), "slave_kp": jnp.asarray(t)})
+        assert 0.0 < float(g["K"]) < 2.0 and float(g["slave_kp"]) > 0.0
+    back = tune.constrain({k: jnp.asarray(v) for k, v in tune.to_unconstrained({"K": 0.3, "slave_kd": 0.25}).items()})
+    np.testing.assert_allclose([float(back["K"]), float(back["slave_kd"])], [0.3, 0.25], rtol=1e-12)
+
+
+def test_history_stays_in_range(uninterrupted):
+    result, out = uninterrupted
+    ks = np.loadtxt(out / "history.csv", delimiter=",", skiprows=1, usecols=3)
+    assert np.all((ks > 0) & (ks < 2)) and len(ks) == result["iterations"]
+
+
+def test_gradients_are_finite_at_zero_delay_and_at_rest():
+    from tdpa_jax import scenario
+    from tdpa_jax.sampling import sweep_study
+    from tdpa_jax.sweep import ChunkRunner
+
+    raw = small(train_s=0.2, scenarios=1)
+    raw["train"]["params"] = {}
+    raw["train"]["defaults"] = {"compensator": "gain", "rtt_ms": 0.0, "operator": {"amplitude": 0.0, "offset": 0.0}}
+    spec, train, _ = tune.parse_tune(raw, ROOT)
+    params = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[0]), ChunkRunner(train, chunk_size=1).params(np.arange(1))[0])
+    cfg = scenario.loop_config(sweep_study(train), record_every=0)
+
+    def loss(theta):
+        return tune.objective(cfg, tune.apply_gains(params, tune.constrain(theta), 1), spec.objective)[0]
+
+    grad = jax.grad(loss)({"K": jnp.asarray(0.0), "slave_kp": jnp.asarray(1.0)})
+    assert all(np.isfinite(float(v)) for v in grad.values())
+
+
+@pytest.mark.parametrize("change, message", [
+    (("tune", {"Kx": 0.1}), "tune.Kx"),
+    (("tune", {"K": 2.5}), "tune.K"),
+    (("optimizer", {"name": "adamx"}), "optimizer.name"),
+    (("optimizer", {"learning_rate": -1.0}), "learning_rate"),
+])
+def test_bad_tuning_input_is_named(change, message):
+    raw = small()
+    key, value = change
+    raw[key] = value if key == "tune" else {**raw[key], **value}
+    with pytest.raises(config.StudyError, match=message):
+        tune.parse_tune(raw, ROOT)
+
+
+def test_cli_tune_runs_and_names_bad_input(tmp_path):
+    text = (ROOT / "tdpa_jax" / "studies" / "tune" / "tune-1dof-wall.toml").read_text()
+    text = text.replace("scenarios = 64", "scenarios = 2").replace("duration = 2.0", "duration = 0.3")
+    text = text.replace("duration = 8.0", "duration = 0.3").replace("steps = 40", "steps = 2")
+    (tmp_path / "t.toml").write_text(text)
+    res = run_cli("tune", "t.toml", "--out", "out", "--no-progress", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["iterations"] == 2
+    (tmp_path / "bad.toml").write_text(text.replace("K = 0.0025", "K = 3.0"))
+    res = run_cli("tune", "bad.toml", "--out", "bad", cwd=tmp_path)
+    assert res.returncode == 2 and "tune.K" in res.stderr and not (tmp_path / "bad").exists()
