@@ -85,8 +85,7 @@ def packet_delay_and_loss(bad, k, params: ChannelParams, max_delay_steps: int):
     bad_next = jnp.where(bad, u_transition >= params.p_bad_to_good, u_transition < params.p_good_to_bad)
     lost = u_loss < jnp.where(bad_next, params.loss_bad, params.loss_good)
     jitter = jnp.minimum(jnp.floor(u_jitter * (params.jitter_steps + 1)).astype(jnp.int32), params.jitter_steps)
-    trace = params.delay_trace[jnp.minimum(k, params.delay_trace.shape[0] - 1)]
-    delay = jnp.clip(params.delay_steps + trace + jitter, 0, max_delay_steps)
+    delay = jnp.clip(deterministic_delay(k, params, max_delay_steps) + jitter, 0, max_delay_steps)
     return delay, lost, bad_next
 
 
@@ -95,15 +94,28 @@ def _write_row(ring, slot, row, ok):
     return jax.lax.dynamic_update_index_in_dim(ring, jnp.where(ok, row, old), slot, 0)
 
 
-def send_sample(state: ChannelState, sample, k, params: ChannelParams) -> ChannelState:
+def deterministic_delay(k, params: ChannelParams, max_delay_steps: int):
+    """The delay of the packet sent at step k when the channel has no loss and no jitter."""
+    trace = params.delay_trace[jnp.minimum(k, params.delay_trace.shape[0] - 1)]
+    return jnp.clip(params.delay_steps + trace, 0, max_delay_steps)
+
+
+def send_sample(state: ChannelState, sample, k, params: ChannelParams, random: bool = True) -> ChannelState:
     """Phase 1 at the sender: schedule this step's sample for arrival at k + d(k) unless it is lost.
+
+    ``random=False`` (static) skips the per-packet draws, for channels whose loss and jitter are zero:
+    the same delays and no losses as the random path gives them, without the threefry work (75 % of
+    the 1-DoF loop's time on a CPU).
 
     Packets are sent in timestamp order, so a packet overwriting an earlier one due at the same
     step is always the newer one (reordering rule). A slot's previous occupant, if due at another
     step, was already delivered, since all delays are below the ring size.
     """
     n = state.ring_stamp.shape[0]
-    delay, lost, bad = packet_delay_and_loss(state.bad, k, params, n - 1)
+    if random:
+        delay, lost, bad = packet_delay_and_loss(state.bad, k, params, n - 1)
+    else:
+        delay, lost, bad = deterministic_delay(k, params, n - 1), jnp.array(False), state.bad
     arrival = k + delay
     slot = arrival % n
     ok = ~lost

@@ -164,6 +164,17 @@ def rotational_gain(k_R) -> float:
     return float(k_R)
 
 
+def channel_is_random(case) -> bool:
+    """Whether a case's channel can lose packets or jitter in either direction (else its delays are
+    deterministic and the rollout may skip the per-packet draws, ``channel.send_sample``)."""
+    for ch in (case.channel.forward, case.channel.backward):
+        if getattr(case, "loss", None) or ch.jitter_ms > 0 or ch.loss > 0:
+            return True
+        if ch.loss_model == "gilbert_elliott" and ch.p_good_to_bad > 0 and ch.loss_bad > 0:
+            return True
+    return False
+
+
 def _max_delay_ms(case: CaseSpec, direction: str) -> float:
     ch: ChannelSpec = getattr(case.channel, direction)
     base = case.rtt_ms / 2.0 if ch.delay_ms is None else ch.delay_ms

@@ -327,3 +327,15 @@ def sweep_study(sweep: SweepSpec) -> StudySpec:
     if study.sim.max_delay_ms is None:
         raise StudyError("sim.max_delay_ms: a sweep must fix the channel buffer (the largest one-way delay)")
     return study
+
+
+def sweep_loop_config(sweep: SweepSpec, **overrides):
+    """The LoopConfig of a sweep's rollouts. The base case may have a deterministic channel while the
+    swept parameters are not: the per-packet draws stay on whenever loss or jitter is swept."""
+    from .scenario import loop_config
+
+    cfg = loop_config(sweep_study(sweep), **overrides)
+    random_keys = ("loss", "jitter", "p_good_to_bad", "p_bad_to_good")
+    if any(key in name for name in sweep.params for key in random_keys):
+        cfg = cfg._replace(random_channel=True)
+    return cfg

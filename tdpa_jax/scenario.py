@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import channel, devices, teleop
-from .config import CaseSpec, SimSpec, StudySpec, as_gain_matrix
+from .config import CaseSpec, SimSpec, StudySpec, as_gain_matrix, channel_is_random
 
 COMPENSATORS = ("none", "accumulator", "gain")
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
@@ -177,6 +177,7 @@ def loop_config(study: StudySpec, **overrides) -> teleop.LoopConfig:
     cfg = teleop.LoopConfig(
         dof=sim.dof, coupled=sim.pc == "coupled", max_delay_steps=max_delay_steps(study),
         steps=sim.steps, record_every=sim.record_every, drift_from_slave_velocity=sim.drift_from_slave_velocity,
+        random_channel=any(channel_is_random(c) for c in study.cases),
     )
     return cfg._replace(**overrides)
 

@@ -31,7 +31,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import scenario, teleop
 from .config import StudyError, check_out_dir
 from .storage import atomic_write, git_commit, package_versions
-from .sampling import SweepSpec, sample, sweep_columns, sweep_study
+from .sampling import SweepSpec, sample, sweep_columns, sweep_loop_config
 
 METRICS = list(teleop.Summary._fields) + ["passivity_tolerance", "passive"]
 
@@ -72,8 +72,7 @@ class ChunkRunner:
     def __init__(self, sweep: SweepSpec, chunk_size: int | None = None, devices=None, precision: str | None = None):
         self.sweep = sweep
         self.dtype = np.dtype(precision) if precision else None  # default: jax's default float
-        study = sweep_study(sweep)
-        self.config = scenario.loop_config(study, record_every=0)
+        self.config = sweep_loop_config(sweep, record_every=0)
         self.devices = list(devices if devices is not None else jax.local_devices())
         size = chunk_size or sweep.chunk_size
         self.padded = -(-size // len(self.devices)) * len(self.devices)  # a multiple of the device count

@@ -42,6 +42,7 @@ class LoopConfig(NamedTuple):
     record_every: int = 10  # trajectory decimation; 0 records nothing
     drift_from_slave_velocity: bool = False  # (3.32) as printed (V_s) instead of (3.30) (V_sd)
     pc_temperature: float = 0.0  # > 0: the smooth PC relaxation for training (passivity.pc_gain); 0: exact
+    random_channel: bool = True  # False: no loss/jitter anywhere in the batch, skip the per-packet draws
 
     @property
     def energy_dim(self) -> int:
@@ -148,8 +149,8 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     # 1. samples
     force_slave = devices.pd_force(state.x_ref, state.v_ref, state.slave, params.slave_pd)
     v_master = state.master.velocity
-    fwd = channel.send_sample(state.forward, v_master, k, params.forward)
-    bwd = channel.send_sample(state.backward, force_slave, k, params.backward)
+    fwd = channel.send_sample(state.forward, v_master, k, params.forward, config.random_channel)
+    bwd = channel.send_sample(state.backward, force_slave, k, params.backward, config.random_channel)
     fwd, v_delayed = channel.receive_sample(fwd, k)
     bwd, force_hat = channel.receive_sample(bwd, k)
     # 2. ports

@@ -216,17 +216,16 @@ class Problem:
         import jax
         import jax.numpy as jnp
 
-        from . import scenario
-        from .sampling import sweep_study
+        from .sampling import sweep_loop_config
         from .sweep import ChunkRunner
 
         self.spec, self.dof = spec, train.sim.dof
         self.train_params = self._params(ChunkRunner, train)
         self.holdout_params = self._params(ChunkRunner, holdout)
-        cfg = scenario.loop_config(sweep_study(train), record_every=0)
+        cfg = sweep_loop_config(train, record_every=0)
         self.training_config = cfg._replace(pc_temperature=float(spec.optimizer.temperature))
         self.exact_config = cfg
-        self.holdout_config = scenario.loop_config(sweep_study(holdout), record_every=0)
+        self.holdout_config = sweep_loop_config(holdout, record_every=0)
         self.names = sorted(spec.tune)
         weights, segment = spec.objective, spec.optimizer.segment
 

@@ -125,3 +125,23 @@ def test_coupled_equals_concatenated_in_1dof_loop():
     b = _run(_study(cases, pc="concatenated", duration=4.0, record_every=10, max_delay_ms=120))
     for name, x, y in zip(teleop.StepOutput._fields, a[4], b[4]):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-9, atol=1e-12, err_msg=name)
+
+
+def test_deterministic_channel_path_is_the_random_path_without_draws():
+    """With no loss and no jitter the rollout skips the per-packet draws (LoopConfig.random_channel): the
+    results are bit for bit those of the random path; any loss or jitter, in a case or swept, keeps the draws."""
+    study = config.resolve_study("ch3-1dof-wall")
+    study = study.model_copy(update={"sim": study.sim.model_copy(update={"duration": 1.0, "record_every": 50})})
+    params, axes = scenario.study_params(study)
+    cfg = scenario.loop_config(study)
+    assert not cfg.random_channel
+    fast = teleop.batched_rollout(cfg, params, axes)
+    drawn = teleop.batched_rollout(cfg._replace(random_channel=True), params, axes)
+    for a, b in zip(jax.tree.leaves(fast), jax.tree.leaves(drawn)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    lossy = study.model_copy(update={"cases": [study.cases[0].model_copy(update={"channel": config.ChannelsSpec(
+        forward=config.ChannelSpec(loss=0.1))})] + study.cases[1:]})
+    assert scenario.loop_config(lossy).random_channel
+    from tdpa_jax.sampling import load_sweep, sweep_loop_config
+
+    assert sweep_loop_config(load_sweep("mc-1dof-stability")).random_channel  # the base is lossless, the sweep is not
