@@ -1,6 +1,6 @@
 """Section 3.6.3 in simulation: the ch3-6dof-hug study as shipped (two Cartesian devices on SE(3), RTT 800 ms,
 two wall contacts, 42 s), float64: three compiled batches (coupled, concatenated, coupled with the master
-filter), about a minute on a CPU."""
+filter), about a minute on a CPU (records every 10th step)."""
 import copy
 import json
 import tomllib
@@ -20,7 +20,9 @@ NAMES = ["no-delay", "coupled-no-compensator", "coupled-se3-compensator", "conca
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("hug")
-    study = config.parse_any_study(copy.deepcopy(RAW))
+    raw = copy.deepcopy(RAW)
+    raw["sim"]["record_every"] = 10  # the metrics are on the fly at 1 kHz; fewer samples to plot
+    study = config.parse_any_study(raw)
     result, summary, records = device_study.run_device_study(study, out, progress=lambda *_: None, return_arrays=True)
     rows = {r["name"]: r for r in result["cases"]}
     return rows, summary, records, out
