@@ -119,12 +119,11 @@ def _unfused_cpu_compilation():
 
 
 def _tune(args) -> int:
-    from .config import StudyError, check_out_dir
+    from .config import StudyError
     from .tune import load_tune, run_tune
 
     try:
         spec, train, holdout = load_tune(args.config)
-        check_out_dir(args.out)
         result = run_tune(spec, train, holdout, args.out, progress=not args.no_progress)
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)

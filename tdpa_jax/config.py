@@ -168,7 +168,7 @@ def channel_is_random(case) -> bool:
     """Whether a case's channel can lose packets or jitter in either direction (else its delays are
     deterministic and the rollout may skip the per-packet draws, ``channel.send_sample``)."""
     for ch in (case.channel.forward, case.channel.backward):
-        if getattr(case, "loss", None) or ch.jitter_ms > 0 or ch.loss > 0:
+        if ch.jitter_ms > 0 or ch.loss > 0:
             return True
         if ch.loss_model == "gilbert_elliott" and ch.p_good_to_bad > 0 and ch.loss_bad > 0:
             return True

@@ -50,7 +50,7 @@ def _check_slave(case: DeviceCaseSpec, sim: SE3SimSpec):
     if min(s.inertia) <= 0 or min(s.damping) < 0:
         raise StudyError("field 'slave.inertia' must be > 0 and 'slave.damping' >= 0 on every axis")
     K_D = _symmetric("slave.K_D", s.K_D, True)
-    ratio = float(sim.dt * np.max(np.linalg.eigvals(np.linalg.solve(np.diag(s.inertia), K_D)).real))
+    ratio = se3_study.explicit_damping_ratio(s.inertia, K_D, sim.dt)
     if ratio >= 1.0:
         raise StudyError(f"field 'slave.K_D': dt * max eig(Lambda^-1 K_D) = {ratio:.3g}, must be < 1 for the explicit PD")
     se3_study.check_explicit_bounds(case, K_D, sim.dt)
@@ -113,10 +113,9 @@ def _extra_files(study, rows, traj, figures: bool) -> dict[str, bytes]:
 
 def run_device_study(study: DeviceStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):
     """Run every case (one batch per PO-PC construction and filter setting); write results to ``out_dir``."""
-    from .se3_teleop import DeviceSlave
+    from .se3_teleop import make_device_slave
 
     def build_all(study):
-        return build(study), lambda params: DeviceSlave(), "two Cartesian devices on SE(3)"
+        return build(study), make_device_slave, "two Cartesian devices on SE(3)"
 
-    result = se3_study.run(study, out_dir, build_all, None, figures, progress, return_arrays, extra_files=_extra_files)
-    return result
+    return se3_study.run(study, out_dir, build_all, False, figures, progress, return_arrays, extra_files=_extra_files)

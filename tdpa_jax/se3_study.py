@@ -121,6 +121,11 @@ def check_case(case: SE3CaseSpec):
         raise StudyError("field 'wall.normal' must be a unit vector")
 
 
+def explicit_damping_ratio(inertia, damping, dt: float) -> float:
+    """dt max eig(Lambda^-1 D) for a diagonal inertia (list) and a damping matrix: an explicit damper's step ratio."""
+    return float(dt * np.max(np.linalg.eigvals(np.linalg.solve(np.diag(inertia), damping)).real))
+
+
 def check_explicit_bounds(case: SE3CaseSpec, slave_K_D: np.ndarray, dt: float):
     """dt max eig(Lambda^-1 (sum of the dampings it feels)) < 1 for the master, and for the proxy and the
     device when the filter is on (the PD wrenches are explicit in the loop)."""
@@ -131,7 +136,7 @@ def check_explicit_bounds(case: SE3CaseSpec, slave_K_D: np.ndarray, dt: float):
     if f.enabled:
         bodies.append(("master_filter.inertia", f.inertia, f.damping, K_f + slave_K_D))
     for field, inertia, damping, felt in bodies:
-        ratio = float(dt * np.max(np.linalg.eigvals(np.linalg.solve(np.diag(inertia), np.diag(damping) + felt)).real))
+        ratio = explicit_damping_ratio(inertia, np.diag(damping) + felt, dt)
         if ratio >= 1.0:
             raise StudyError(f"field '{field}': dt * max eig(Lambda^-1 (D + dampings it feels)) = {ratio:.3g}, must be "
                              f"< 1 for the explicit loop; raise the inertia or lower the dampings")
@@ -233,26 +238,26 @@ SUMMARY_KEYS = ["pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drif
                 "pc_onset_rate_master", "master_wrench_rate_rms"]
 
 
-def case_rows(study, summary, feasibility_key: str | None) -> list[dict]:
-    """One dict per case; ``feasibility_key`` names the slave's own check (``thrust_feasible_fraction``),
-    or None for a slave without one (written as null)."""
-    from .teleop import passivity_tolerance
+def case_rows(study, summary, thrust_check: bool) -> list[dict]:
+    """One dict per case; ``thrust_feasible_fraction`` is the slave's own check where it has one
+    (``thrust_check``), else null."""
+    from .teleop import passivity_verdict
 
     s = {k: np.asarray(v) for k, v in summary._asdict().items()}
-    tol = np.asarray(passivity_tolerance(summary.energy_throughput, summary.min_passivity_margin.dtype))
+    _, passive = map(np.asarray, passivity_verdict(summary))
     rows = []
     for i, case in enumerate(study.cases):
         row = {"name": case.name, "rtt_ms": case.rtt_ms, "loss": case.loss if case.loss is not None else case.channel.forward.loss,
                "pc": case.pc, "compensator": case.compensator, "master_filter": case.master_filter.enabled}
         row.update({k: float(s[k][i]) for k in SUMMARY_KEYS})
-        row["thrust_feasible_fraction"] = float(s["slave_feasible_fraction"][i]) if feasibility_key else None
-        row["passive"] = bool(s["min_passivity_margin"][i] >= -tol[i])
+        row["thrust_feasible_fraction"] = float(s["slave_feasible_fraction"][i]) if thrust_check else None
+        row["passive"] = bool(passive[i])
         row["finite"] = bool(s["finite"][i])
         rows.append(row)
     return rows
 
 
-def run(study, out_dir: Path | None, build, feasibility_key, figures=True, progress=print,
+def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, progress=print,
         return_arrays=False, extra_files=None):
     """``build(study) -> (groups, make_slave, description)``; compile each group, run, write the outputs."""
     if out_dir is not None:
@@ -280,7 +285,7 @@ def run(study, out_dir: Path | None, build, feasibility_key, figures=True, progr
     summary = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[inverse], *summaries)
     records = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[inverse], *records)
     timing["instance_steps_per_s"] = len(study.cases) * study.sim.steps / max(timing["run_s"], 1e-12)
-    rows = case_rows(study, summary, feasibility_key)
+    rows = case_rows(study, summary, thrust_check)
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows, "timing": timing,
               "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))}
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s; "

@@ -98,13 +98,15 @@ class SlaveSense(NamedTuple):
 
 
 class DeviceSlave(NamedTuple):
-    """A Cartesian device as slave (``cartesian``): params are CartesianDeviceParams and the initial pose."""
+    """A Cartesian device as slave (``cartesian``): params are DeviceSlaveParams; built by ``make_device_slave``."""
+
+    inertia_inv: jnp.ndarray  # Lambda^-1 of the (constant) device inertia, computed once per rollout
 
     def init(self, params):
         return cartesian.CartesianState(params.pose0, jnp.zeros(6, params.pose0.p.dtype))
 
     def sense(self, params, state) -> SlaveSense:
-        return SlaveSense(state.pose, state.twist, jnp.linalg.inv(params.device.inertia), None)
+        return SlaveSense(state.pose, state.twist, self.inertia_inv, None)
 
     def advance(self, params, state, sense, wrench_control, wrench_env, dt):
         return cartesian.cartesian_step(state, wrench_control + wrench_env, params.device, dt), jnp.array(True)
@@ -113,6 +115,11 @@ class DeviceSlave(NamedTuple):
 class DeviceSlaveParams(NamedTuple):
     device: cartesian.CartesianDeviceParams
     pose0: lie.SE3
+
+
+def make_device_slave(params: SE3TeleopParams) -> DeviceSlave:
+    """The device slave of one case (its inverse inertia outside the scan)."""
+    return DeviceSlave(jnp.linalg.inv(params.slave.device.inertia))
 
 
 class Metrics(NamedTuple):

@@ -64,7 +64,7 @@ class OptimizerSpec(_Strict):
     clip_norm: Pos | None = 1.0  # global gradient-norm clipping (of the batch mean)
     # per-scenario clipping to r x the batch median |gradient| (per parameter) before averaging: the closed loop's
     # sensitivity explodes in a few scenarios now and then (gradients 1e3 x the median), which steered Adam at random
-    robust_clip: Pos | None = 3.0
+    robust_clip: NonNeg = 3.0  # 0: off
     temperature: NonNeg = 0.0  # J: 0 trains with the exact PC law (recommended, see the module docstring)
     checkpoint_every: Annotated[int, Field(ge=1)] = 5
     segment: Annotated[int, Field(ge=1)] | None = None  # checkpointed-scan segment (default ~sqrt(steps))
@@ -117,8 +117,8 @@ def parse_tune(raw: dict, base_dir: Path | None = None):
         raise StudyError(f"field 'optimizer.name': {spec.optimizer.name!r} is not an optax optimiser")
     train = _sweep(spec.train, "train", spec.name, base_dir)
     holdout = _sweep(spec.holdout, "holdout", spec.name, base_dir)
-    for key in ("dt", "dof", "pc", "duration"):
-        if getattr(train.sim, key) != getattr(holdout.sim, key) and key != "duration":
+    for key in ("dt", "dof", "pc"):  # the durations may differ: train on short windows
+        if getattr(train.sim, key) != getattr(holdout.sim, key):
             raise StudyError(f"field 'holdout.sim.{key}': must equal train's ({getattr(train.sim, key)})")
     return spec, train, holdout
 
@@ -210,39 +210,37 @@ def objective(config, params, weights: ObjectiveSpec, segment=None):
 
 
 class Problem:
-    """The compiled pieces of one tuning config: batched loss/gradient (relaxed) and exact evaluation."""
+    """The compiled pieces of one tuning config: the training loss and gradient, and exact-law evaluations."""
 
     def __init__(self, spec: TuneSpec, train, holdout):
         import jax
         import jax.numpy as jnp
 
         from .sampling import sweep_loop_config
-        from .sweep import ChunkRunner
 
         self.spec, self.dof = spec, train.sim.dof
-        self.train_params = self._params(ChunkRunner, train)
-        self.holdout_params = self._params(ChunkRunner, holdout)
+        self.train_params = self._params(train)
+        self.holdout_params = self._params(holdout)
         cfg = sweep_loop_config(train, record_every=0)
         self.training_config = cfg._replace(pc_temperature=float(spec.optimizer.temperature))
         self.exact_config = cfg
         self.holdout_config = sweep_loop_config(holdout, record_every=0)
-        self.names = sorted(spec.tune)
         weights, segment = spec.objective, spec.optimizer.segment
 
+        def one(theta, prm, config):
+            return objective(config, apply_gains(prm, constrain(theta), self.dof), weights, segment)
+
         def batch_loss(theta, params, config):
-            gains = constrain(theta)
-            J, terms = jax.vmap(lambda prm: objective(config, prm, weights, segment))(apply_gains(params, gains, self.dof))
+            J, terms = jax.vmap(one, in_axes=(None, 0, None))(theta, params, config)
             return jnp.mean(J), terms
 
         robust = spec.optimizer.robust_clip
 
-        def one(theta, prm):
-            return objective(self.training_config, apply_gains(prm, constrain(theta), self.dof), weights, segment)
-
         def value_and_grad(theta):
             """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
             scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
-            (J, terms), grads = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=(None, 0))(theta, self.train_params)
+            per_scenario = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=(None, 0, None))
+            (J, terms), grads = per_scenario(theta, self.train_params, self.training_config)
             if robust:
                 grads = {k: jnp.clip(g, -robust * jnp.median(jnp.abs(g)), robust * jnp.median(jnp.abs(g)))
                          for k, g in grads.items()}
@@ -253,12 +251,13 @@ class Problem:
         self.evaluate_holdout = jax.jit(lambda th: batch_loss(th, self.holdout_params, self.holdout_config))
 
     @staticmethod
-    def _params(runner_cls, sweep):
+    def _params(sweep):
         import jax
 
         from . import scenario
+        from .sweep import ChunkRunner
 
-        host, _ = runner_cls(sweep, chunk_size=sweep.scenarios).params(np.arange(sweep.scenarios))
+        host, _ = ChunkRunner(sweep, chunk_size=sweep.scenarios).params(np.arange(sweep.scenarios))
         return jax.tree.map(lambda x: scenario._as_jnp(np.asarray(x)), host)
 
 
@@ -323,16 +322,14 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
     check_out_dir(out_dir)
     problem = problem or Problem(spec, train, holdout)
     opt = optimizer(spec.optimizer)
-    theta = {k: jnp.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
-    opt_state = opt.init(theta)
+    theta_start = {k: jnp.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
+    theta, opt_state = theta_start, opt.init(theta_start)
     start, history = 0, []
     ckpt = out_dir / "checkpoint.npz"
     if ckpt.exists():
         start, theta, opt_state, history = _load_checkpoint(ckpt, spec.config_hash(), theta, opt_state)
-    theta_start = {k: jnp.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
     n = spec.optimizer.steps
     bar = tqdm(total=n, initial=start, desc=f"tune {spec.name}", unit="it", disable=not progress)
-    it = start
     for it in range(start, n):
         (loss, _), grads = problem.value_and_grad(theta)
         updates, opt_state = opt.update(grads, opt_state, theta)

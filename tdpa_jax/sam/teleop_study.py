@@ -75,4 +75,4 @@ def run_teleop_study(study: TeleopStudySpec, out_dir: Path | None, figures: bool
         batches, model = build(study)
         return batches, teleop.make_slave(*plant.put(model)), "SAM teleoperation on SE(3), MJX"
 
-    return se3_study.run(study, out_dir, build_all, "thrust_feasible_fraction", figures, progress, return_arrays)
+    return se3_study.run(study, out_dir, build_all, True, figures, progress, return_arrays)
