@@ -1,6 +1,7 @@
 """Cost of one reverse-mode gradient of the 1-DoF wall objective (tune.objective) against one forward rollout of
-the same batch, and the compiled peak temporary memory of the gradient with and without checkpointing
-(scanning.checkpointed_scan vs a plain lax.scan), for a 20 s rollout at 1 kHz.
+the same batch, and the compiled peak temporary memory of the gradient, for a 20 s rollout at 1 kHz, with
+three scans under the objective: checkpointed segments (scanning.checkpointed_scan, the default), segments
+and every step checkpointed (remat_steps=True), and a plain lax.scan.
 
     python bench/bench_tune.py [--batch 64] [--seconds 2] [--memory-batches 1,1024] [--json OUT.json]
 
@@ -10,6 +11,8 @@ Memory is XLA's own accounting of the compiled program (``memory_analysis().temp
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import json
 import os
 import time
@@ -51,36 +54,55 @@ def timed(fn, *a):
     return float(np.median(times))
 
 
-spec, prob = problem_for(args.batch, args.seconds)
-theta = {k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()}
-t_forward = timed(prob.evaluate_train, theta)
-t_grad = timed(prob.value_and_grad, theta)
-rows = {"device": str(jax.devices()[0]), "jax": jax.__version__, "batch": args.batch, "seconds": args.seconds,
-        "forward_s": t_forward, "value_and_grad_s": t_grad, "ratio": t_grad / t_forward, "memory": []}
-print(f"batch {args.batch}, {args.seconds} s: forward {t_forward:.3f} s, value+gradient {t_grad:.3f} s, ratio {t_grad / t_forward:.2f}")
-
-
 def plain_scan(step, state, steps, segment=None):
     return jax.lax.scan(lambda s, _: (step(s)[0], None), state, None, length=steps)[0]
 
 
+# the scan under the objective: segments checkpointed (the default), also every step, or none
+VARIANTS = {
+    "segments": scanning.checkpointed_scan,
+    "segments+steps": functools.partial(scanning.checkpointed_scan, remat_steps=True),
+    "plain": plain_scan,
+}
+
+
+@contextlib.contextmanager
+def scan_variant(label):
+    original = scanning.checkpointed_scan
+    scanning.checkpointed_scan = VARIANTS[label]
+    try:
+        yield
+    finally:
+        scanning.checkpointed_scan = original
+
+
+rows = {"device": str(jax.devices()[0]), "jax": jax.__version__, "batch": args.batch, "seconds": args.seconds,
+        "timing": [], "memory": []}
+spec, prob = problem_for(args.batch, args.seconds)
+theta = {k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()}
+t_forward = timed(prob.evaluate_train, theta)
+rows["forward_s"] = t_forward
+for label in VARIANTS:
+    with scan_variant(label):
+        _, prob_v = problem_for(args.batch, args.seconds)
+        t_grad = timed(prob_v.value_and_grad, theta)  # traced (and compiled) inside the context
+    rows["timing"].append({"scan": label, "value_and_grad_s": t_grad, "ratio": t_grad / t_forward})
+    print(f"batch {args.batch}, {args.seconds} s, {label}: forward {t_forward:.3f} s, value+gradient {t_grad:.3f} s, "
+          f"ratio {t_grad / t_forward:.2f}", flush=True)
+
 for batch in [int(b) for b in args.memory_batches.split(",")]:
     spec_m, prob_m = problem_for(batch, args.memory_seconds)
-    for label, scan in (("checkpointed", scanning.checkpointed_scan), ("plain", plain_scan)):
-        original = scanning.checkpointed_scan
-        scanning.checkpointed_scan = scan
-        try:
+    for label in VARIANTS:
+        with scan_variant(label):
             def loss(th):
                 params = tune.apply_gains(prob_m.train_params, tune.constrain(th), prob_m.dof)
                 return jnp.mean(jax.vmap(lambda p: tune.objective(prob_m.training_config, p, spec_m.objective)[0])(params))
 
             compiled = jax.jit(jax.grad(loss)).lower(theta).compile()
-        finally:
-            scanning.checkpointed_scan = original
-        mem = compiled.memory_analysis()
-        temp = getattr(mem, "temp_size_in_bytes", None)
+        temp = getattr(compiled.memory_analysis(), "temp_size_in_bytes", None)
         rows["memory"].append({"batch": batch, "seconds": args.memory_seconds, "scan": label, "temp_bytes": temp})
-        print(f"gradient of a {args.memory_seconds:g} s rollout, batch {batch}, {label}: temp {temp / 2**20:.1f} MiB")
+        print(f"gradient of a {args.memory_seconds:g} s rollout, batch {batch}, {label}: temp {temp / 2**20:.1f} MiB",
+              flush=True)
 if args.json:
     with open(args.json, "w") as f:
         json.dump(rows, f, indent=2)

@@ -17,9 +17,19 @@ the true delayed energy, so the observers (3.11)-(3.12) stay conservative under 
 
 One step of a direction has two phases, so that with zero delay both ports see the same
 flow/effort pair in the same step (and the POs of a transparent channel read exactly zero):
-``send_sample``/``receive_sample`` exchange the samples, then, after each side has computed its
-port power, ``send_energy``/``receive_energy`` exchange the energies of those same packets.
+``sample_phase`` decides this step's packet (delay, loss) and hands the receiver the newest sample
+due by now; after each side has computed its port power, ``energy_phase`` hands it the energy of
+that same packet and writes this step's whole packet into the ring.
 Randomness is ``fold_in(params.key, k)``: a scenario's draws depend on its key and the step only.
+
+Memory layout, for speed (issue 9): one packet is one ring row [sample | energy | stamp], written
+once per step with one scatter. Under vmap the write slot differs per instance, so each write is a
+scatter, the most expensive kernel of the 1-DoF loop on a GPU (one per ring and phase before: 8 a
+step; now 2). The stamp is stored as a float (exact below 2^24 steps in float32: 4.6 h at 1 kHz;
+``init`` rejects longer float32 runs). No arrival step is stored: with N = max delay + 1 slots, the
+packet in slot k mod N is due now iff its stamp s > k - N (a stale one, due at k - N or earlier, has
+s <= k - N), so a stamp comparison tells fresh from stale. A packet with zero delay is handed
+over directly in the same step (it is always the newest).
 """
 from __future__ import annotations
 
@@ -43,37 +53,44 @@ class ChannelParams(NamedTuple):
 
 
 class ChannelState(NamedTuple):
-    ring_sample: jnp.ndarray  # (N, dim)
-    ring_energy: jnp.ndarray  # (N, energy_dim)
-    ring_stamp: jnp.ndarray  # (N,) int32, send step of the packet in the slot (-1: empty)
-    ring_arrival: jnp.ndarray  # (N,) int32, arrival step of the packet in the slot
+    ring: jnp.ndarray  # (N, dim + energy_dim + 1): sample | sender's E_in | send step (float); stamp -1: empty
+    due: jnp.ndarray  # (dim + energy_dim + 1,) ring row of slot k mod N, read after step k-1's write
     held_sample: jnp.ndarray  # (dim,)
     held_energy: jnp.ndarray  # (energy_dim,)
     held_stamp: jnp.ndarray  # () int32
     bad: jnp.ndarray  # () bool, Gilbert-Elliott state
-    sent_slot: jnp.ndarray  # () int32, slot of this step's packet (for send_energy)
-    sent_ok: jnp.ndarray  # () bool, this step's packet was not lost
-    fresh: jnp.ndarray  # () bool, receive_sample accepted a new packet this step
-    fresh_slot: jnp.ndarray  # () int32
 
 
-def init(dim: int, energy_dim: int, max_delay_steps: int, dtype=jnp.float64) -> ChannelState:
-    """An empty channel with N = max_delay_steps + 1 slots (static)."""
+class Pending(NamedTuple):
+    """What ``sample_phase`` decided, for ``energy_phase`` of the same step (not carried between steps)."""
+
+    sample: jnp.ndarray  # this step's outgoing sample
+    slot: jnp.ndarray  # () int32, ring slot of its arrival, N if lost (the write is dropped)
+    direct: jnp.ndarray  # () bool, delivered in this same step (zero delay, not lost)
+    fresh: jnp.ndarray  # () bool, the receiver took a new packet from the ring this step
+    ring_energy: jnp.ndarray  # (energy_dim,) the energy that came with that ring packet
+
+
+MAX_FLOAT32_STAMP = 2**24  # float32 represents every integer below this exactly
+
+
+def init(dim: int, energy_dim: int, max_delay_steps: int, dtype=jnp.float64, steps: int | None = None) -> ChannelState:
+    """An empty channel with N = max_delay_steps + 1 slots (static).
+
+    ``steps`` (static, optional): the run length, checked against the float32 stamp range."""
     n = max_delay_steps + 1
-    i32 = jnp.int32
+    if steps is not None and jnp.dtype(dtype) == jnp.float32 and steps + n >= MAX_FLOAT32_STAMP:
+        raise ValueError(f"steps = {steps}: a float32 channel stamps packets exactly only up to "
+                         f"{MAX_FLOAT32_STAMP - n} steps (allowed range [1, {MAX_FLOAT32_STAMP - n - 1}]); "
+                         "run in float64 (JAX_ENABLE_X64=1) or split the run")
+    ring = jnp.zeros((n, dim + energy_dim + 1), dtype).at[:, -1].set(-1.0)
     return ChannelState(
-        ring_sample=jnp.zeros((n, dim), dtype),
-        ring_energy=jnp.zeros((n, energy_dim), dtype),
-        ring_stamp=jnp.full((n,), -1, i32),
-        ring_arrival=jnp.full((n,), -1, i32),
+        ring=ring,
+        due=ring[0],
         held_sample=jnp.zeros((dim,), dtype),
         held_energy=jnp.zeros((energy_dim,), dtype),
-        held_stamp=jnp.array(-1, i32),
+        held_stamp=jnp.array(-1, jnp.int32),
         bad=jnp.array(False),
-        sent_slot=jnp.array(0, i32),
-        sent_ok=jnp.array(False),
-        fresh=jnp.array(False),
-        fresh_slot=jnp.array(0, i32),
     )
 
 
@@ -89,67 +106,48 @@ def packet_delay_and_loss(bad, k, params: ChannelParams, max_delay_steps: int):
     return delay, lost, bad_next
 
 
-def _write_row(ring, slot, row, ok):
-    old = jax.lax.dynamic_index_in_dim(ring, slot, keepdims=False)
-    return jax.lax.dynamic_update_index_in_dim(ring, jnp.where(ok, row, old), slot, 0)
-
-
 def deterministic_delay(k, params: ChannelParams, max_delay_steps: int):
     """The delay of the packet sent at step k when the channel has no loss and no jitter."""
     trace = params.delay_trace[jnp.minimum(k, params.delay_trace.shape[0] - 1)]
     return jnp.clip(params.delay_steps + trace, 0, max_delay_steps)
 
 
-def send_sample(state: ChannelState, sample, k, params: ChannelParams, random: bool = True) -> ChannelState:
-    """Phase 1 at the sender: schedule this step's sample for arrival at k + d(k) unless it is lost.
+def sample_phase(state: ChannelState, sample, k, params: ChannelParams, random: bool = True):
+    """Phase 1: decide this step's packet (delay, loss) and give the receiver the newest sample due by k.
 
-    ``random=False`` (static) skips the per-packet draws, for channels whose loss and jitter are zero:
-    the same delays and no losses as the random path gives them, without the threefry work (75 % of
-    the 1-DoF loop's time on a CPU).
+    Returns (state, Pending, held sample). ``random=False`` (static) skips the per-packet draws, for
+    channels whose loss and jitter are zero: the same delays and no losses as the random path gives
+    them, without the threefry work (75 % of the 1-DoF loop's time on a CPU).
 
-    Packets are sent in timestamp order, so a packet overwriting an earlier one due at the same
-    step is always the newer one (reordering rule). A slot's previous occupant, if due at another
-    step, was already delivered, since all delays are below the ring size.
+    Reordering rule: a packet is taken only if it is newer than the held one. Two packets due at the
+    same step share a slot; the later write (the newer packet, since packets are sent in timestamp
+    order) wins, and a slot's earlier occupant due at another step was already delivered, since all
+    delays are below the ring size.
     """
-    n = state.ring_stamp.shape[0]
+    n, dim = state.ring.shape[0], state.held_sample.shape[0]
     if random:
         delay, lost, bad = packet_delay_and_loss(state.bad, k, params, n - 1)
     else:
         delay, lost, bad = deterministic_delay(k, params, n - 1), jnp.array(False), state.bad
-    arrival = k + delay
-    slot = arrival % n
-    ok = ~lost
-    return state._replace(
-        ring_sample=_write_row(state.ring_sample, slot, sample, ok),
-        ring_stamp=_write_row(state.ring_stamp, slot, jnp.asarray(k, jnp.int32), ok),
-        ring_arrival=_write_row(state.ring_arrival, slot, arrival.astype(jnp.int32), ok),
-        bad=bad,
-        sent_slot=slot.astype(jnp.int32),
-        sent_ok=ok,
-    )
+    row = state.due
+    stamp = row[-1].astype(jnp.int32)
+    fresh = (stamp > k - n) & (stamp > state.held_stamp)  # due now (not stale) and newer than the held one
+    direct = (delay == 0) & ~lost
+    held_sample = jnp.where(direct, sample, jnp.where(fresh, row[:dim], state.held_sample))
+    held_stamp = jnp.where(direct, k, jnp.where(fresh, stamp, state.held_stamp)).astype(jnp.int32)
+    slot = jnp.where(lost, n, (k + delay) % n).astype(jnp.int32)
+    pending = Pending(sample, slot, direct, fresh, row[dim:-1])
+    return state._replace(held_sample=held_sample, held_stamp=held_stamp, bad=bad), pending, held_sample
 
 
-def receive_sample(state: ChannelState, k):
-    """Phase 1 at the receiver: take the packet due now if it is newer than the held one.
-
-    Returns (state, held sample, age in steps of the held sample).
-    """
-    n = state.ring_stamp.shape[0]
-    slot = (k % n).astype(jnp.int32)
-    stamp = state.ring_stamp[slot]
-    fresh = (state.ring_arrival[slot] == k) & (stamp > state.held_stamp)
-    held_sample = jnp.where(fresh, state.ring_sample[slot], state.held_sample)
-    held_stamp = jnp.where(fresh, stamp, state.held_stamp)
-    state = state._replace(held_sample=held_sample, held_stamp=held_stamp, fresh=fresh, fresh_slot=slot)
-    return state, held_sample
-
-
-def send_energy(state: ChannelState, energy) -> ChannelState:
-    """Phase 2 at the sender: attach the sender's cumulative input energy to this step's packet."""
-    return state._replace(ring_energy=_write_row(state.ring_energy, state.sent_slot, energy, state.sent_ok))
-
-
-def receive_energy(state: ChannelState):
-    """Phase 2 at the receiver: the energy that travelled with the held sample."""
-    held_energy = jnp.where(state.fresh, state.ring_energy[state.fresh_slot], state.held_energy)
-    return state._replace(held_energy=held_energy), held_energy
+def energy_phase(state: ChannelState, pending: Pending, energy, k):
+    """Phase 2: the receiver gets the energy of the held sample's packet; this step's packet
+    (sample, the sender's E_in ``energy``, stamp k) goes into the ring. Returns (state, held energy)."""
+    held_energy = jnp.where(pending.direct, energy, jnp.where(pending.fresh, pending.ring_energy, state.held_energy))
+    packet = jnp.concatenate([pending.sample, energy, jnp.asarray(k, energy.dtype)[None]])
+    ring = state.ring.at[pending.slot].set(packet, mode="drop")  # slot N (lost): no write
+    # the row due next step is read after this write: reading a ring before writing it in the same
+    # step made XLA:CPU copy the whole ring every step (20x slower); a packet sent at k + 1 can only
+    # arrive later than k + 1 or directly, so nothing it needs is missing from this row
+    due = ring[(k + 1) % ring.shape[0]]
+    return state._replace(ring=ring, due=due, held_energy=held_energy), held_energy

@@ -166,7 +166,7 @@ def rotational_gain(k_R) -> float:
 
 def channel_is_random(case) -> bool:
     """Whether a case's channel can lose packets or jitter in either direction (else its delays are
-    deterministic and the rollout may skip the per-packet draws, ``channel.send_sample``)."""
+    deterministic and the rollout may skip the per-packet draws, ``channel.sample_phase``)."""
     for ch in (case.channel.forward, case.channel.backward):
         if ch.jitter_ms > 0 or ch.loss > 0:
             return True

@@ -28,15 +28,27 @@ def recorded_scan(step, state, steps: int, record_every: int):
     return state, trajectory
 
 
-def checkpointed_scan(step, state, steps: int, segment: int | None = None):
+def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat_steps: bool = False):
     """The final state of ``steps`` applications of ``step: state -> (state, output)``, written for
     reverse mode with bounded memory: an outer scan over segments of ``segment`` steps (default
-    ~sqrt(steps)), each segment rematerialised in the backward pass (``jax.checkpoint``), each step
-    too. Reverse mode then keeps about steps / segment + segment carries instead of ``steps`` of them
-    and their intermediates, for about one more forward pass of compute. Outputs are discarded."""
+    ~sqrt(steps)), each segment rematerialised in the backward pass (``jax.checkpoint``). Reverse mode
+    then keeps steps / segment carries and one segment's per-step residuals instead of all ``steps``
+    steps' residuals, for one more forward pass of compute. Outputs are discarded.
+
+    ``remat_steps`` also checkpoints each step inside a segment (one more forward pass, keeping one
+    carry a step instead of the step's residuals); it pays only where a step's residuals are larger
+    than its carry. In the TDPA loops they are not: the residuals are ~100 scalars, while the carry
+    holds the ring buffers, which reverse mode does not need to save (reads and writes are linear in
+    them), so the default is off (measured: the gradient/forward ratio drops by about one forward,
+    bench/RESULTS.md)."""
     if segment is None:
         segment = max(1, int(round(steps ** 0.5)))
-    one = jax.checkpoint(lambda s, _: (step(s)[0], None))
+
+    def one(s, _):
+        return step(s)[0], None
+
+    if remat_steps:
+        one = jax.checkpoint(one)
 
     @jax.checkpoint
     def run_segment(s, _):

@@ -166,17 +166,19 @@ def max_delay_steps(study) -> int:
     return max(1, int(round(ms * 1e-3 / study.sim.dt)))
 
 
+def channel_case(case) -> config.CaseSpec:
+    """The 1-DoF CaseSpec carrying this case's channel (its ``loss`` shorthand applied both ways)."""
+    ch = case.channel.model_dump()
+    if case.loss is not None:
+        ch["forward"]["loss"] = ch["backward"]["loss"] = case.loss
+    return config.CaseSpec(rtt_ms=case.rtt_ms, seed=case.seed, channel=ch)
+
+
 def channels(study):
     """(forward, backward) ChannelParams with a leading case axis, through the teleop studies' conversion."""
     from . import scenario
 
-    specs = []
-    for case in study.cases:
-        ch = case.channel.model_dump()
-        if case.loss is not None:
-            ch["forward"]["loss"] = ch["backward"]["loss"] = case.loss
-        specs.append(config.CaseSpec(rtt_ms=case.rtt_ms, seed=case.seed, channel=ch))
-    cols = scenario.case_columns(specs, 1)
+    cols = scenario.case_columns([channel_case(case) for case in study.cases], 1)
     keys = scenario.channel_keys(cols["seed"])
     return (scenario.channel_params(cols, "forward", keys[0], study.sim),
             scenario.channel_params(cols, "backward", keys[1], study.sim))
@@ -226,8 +228,10 @@ def groups(study, per_case_params):
     result = {}
     for (pc, filtered), (indices, cases) in out.items():
         params, in_axes = stack_cases(cases)
+        random = any(config.channel_is_random(channel_case(study.cases[i])) for i in indices)
         cfg = SE3TeleopConfig(steps=study.sim.steps, dt=study.sim.dt, max_delay_steps=max_delay_steps(study),
-                              record_every=study.sim.record_every, coupled=pc == "coupled", master_filter=filtered)
+                              record_every=study.sim.record_every, coupled=pc == "coupled", master_filter=filtered,
+                              random_channel=random)
         result[(pc, filtered)] = (indices, params, in_axes, cfg)
     return result
 

@@ -59,6 +59,7 @@ class SE3TeleopConfig(NamedTuple):
     record_every: int = 10
     coupled: bool = True  # coupled PO-PC (3.17)-(3.24); False: concatenated per DoF (3.13)-(3.16)
     master_filter: bool = False  # the proxy + spring-damper between the network and the master
+    random_channel: bool = True  # False: no loss/jitter anywhere in the batch, skip the per-packet draws
 
 
 class SlavePD(NamedTuple):
@@ -214,7 +215,7 @@ def init(slave, config: SE3TeleopConfig, params: SE3TeleopParams) -> State:
     g0 = slave.sense(params.slave, slave_state).pose
     dtype = g0.p.dtype
     zero, izero = jnp.zeros((), dtype), jnp.array(0, jnp.int32)
-    ch = functools.partial(channel.init, 6, _energy_dim(config), config.max_delay_steps, dtype)
+    ch = functools.partial(channel.init, 6, _energy_dim(config), config.max_delay_steps, dtype, config.steps)
     port = functools.partial(passivity.init_port, _energy_dim(config), dtype)
     at_rest = cartesian.CartesianState(g0, jnp.zeros(6, dtype))
     return State(
@@ -248,10 +249,9 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     force_slave = geometric_pd.pd_wrench(state.g_ref, pd.twist_feedforward * state.V_ref, sense.pose, sense.twist,
                                          pd.k_v, pd.k_w, pd.K_D)
     v_master = port_node.twist
-    fwd = channel.send_sample(state.forward, v_master, k, params.forward)
-    bwd = channel.send_sample(state.backward, force_slave, k, params.backward)
-    fwd, v_delayed = channel.receive_sample(fwd, k)
-    bwd, force_hat = channel.receive_sample(bwd, k)
+    random = config.random_channel
+    fwd, fwd_packet, v_delayed = channel.sample_phase(state.forward, v_master, k, params.forward, random)
+    bwd, bwd_packet, force_hat = channel.sample_phase(state.backward, force_slave, k, params.backward, random)
     # 2. ports; the compensator twist (D~ frame) mapped into D by Ad_{g_E}^-1 (3.37)
     g_drift = drift.se3_drift(state.g_delayed, state.g_ref)
     port_m = passivity.update_port(state.port_master, passivity.port_power(force_hat, v_master, coupled), dt)
@@ -259,10 +259,8 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     v_in = lie.adjoint(lie.inverse(g_drift)) @ (v_delayed + v_drift_comp)
     port_s = passivity.update_port(state.port_slave, -passivity.port_power(force_slave, v_in, coupled), dt)
     # 3. energies
-    fwd = channel.send_energy(fwd, port_m.energy_in)
-    bwd = channel.send_energy(bwd, port_s.energy_in)
-    fwd, energy_in_master_rx = channel.receive_energy(fwd)
-    bwd, energy_in_slave_rx = channel.receive_energy(bwd)
+    fwd, energy_in_master_rx = channel.energy_phase(fwd, fwd_packet, port_m.energy_in, k)
+    bwd, energy_in_slave_rx = channel.energy_phase(bwd, bwd_packet, port_s.energy_in, k)
     # 4. PCs: impedance with the master-port inertia, admittance with the slave's Lambda^-1 (3.21)
     # rounding-level deficits pass (see passivity.pc_gain): a quarter of the verdict's tolerance
     rounding = 0.25 * passivity_tolerance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)

@@ -123,7 +123,7 @@ def init(config: LoopConfig, params: Params) -> LoopState:
     n, dtype = config.dof, params.x0.dtype
     zero = jnp.zeros((), dtype)
     at_rest = devices.DeviceState(params.x0, jnp.zeros_like(params.x0))
-    ch = functools.partial(channel.init, n, config.energy_dim, config.max_delay_steps, dtype)
+    ch = functools.partial(channel.init, n, config.energy_dim, config.max_delay_steps, dtype, config.steps)
     return LoopState(
         k=jnp.array(0, jnp.int32),
         master=at_rest,
@@ -149,20 +149,17 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     # 1. samples
     force_slave = devices.pd_force(state.x_ref, state.v_ref, state.slave, params.slave_pd)
     v_master = state.master.velocity
-    fwd = channel.send_sample(state.forward, v_master, k, params.forward, config.random_channel)
-    bwd = channel.send_sample(state.backward, force_slave, k, params.backward, config.random_channel)
-    fwd, v_delayed = channel.receive_sample(fwd, k)
-    bwd, force_hat = channel.receive_sample(bwd, k)
+    random = config.random_channel
+    fwd, fwd_packet, v_delayed = channel.sample_phase(state.forward, v_master, k, params.forward, random)
+    bwd, bwd_packet, force_hat = channel.sample_phase(state.backward, force_slave, k, params.backward, random)
     # 2. ports
     port_m = passivity.update_port(state.port_master, passivity.port_power(force_hat, v_master, coupled), dt)
     v_drift_comp = drift.euclidean_velocity(state.drift, params.comp_gain, dt)
     v_in = v_delayed + v_drift_comp
     port_s = passivity.update_port(state.port_slave, -passivity.port_power(force_slave, v_in, coupled), dt)
     # 3. energies
-    fwd = channel.send_energy(fwd, port_m.energy_in)
-    bwd = channel.send_energy(bwd, port_s.energy_in)
-    fwd, energy_in_master_rx = channel.receive_energy(fwd)
-    bwd, energy_in_slave_rx = channel.receive_energy(bwd)
+    fwd, energy_in_master_rx = channel.energy_phase(fwd, fwd_packet, port_m.energy_in, k)
+    bwd, energy_in_slave_rx = channel.energy_phase(bwd, bwd_packet, port_s.energy_in, k)
     # 4. passivity observers and controllers
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
     tau = config.pc_temperature

@@ -24,11 +24,9 @@ def _drive(params):
     """Send sample = k and energy = k^2 at each step; record what the receiver holds."""
 
     def body(state, k):
-        state = channel.send_sample(state, jnp.array([k], jnp.float64), k, params)
-        state, sample = channel.receive_sample(state, k)
-        state = channel.send_energy(state, jnp.array([k * k], jnp.float64))
-        state, energy = channel.receive_energy(state)
-        return state, (sample[0], energy[0], state.held_stamp, state.fresh)
+        state, packet, sample = channel.sample_phase(state, jnp.array([k], jnp.float64), k, params)
+        state, energy = channel.energy_phase(state, packet, jnp.array([k * k], jnp.float64), k)
+        return state, (sample[0], energy[0], state.held_stamp, packet.fresh | packet.direct)
 
     state = channel.init(1, 1, MAX_DELAY)
     return jax.lax.scan(body, state, jnp.arange(N_STEPS))[1]
@@ -91,10 +89,15 @@ def test_delay_trace_and_gilbert_elliott_burst_loss():
 def test_state_structure_is_stable_and_vmappable():
     state = channel.init(3, 1, 8)
     params = _params(delay=2)
-    new = channel.send_sample(state, jnp.ones(3), jnp.int32(0), params)
+
+    def one_step(params):
+        new, packet, _ = channel.sample_phase(state, jnp.ones(3), jnp.int32(0), params)
+        return channel.energy_phase(new, packet, jnp.ones(1), jnp.int32(0))[0]
+
+    new = one_step(params)
     assert jax.tree_util.tree_structure(new) == jax.tree_util.tree_structure(state)
     for a, b in zip(jax.tree_util.tree_leaves(new), jax.tree_util.tree_leaves(state)):
         assert a.shape == b.shape and a.dtype == b.dtype
     batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), params)
-    out = jax.vmap(functools.partial(channel.send_sample, state, jnp.ones(3), jnp.int32(0)))(batch)
-    assert out.ring_sample.shape == (2, 9, 3)
+    out = jax.vmap(one_step)(batch)
+    assert out.ring.shape == (2, 9, 3 + 1 + 1)  # sample | energy | stamp
