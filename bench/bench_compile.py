@@ -22,6 +22,9 @@ parser.add_argument("--one", default=None, help=argparse.SUPPRESS)  # child proc
 args = parser.parse_args()
 
 if args.one:
+    import os
+
+    os.environ.setdefault("JAX_ENABLE_X64", "1")  # the CLI's default precision (float64)
     from tdpa_jax import cli, config
 
     study = config.resolve_study(args.one)

@@ -86,23 +86,29 @@ def main(argv=None) -> int:
         if args.duration is not None:
             study = with_duration(study, args.duration)
         out = args.out if args.out is not None else Path("tdpa-runs") / study.name
-        kind = getattr(study, "kind", "teleop")
-        if kind == "sam-wbc":
-            _unfused_cpu_compilation()
-            from .sam.study import run_wbc_study as run_study
-        elif kind == "sam-teleop":
-            _unfused_cpu_compilation()
-            from .sam.teleop_study import run_teleop_study as run_study
-        elif kind == "cartesian-teleop":
-            from .device_study import run_device_study as run_study
-        else:
-            from .study import run_study
-
-        run_study(study, out, figures=not args.no_figures)  # checks --out before compiling
+        study_runner(study)(study, out, figures=not args.no_figures)  # checks --out before compiling
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
     return 0
+
+
+def study_runner(study):
+    """The run function of a study's kind: ``run(study, out_dir or None, figures=...) -> result dict``.
+
+    For the MJX kinds on a CPU this first switches XLA fusion off, so call it before jax is imported."""
+    kind = getattr(study, "kind", "teleop")
+    if kind == "sam-wbc":
+        _unfused_cpu_compilation()
+        from .sam.study import run_wbc_study as run_study
+    elif kind == "sam-teleop":
+        _unfused_cpu_compilation()
+        from .sam.teleop_study import run_teleop_study as run_study
+    elif kind == "cartesian-teleop":
+        from .device_study import run_device_study as run_study
+    else:
+        from .study import run_study
+    return run_study
 
 
 def _unfused_cpu_compilation():

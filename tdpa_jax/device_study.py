@@ -111,11 +111,14 @@ def _extra_files(study, rows, traj, figures: bool) -> dict[str, bytes]:
     return files
 
 
-def run_device_study(study: DeviceStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):
-    """Run every case (one batch per PO-PC construction and filter setting); write results to ``out_dir``."""
+def build_with_slave(study: DeviceStudySpec):
+    """(groups as ``build``, make_slave, a description): what ``se3_study.run`` and ``tune_se3`` need."""
     from .se3_teleop import make_device_slave
 
-    def build_all(study):
-        return build(study), make_device_slave, "two Cartesian devices on SE(3)"
+    return build(study), make_device_slave, "two Cartesian devices on SE(3)"
 
-    return se3_study.run(study, out_dir, build_all, False, figures, progress, return_arrays, extra_files=_extra_files)
+
+def run_device_study(study: DeviceStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):
+    """Run every case (one batch per PO-PC construction and filter setting); write results to ``out_dir``."""
+    return se3_study.run(study, out_dir, build_with_slave, False, figures, progress, return_arrays,
+                         extra_files=_extra_files)

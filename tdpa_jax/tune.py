@@ -45,6 +45,7 @@ from .storage import atomic_write, package_versions
 
 BUILTIN_DIR = Path(__file__).parent / "studies" / "tune"
 THETA_LIMIT = 30.0  # |theta| clip: K stays in [2 sigmoid(-30), 2 sigmoid(30)], strictly inside (0, 2)
+CONVERGENT_GAINS = ("K", "k_R", "K_T")  # compensator gains, 2 sigmoid(theta) in (0, 2) (3.49); others softplus
 
 
 class ObjectiveSpec(_Strict):
@@ -142,19 +143,19 @@ def to_unconstrained(values: dict[str, float]) -> dict[str, float]:
     """theta from gain values (inverse of ``constrain``)."""
     out = {}
     for key, v in values.items():
-        out[key] = float(np.log(v / (2.0 - v))) if key == "K" else float(v + np.log(-np.expm1(-v)))
+        out[key] = float(np.log(v / (2.0 - v))) if key in CONVERGENT_GAINS else float(v + np.log(-np.expm1(-v)))
     return out
 
 
 def constrain(theta: dict):
-    """Gain values from theta: K = 2 sigmoid (in (0, 2), (3.49)), gains softplus (> 0)."""
+    """Gain values from theta: K, k_R, K_T = 2 sigmoid (in (0, 2), (3.49)), controller gains softplus (> 0)."""
     import jax
     import jax.numpy as jnp
 
     out = {}
     for key, t in theta.items():
         t = jnp.clip(t, -THETA_LIMIT, THETA_LIMIT)
-        out[key] = 2.0 * jax.nn.sigmoid(t) if key == "K" else jax.nn.softplus(t)
+        out[key] = 2.0 * jax.nn.sigmoid(t) if key in CONVERGENT_GAINS else jax.nn.softplus(t)
     return out
 
 

@@ -67,12 +67,14 @@ def build(study: TeleopStudySpec):
     return se3_study.groups(study, per_case), model
 
 
-def run_teleop_study(study: TeleopStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):
-    """Run every case (one batch per PO-PC construction); write results to ``out_dir`` (if given)."""
+def build_with_slave(study: TeleopStudySpec):
+    """(groups as ``build``, make_slave, a description): what ``se3_study.run`` and ``tune_se3`` need."""
     from . import plant, teleop
 
-    def build_all(study):
-        batches, model = build(study)
-        return batches, teleop.make_slave(*plant.put(model)), "SAM teleoperation on SE(3), MJX"
+    batches, model = build(study)
+    return batches, teleop.make_slave(*plant.put(model)), "SAM teleoperation on SE(3), MJX"
 
-    return se3_study.run(study, out_dir, build_all, True, figures, progress, return_arrays)
+
+def run_teleop_study(study: TeleopStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):
+    """Run every case (one batch per PO-PC construction); write results to ``out_dir`` (if given)."""
+    return se3_study.run(study, out_dir, build_with_slave, True, figures, progress, return_arrays)

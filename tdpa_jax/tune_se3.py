@@ -1,0 +1,159 @@
+"""Gradient tuning of the SE(3) drift compensator gains k_R and K_T (3.39) on a Cartesian teleoperation
+study: the device slave of ``device_study`` or the SAM of ``sam.teleop_study`` (any ``se3_teleop`` slave).
+
+The 1-DoF/3-DoF tuner (``tune``, ``tdpa-jax tune``) covers K of (3.32) and the slave PD; this is its SE(3)
+counterpart, as a library call (the notebook ``studies/gain_tuning.ipynb`` walks through both):
+
+    groups, make_slave = study_problem(study)     # a cartesian-teleop or sam-teleop StudySpec
+    indices, params, in_axes, config = groups[("coupled", False)]
+    result = tune_gains(make_slave, config, params, in_axes, len(indices), {"k_R": 0.02, "K_T": 0.02})
+
+Parameters: k_R = 2 sigmoid(theta_R) and K_T = 2 sigmoid(theta_T) I_3, so every iterate lies inside
+(3.49)'s convergent range (0, 2) (``tune.constrain``); every case of the batch gets the tuned values.
+Objective per case, averaged over the batch (``SE3Weights``):
+  w_pos (rms |p_E| + |p_E(T)|) + w_rot (rms angle(R_E) + angle(R_E(T)))
+  + w_force (P_p(|f_s|) + P_p(|f_m|)) + w_passivity max(-min margin, 0),
+with P_p(x) = (mean_k x_k^p)^(1/p) a smooth peak of the force parts of the slave and master wrenches.
+Reverse mode runs through ``scanning.checkpointed_scan``; the PC law is the exact one (the SE(3) loop has
+no relaxation), so a gradient is the exact derivative between PC switching events. Evaluate the tuned
+gains with the study runner on the full horizon: short training windows keep the gradients informative
+(the closed loop's sensitivity grows with the horizon, see ``tune``).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import drift, lie, se3_teleop
+from .scanning import checkpointed_scan
+from .tune import constrain, to_unconstrained
+
+GAINS = ("k_R", "K_T")
+
+
+class SE3Weights(NamedTuple):
+    pos: float = 100.0  # per m of drift (rms + final)
+    rot: float = 10.0  # per rad of drift (rms + final)
+    force: float = 0.01  # per N of smooth peak force, slave + master
+    passivity: float = 1000.0  # per J of negative passivity margin
+    peak_power: float = 8.0
+
+
+def study_problem(study):
+    """(groups {(pc, filter): (indices, params, in_axes, config)}, make_slave) of a cartesian-teleop or
+    sam-teleop study, every check done, nothing compiled."""
+    kind = getattr(study, "kind", None)
+    if kind == "cartesian-teleop":
+        from .device_study import build_with_slave
+    elif kind == "sam-teleop":
+        from .sam.teleop_study import build_with_slave
+    else:
+        raise ValueError(f"study '{study.name}' is of kind {kind!r}; SE(3) tuning needs 'cartesian-teleop' or 'sam-teleop'")
+    groups, make_slave, _ = build_with_slave(study)
+    return groups, make_slave
+
+
+def with_gains(params: se3_teleop.SE3TeleopParams, gains: dict):
+    """Params of one case with k_R and/or K_T (scalar, K_T I_3) replaced."""
+    if "k_R" in gains:
+        params = params._replace(k_rot=jnp.asarray(gains["k_R"], params.k_rot.dtype))
+    if "K_T" in gains:
+        params = params._replace(K_trans=gains["K_T"] * jnp.eye(3, dtype=params.K_trans.dtype))
+    return params
+
+
+def objective(slave, config: se3_teleop.SE3TeleopConfig, params: se3_teleop.SE3TeleopParams,
+              weights: SE3Weights = SE3Weights(), segment: int | None = None):
+    """(J, terms) of one case: drift (rms and final, position and rotation), smooth force peaks, passivity."""
+    p = weights.peak_power
+    dtype = params.K_trans.dtype
+    zero = jnp.zeros((), dtype)
+
+    def smooth_norm_p(w):  # |f|^p with a finite gradient at f = 0
+        return (jnp.sum(w[3:] ** 2) + 1e-30) ** (p / 2)
+
+    def body(carry):
+        state, acc_pos, acc_rot, acc_fs, acc_fm = carry
+        state, out = se3_teleop.step(slave, config, params, state)
+        g_E = drift.se3_drift(state.g_delayed, state.g_ref)
+        rot = lie.so3_log(g_E.R)
+        return (state, acc_pos + jnp.sum(g_E.p ** 2), acc_rot + jnp.sum(rot ** 2),
+                acc_fs + smooth_norm_p(out.wrench_slave), acc_fm + smooth_norm_p(out.wrench_master)), None
+
+    start = (se3_teleop.init(slave, config, params), zero, zero, zero, zero)
+    state, acc_pos, acc_rot, acc_fs, acc_fm = checkpointed_scan(body, start, config.steps, segment)
+    n = float(config.steps)
+    g_E = drift.se3_drift(state.g_delayed, state.g_ref)
+    root = lambda x: jnp.sqrt(x + 1e-24)  # noqa: E731  finite gradient at 0
+    terms = {
+        "pos_drift_rms": root(acc_pos / n), "pos_drift_final": root(jnp.sum(g_E.p ** 2)),
+        "rot_drift_rms": root(acc_rot / n), "rot_drift_final": root(jnp.sum(lie.so3_log(g_E.R) ** 2)),
+        "force_peak": (acc_fs / n) ** (1.0 / p) + (acc_fm / n) ** (1.0 / p),
+        "passivity": jnp.maximum(-state.metrics.min_passivity_margin, 0.0),
+    }
+    J = (weights.pos * (terms["pos_drift_rms"] + terms["pos_drift_final"])
+         + weights.rot * (terms["rot_drift_rms"] + terms["rot_drift_final"])
+         + weights.force * terms["force_peak"] + weights.passivity * terms["passivity"])
+    return J, terms
+
+
+def batch_loss_fn(make_slave, config, in_axes, batch: int, weights: SE3Weights = SE3Weights(), segment=None):
+    """theta, params -> (mean J, per-case terms): the tuned gains set on every case of a batch of ``batch``."""
+    def one(theta, params):
+        params = with_gains(params, constrain(theta))
+        return objective(make_slave(params), config, params, weights, segment)
+
+    def loss(theta, params):
+        J, terms = jax.vmap(one, in_axes=(None, in_axes), axis_size=batch)(theta, params)
+        return jnp.mean(J), terms
+
+    return loss
+
+
+def tune_gains(make_slave, config, params, in_axes, batch: int, start: dict, iterations: int = 20, learning_rate: float = 0.3,
+               optimizer: str = "adam", weights: SE3Weights = SE3Weights(), segment=None, progress=None):
+    """Optimise ``start``'s gains (a subset of k_R, K_T, values in (0, 2)) with an optax optimiser by name.
+
+    Returns {"history": [{"iteration", "loss", "k_R", "K_T"}...] (the gains before each step, then the
+    final ones), "gains": final values}. ``progress(i, loss, gains)`` is called each iteration."""
+    import optax
+
+    unknown = set(start) - set(GAINS)
+    if unknown or not start:
+        raise ValueError(f"tunable SE(3) gains are {GAINS}; got {sorted(start)}")
+    for key, value in start.items():
+        if not 0.0 < float(value) < 2.0:
+            raise ValueError(f"start value '{key}' = {value}: allowed range (0, 2) (3.49)")
+    loss = batch_loss_fn(make_slave, config, in_axes, batch, weights, segment)
+    value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    dtype = params.K_trans.dtype
+    theta = {k: jnp.asarray(v, dtype) for k, v in to_unconstrained({k: float(v) for k, v in start.items()}).items()}
+    opt = getattr(optax, optimizer)(learning_rate)
+    opt_state = opt.init(theta)
+    history = []
+    for i in range(iterations + 1):
+        (value, _), grad = value_and_grad(theta, params)
+        gains = {k: float(v) for k, v in constrain(theta).items()}
+        history.append({"iteration": i, "loss": float(value), **gains})
+        if progress is not None:
+            progress(i, float(value), gains)
+        if i == iterations:
+            break
+        if not all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grad)):
+            raise FloatingPointError(f"non-finite gradient at iteration {i}: {grad}")
+        updates, opt_state = opt.update(grad, opt_state, theta)
+        theta = optax.apply_updates(theta, updates)
+    return {"history": history, "gains": {k: history[-1][k] for k in start}}
+
+
+def evaluate(make_slave, config, params, in_axes, batch: int, gains: dict):
+    """(Summary, trajectory or None) of the exact rollout of every case with ``gains`` set, as numpy:
+    the study's metrics, and every ``config.record_every``-th step's Output (None for 0)."""
+    def one(prm):
+        prm = with_gains(prm, gains)
+        return se3_teleop.rollout(make_slave(prm), config, prm)[1:]
+
+    return jax.tree.map(np.asarray, jax.jit(jax.vmap(one, in_axes=(in_axes,), axis_size=batch))(params))
