@@ -149,11 +149,17 @@ def tune_gains(make_slave, config, params, in_axes, batch: int, start: dict, ite
     return {"history": history, "gains": {k: history[-1][k] for k in start}}
 
 
-def evaluate(make_slave, config, params, in_axes, batch: int, gains: dict):
-    """(Summary, trajectory or None) of the exact rollout of every case with ``gains`` set, as numpy:
-    the study's metrics, and every ``config.record_every``-th step's Output (None for 0)."""
-    def one(prm):
+def evaluator(make_slave, config, in_axes, batch: int):
+    """A jitted (params, gains) -> (Summary, trajectory or None): the exact rollout of every case with the
+    gains set (traced, so one compilation serves any gains), every ``config.record_every``-th step recorded."""
+    def one(prm, gains):
         prm = with_gains(prm, gains)
         return se3_teleop.rollout(make_slave(prm), config, prm)[1:]
 
-    return jax.tree.map(np.asarray, jax.jit(jax.vmap(one, in_axes=(in_axes,), axis_size=batch))(params))
+    return jax.jit(jax.vmap(one, in_axes=(in_axes, None), axis_size=batch))
+
+
+def evaluate(make_slave, config, params, in_axes, batch: int, gains: dict):
+    """``evaluator`` for one set of gains, results as numpy."""
+    gains = {k: jnp.asarray(v, params.K_trans.dtype) for k, v in gains.items()}
+    return jax.tree.map(np.asarray, evaluator(make_slave, config, in_axes, batch)(params, gains))
