@@ -101,3 +101,13 @@ def test_state_structure_is_stable_and_vmappable():
     batch = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), params)
     out = jax.vmap(one_step)(batch)
     assert out.ring.shape == (2, 9, 3 + 1 + 1)  # sample | energy | stamp
+
+
+def test_float32_channel_refuses_runs_its_stamps_cannot_count():
+    import pytest
+
+    n = channel.MAX_FLOAT32_STAMP
+    channel.init(1, 1, 8, jnp.float32, steps=n - 100)  # fits
+    with pytest.raises(ValueError, match="allowed range"):
+        channel.init(1, 1, 8, jnp.float32, steps=n)
+    channel.init(1, 1, 8, jnp.float64, steps=n)  # float64 stamps are exact far beyond
