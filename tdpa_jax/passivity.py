@@ -83,10 +83,11 @@ def pc_gain(observed, norm_sq, dt, tolerance=0.0, temperature=0.0):
     if temperature > 0.0:
         u = jnp.clip(-observed / temperature, 0.0, 1.0)
         deficit = -observed * u * u * (3.0 - 2.0 * u)  # smoothstep activation: exact (-W) beyond W = -tau
-        active = (deficit > 0.0) & (norm_sq > tiny(norm_sq.dtype))
-        return jnp.where(active, safe_div(deficit, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype)), 0.0), active
-    active = (observed < -tolerance) & (norm_sq > tiny(norm_sq.dtype))
-    return jnp.where(active, safe_div(-observed, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype)), 0.0), active
+        switched_on = deficit > 0.0
+    else:
+        deficit, switched_on = -observed, observed < -tolerance
+    active = switched_on & (norm_sq > tiny(norm_sq.dtype))
+    return jnp.where(active, safe_div(deficit, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype)), 0.0), active
 
 
 class PCResult(NamedTuple):

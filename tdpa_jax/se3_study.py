@@ -174,14 +174,14 @@ def channel_case(case) -> config.CaseSpec:
     return config.CaseSpec(rtt_ms=case.rtt_ms, seed=case.seed, channel=ch)
 
 
-def channels(study):
+def channels(channel_cases: list, sim):
     """(forward, backward) ChannelParams with a leading case axis, through the teleop studies' conversion."""
     from . import scenario
 
-    cols = scenario.case_columns([channel_case(case) for case in study.cases], 1)
+    cols = scenario.case_columns(channel_cases, 1)
     keys = scenario.channel_keys(cols["seed"])
-    return (scenario.channel_params(cols, "forward", keys[0], study.sim),
-            scenario.channel_params(cols, "backward", keys[1], study.sim))
+    return (scenario.channel_params(cols, "forward", keys[0], sim),
+            scenario.channel_params(cols, "backward", keys[1], sim))
 
 
 def case_params(case: SE3CaseSpec, slave_pd, slave_params, forward, backward, tool_position):
@@ -217,7 +217,8 @@ def groups(study, per_case_params):
 
     from .se3_teleop import SE3TeleopConfig
 
-    fwd, bwd = channels(study)
+    channel_cases = [channel_case(case) for case in study.cases]
+    fwd, bwd = channels(channel_cases, study.sim)
     out = {}
     for i, case in enumerate(study.cases):
         key = (case.pc, case.master_filter.enabled)
@@ -228,7 +229,7 @@ def groups(study, per_case_params):
     result = {}
     for (pc, filtered), (indices, cases) in out.items():
         params, in_axes = stack_cases(cases)
-        random = any(config.channel_is_random(channel_case(study.cases[i])) for i in indices)
+        random = any(config.channel_is_random(channel_cases[i]) for i in indices)
         cfg = SE3TeleopConfig(steps=study.sim.steps, dt=study.sim.dt, max_delay_steps=max_delay_steps(study),
                               record_every=study.sim.record_every, coupled=pc == "coupled", master_filter=filtered,
                               random_channel=random)

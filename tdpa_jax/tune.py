@@ -174,6 +174,19 @@ def apply_gains(params, gains: dict, dof: int):
     return params._replace(slave_pd=pd)
 
 
+def smooth_peak(acc, n: float, p: float, eps: float = 1e-30):
+    """P_p = (acc / n + eps)^(1/p) of an accumulated sum of |x_k|^p over n steps: a smooth peak measure
+    (eps > 0 keeps its gradient finite where acc = 0)."""
+    return (acc / n + eps) ** (1.0 / p)
+
+
+def root(x):
+    """sqrt(x + 1e-24): a norm from its square, with a finite gradient at 0 (unlike sqrt(.)^2 chains)."""
+    import jax.numpy as jnp
+
+    return jnp.sqrt(x + 1e-24)
+
+
 def objective(config, params, weights: ObjectiveSpec, segment=None):
     """(J, terms) of one scenario; differentiable (checkpointed scan), exact law when config.pc_temperature == 0."""
     import jax.numpy as jnp
@@ -195,13 +208,12 @@ def objective(config, params, weights: ObjectiveSpec, segment=None):
     start = (teleop.init(config, params), zero, zero, zero, jnp.zeros_like(params.x0))
     state, acc_slave, acc_master, acc_rate, _ = checkpointed_scan(body, start, config.steps, segment)
     s = teleop.summarize(state, config.steps)
-    n, eps = float(config.steps), 1e-30  # eps: (0 + eps)^(1/p) keeps the smooth peaks' gradients finite at rest
-    smooth_peak = lambda acc: (acc / n + eps) ** (1.0 / p)  # noqa: E731
+    n = float(config.steps)
     terms = {
-        "drift_rms": jnp.sqrt(state.metrics.drift_sq_sum / n + 1e-24),  # not sqrt(.)^2: finite gradient at 0
-        "drift_final": jnp.sqrt(jnp.sum(state.drift ** 2) + 1e-24),
-        "force_peak": smooth_peak(acc_slave) + smooth_peak(acc_master),
-        "force_rate": smooth_peak(acc_rate),
+        "drift_rms": root(state.metrics.drift_sq_sum / n),
+        "drift_final": root(jnp.sum(state.drift ** 2)),
+        "force_peak": smooth_peak(acc_slave, n, p) + smooth_peak(acc_master, n, p),
+        "force_rate": smooth_peak(acc_rate, n, p),
         "passivity": jnp.maximum(-s.min_passivity_margin, 0.0),
     }
     J = sum(getattr(weights, k) * v for k, v in terms.items())

@@ -29,7 +29,7 @@ import numpy as np
 
 from . import drift, lie, se3_teleop
 from .scanning import checkpointed_scan
-from .tune import constrain, to_unconstrained
+from .tune import OptimizerSpec, constrain, optimizer as make_optimizer, root, smooth_peak, to_unconstrained
 
 GAINS = ("k_R", "K_T")
 
@@ -78,7 +78,7 @@ def objective(slave, config: se3_teleop.SE3TeleopConfig, params: se3_teleop.SE3T
     def body(carry):
         state, acc_pos, acc_rot, acc_fs, acc_fm = carry
         state, out = se3_teleop.step(slave, config, params, state)
-        g_E = drift.se3_drift(state.g_delayed, state.g_ref)
+        g_E = out.drift_now  # g_E (3.36) after this step, as the loop computed it
         rot = lie.so3_log(g_E.R)
         return (state, acc_pos + jnp.sum(g_E.p ** 2), acc_rot + jnp.sum(rot ** 2),
                 acc_fs + smooth_norm_p(out.wrench_slave), acc_fm + smooth_norm_p(out.wrench_master)), None
@@ -87,11 +87,10 @@ def objective(slave, config: se3_teleop.SE3TeleopConfig, params: se3_teleop.SE3T
     state, acc_pos, acc_rot, acc_fs, acc_fm = checkpointed_scan(body, start, config.steps, segment)
     n = float(config.steps)
     g_E = drift.se3_drift(state.g_delayed, state.g_ref)
-    root = lambda x: jnp.sqrt(x + 1e-24)  # noqa: E731  finite gradient at 0
     terms = {
         "pos_drift_rms": root(acc_pos / n), "pos_drift_final": root(jnp.sum(g_E.p ** 2)),
         "rot_drift_rms": root(acc_rot / n), "rot_drift_final": root(jnp.sum(lie.so3_log(g_E.R) ** 2)),
-        "force_peak": (acc_fs / n) ** (1.0 / p) + (acc_fm / n) ** (1.0 / p),
+        "force_peak": smooth_peak(acc_fs, n, p, eps=0.0) + smooth_peak(acc_fm, n, p, eps=0.0),  # acc > 0 already
         "passivity": jnp.maximum(-state.metrics.min_passivity_margin, 0.0),
     }
     J = (weights.pos * (terms["pos_drift_rms"] + terms["pos_drift_final"])
@@ -131,7 +130,7 @@ def tune_gains(make_slave, config, params, in_axes, batch: int, start: dict, ite
     value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
     dtype = params.K_trans.dtype
     theta = {k: jnp.asarray(v, dtype) for k, v in to_unconstrained({k: float(v) for k, v in start.items()}).items()}
-    opt = getattr(optax, optimizer)(learning_rate)
+    opt = make_optimizer(OptimizerSpec(name=optimizer, learning_rate=learning_rate, clip_norm=None))  # constant rate
     opt_state = opt.init(theta)
     history = []
     for i in range(iterations + 1):
