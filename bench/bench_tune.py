@@ -22,6 +22,8 @@ parser.add_argument("--batch", type=int, default=64)
 parser.add_argument("--seconds", type=float, default=2.0)
 parser.add_argument("--memory-batches", default="1,1024")
 parser.add_argument("--memory-seconds", type=float, default=20.0)
+parser.add_argument("--variants", default=None, help="comma-separated subset of the scans (default: all)")
+parser.add_argument("--profile", default=None, help="trace one forward and one value+gradient (default scan) into DIR/forward, DIR/gradient")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
@@ -63,6 +65,7 @@ VARIANTS = {
     "segments": scanning.checkpointed_scan,
     "segments+steps": functools.partial(scanning.checkpointed_scan, remat_steps=True),
     "plain": plain_scan,
+    "segments+unroll4": functools.partial(scanning.checkpointed_scan, unroll=4),
 }
 
 
@@ -82,7 +85,8 @@ spec, prob = problem_for(args.batch, args.seconds)
 theta = {k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()}
 t_forward = timed(prob.evaluate_train, theta)
 rows["forward_s"] = t_forward
-for label in VARIANTS:
+labels = list(VARIANTS) if args.variants is None else args.variants.split(",")
+for label in labels:
     with scan_variant(label):
         _, prob_v = problem_for(args.batch, args.seconds)
         t_grad = timed(prob_v.value_and_grad, theta)  # traced (and compiled) inside the context
@@ -90,9 +94,9 @@ for label in VARIANTS:
     print(f"batch {args.batch}, {args.seconds} s, {label}: forward {t_forward:.3f} s, value+gradient {t_grad:.3f} s, "
           f"ratio {t_grad / t_forward:.2f}", flush=True)
 
-for batch in [int(b) for b in args.memory_batches.split(",")]:
+for batch in [int(b) for b in args.memory_batches.split(",") if b]:  # "" skips the memory figures
     spec_m, prob_m = problem_for(batch, args.memory_seconds)
-    for label in VARIANTS:
+    for label in labels:
         with scan_variant(label):
             def loss(th):
                 params = tune.apply_gains(prob_m.train_params, tune.constrain(th), prob_m.dof)
@@ -103,6 +107,11 @@ for batch in [int(b) for b in args.memory_batches.split(",")]:
         rows["memory"].append({"batch": batch, "seconds": args.memory_seconds, "scan": label, "temp_bytes": temp})
         print(f"gradient of a {args.memory_seconds:g} s rollout, batch {batch}, {label}: temp {temp / 2**20:.1f} MiB",
               flush=True)
+if args.profile:
+    jax.block_until_ready(prob.value_and_grad(theta))
+    for name, fn in (("forward", prob.evaluate_train), ("gradient", prob.value_and_grad)):  # one trace each
+        with jax.profiler.trace(os.path.join(args.profile, name), create_perfetto_trace=True):
+            jax.block_until_ready(fn(theta))
 if args.json:
     with open(args.json, "w") as f:
         json.dump(rows, f, indent=2)

@@ -28,7 +28,7 @@ def recorded_scan(step, state, steps: int, record_every: int):
     return state, trajectory
 
 
-def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat_steps: bool = False):
+def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat_steps: bool = False, unroll: int = 1):
     """The final state of ``steps`` applications of ``step: state -> (state, output)``, written for
     reverse mode with bounded memory: an outer scan over segments of ``segment`` steps (default
     ~sqrt(steps)), each segment rematerialised in the backward pass (``jax.checkpoint``). Reverse mode
@@ -40,7 +40,7 @@ def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat
     than its carry. In the TDPA loops they are not: the residuals are ~100 scalars, while the carry
     holds the ring buffers, which reverse mode does not need to save (reads and writes are linear in
     them), so the default is off (measured: the gradient/forward ratio drops by about one forward,
-    bench/RESULTS.md)."""
+    bench/RESULTS.md). ``unroll`` is ``lax.scan``'s, for the steps inside a segment."""
     if segment is None:
         segment = max(1, int(round(steps ** 0.5)))
 
@@ -52,7 +52,7 @@ def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat
 
     @jax.checkpoint
     def run_segment(s, _):
-        return jax.lax.scan(one, s, None, length=segment)[0], None
+        return jax.lax.scan(one, s, None, length=segment, unroll=unroll)[0], None
 
     blocks, tail = divmod(steps, segment)
     state = jax.lax.scan(run_segment, state, None, length=blocks)[0]
