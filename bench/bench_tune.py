@@ -1,7 +1,8 @@
-"""Cost of one reverse-mode gradient of the 1-DoF wall objective (tune.objective) against one forward rollout of
-the same batch, and the compiled peak temporary memory of the gradient, for a 20 s rollout at 1 kHz, with
-three scans under the objective: checkpointed segments (scanning.checkpointed_scan, the default), segments
-and every step checkpointed (remat_steps=True), and a plain lax.scan.
+"""Cost of one gradient of the 1-DoF wall objective (tune.objective, the gain K) against one forward rollout of
+the same batch, and the compiled peak temporary memory of the gradient, for a 20 s rollout at 1 kHz: reverse
+mode with three scans under the objective (checkpointed segments, scanning.checkpointed_scan's default;
+segments and every step checkpointed, remat_steps=True; a plain lax.scan; and segments with the inner scan
+unrolled 4x), and forward mode (tune.gradient_fn, one tangent per gain).
 
     python bench/bench_tune.py [--batch 64] [--seconds 2] [--memory-batches 1,1024] [--json OUT.json]
 
@@ -39,9 +40,9 @@ import tomllib  # noqa: E402
 raw = tomllib.loads(tune.builtin_tunes()["tune-1dof-wall"].read_text())
 
 
-def problem_for(batch, seconds):
+def problem_for(batch, seconds, gradient="reverse"):
     r = {**raw, "train": {**raw["train"], "scenarios": batch, "sim": {**raw["train"]["sim"], "duration": seconds}},
-         "holdout": {**raw["holdout"], "scenarios": 1}}
+         "holdout": {**raw["holdout"], "scenarios": 1}, "optimizer": {**raw["optimizer"], "gradient": gradient}}
     spec, train, holdout = tune.parse_tune(r, None)
     return spec, tune.Problem(spec, train, holdout)
 
@@ -66,7 +67,9 @@ VARIANTS = {
     "segments+steps": functools.partial(scanning.checkpointed_scan, remat_steps=True),
     "plain": plain_scan,
     "segments+unroll4": functools.partial(scanning.checkpointed_scan, unroll=4),
+    "forward-mode": scanning.checkpointed_scan,  # tune.gradient_fn's forward mode (one tangent: K); no backward pass
 }
+MODE = {label: "forward" if label == "forward-mode" else "reverse" for label in VARIANTS}
 
 
 @contextlib.contextmanager
@@ -88,7 +91,7 @@ rows["forward_s"] = t_forward
 labels = list(VARIANTS) if args.variants is None else args.variants.split(",")
 for label in labels:
     with scan_variant(label):
-        _, prob_v = problem_for(args.batch, args.seconds)
+        _, prob_v = problem_for(args.batch, args.seconds, MODE[label])
         t_grad = timed(prob_v.value_and_grad, theta)  # traced (and compiled) inside the context
     rows["timing"].append({"scan": label, "value_and_grad_s": t_grad, "ratio": t_grad / t_forward})
     print(f"batch {args.batch}, {args.seconds} s, {label}: forward {t_forward:.3f} s, value+gradient {t_grad:.3f} s, "
@@ -100,9 +103,10 @@ for batch in [int(b) for b in args.memory_batches.split(",") if b]:  # "" skips 
         with scan_variant(label):
             def loss(th):
                 params = tune.apply_gains(prob_m.train_params, tune.constrain(th), prob_m.dof)
-                return jnp.mean(jax.vmap(lambda p: tune.objective(prob_m.training_config, p, spec_m.objective)[0])(params))
+                J = jnp.mean(jax.vmap(lambda p: tune.objective(prob_m.training_config, p, spec_m.objective)[0])(params))
+                return J, None
 
-            compiled = jax.jit(jax.grad(loss)).lower(theta).compile()
+            compiled = jax.jit(tune.gradient_fn(loss, MODE[label], len(theta))).lower(theta).compile()
         temp = getattr(compiled.memory_analysis(), "temp_size_in_bytes", None)
         rows["memory"].append({"batch": batch, "seconds": args.memory_seconds, "scan": label, "temp_bytes": temp})
         print(f"gradient of a {args.memory_seconds:g} s rollout, batch {batch}, {label}: temp {temp / 2**20:.1f} MiB",

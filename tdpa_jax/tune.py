@@ -14,8 +14,9 @@ Every training scenario uses the tuned values (the sampled compensator type is r
 Objective per scenario, averaged over the batch (weights from ``[objective]``):
   w_rms drift_rms + w_final |drift_final| + w_peak (P_p(F_s) + P_p(F_m)) + w_rate P_p(dF_s/dt)
   + w_passivity max(-min margin, 0),   P_p(x) = (mean_k |x_k|^p)^(1/p), a smooth peak (p = ``peak_power``).
-Training differentiates the rollout by reverse mode through ``scanning.checkpointed_scan`` (memory
-~ sqrt(T) carries) with the exact PC law by default. Its gradient is the exact derivative between
+Training differentiates the rollout with the exact PC law by default, by forward mode for up to three
+gains (one tangent per gain, a forward's memory) or by reverse mode through ``scanning.checkpointed_scan``
+(memory ~ sqrt(T) carries), ``optimizer.gradient`` (``gradient_fn``). Its gradient is the exact derivative between
 switching events (the PC law is continuous in W) and matched central differences on the wall task at
 0.5 s and 2 s horizons, but at 6 s it was 2960 against a finite difference of -121: the closed loop's
 sensitivity grows over long horizons. So train on short windows (``[train].sim.duration``, 2 s in the
@@ -45,6 +46,7 @@ from .storage import atomic_write, package_versions
 
 BUILTIN_DIR = Path(__file__).parent / "studies" / "tune"
 THETA_LIMIT = 30.0  # |theta| clip: K stays in [2 sigmoid(-30), 2 sigmoid(30)], strictly inside (0, 2)
+FORWARD_MODE_MAX_GAINS = 3  # ``gradient_fn``: forward mode up to this many tuned gains (bench/RESULTS.md)
 CONVERGENT_GAINS = ("K", "k_R", "K_T")  # compensator gains, 2 sigmoid(theta) in (0, 2) (3.49); others softplus
 
 
@@ -69,6 +71,9 @@ class OptimizerSpec(_Strict):
     temperature: NonNeg = 0.0  # J: 0 trains with the exact PC law (recommended, see the module docstring)
     checkpoint_every: Annotated[int, Field(ge=1)] = 5
     segment: Annotated[int, Field(ge=1)] | None = None  # checkpointed-scan segment (default ~sqrt(steps))
+    # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain, costs about
+    # 1.5 forwards per gain and a forward's memory; reverse mode about 4-8 forwards whatever the count of gains
+    gradient: Literal["auto", "forward", "reverse"] = "auto"  # auto: forward up to FORWARD_MODE_MAX_GAINS gains
 
 
 class TuneSpec(_Strict):
@@ -187,6 +192,38 @@ def root(x):
     return jnp.sqrt(x + 1e-24)
 
 
+def gradient_fn(fn, mode: str, n_gains: int):
+    """``jax.value_and_grad(fn, has_aux=True)`` for ``fn(theta, *args) -> (J, aux)``, theta a dict of scalars.
+
+    mode "reverse": reverse mode (through ``scanning.checkpointed_scan``: the outer pass, a segment replay
+    and the backward pass). mode "forward": the same derivative by forward mode, one jvp per gain,
+    vmapped over the tangents so the primal rollout runs once; no backward pass and no stored residuals,
+    so it costs about a forward per gain on top of the forward and a forward's memory. "auto": forward
+    up to ``FORWARD_MODE_MAX_GAINS`` gains (what the tuners have: K, slave_kp, slave_kd; k_R, K_T), else
+    reverse. Both give the exact derivative of the rollout between PC switching events."""
+    import jax
+    from jax.flatten_util import ravel_pytree
+
+    if mode not in ("auto", "forward", "reverse"):
+        raise ValueError(f"gradient = {mode!r}: allowed values 'auto', 'forward', 'reverse'")
+    if mode == "auto":
+        mode = "forward" if n_gains <= FORWARD_MODE_MAX_GAINS else "reverse"
+    if mode == "reverse":
+        return jax.value_and_grad(fn, has_aux=True)
+
+    def value_and_grad(theta, *args):
+        flat, unravel = ravel_pytree(theta)
+
+        def with_value(x):
+            J, aux = fn(unravel(x), *args)
+            return J, (J, aux)
+
+        dJ, (J, aux) = jax.jacfwd(with_value, has_aux=True)(flat)
+        return (J, aux), unravel(dJ)
+
+    return value_and_grad
+
+
 def objective(config, params, weights: ObjectiveSpec, segment=None):
     """(J, terms) of one scenario; differentiable (checkpointed scan), exact law when config.pc_temperature == 0."""
     import jax.numpy as jnp
@@ -252,7 +289,8 @@ class Problem:
         def value_and_grad(theta):
             """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
             scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
-            per_scenario = jax.vmap(jax.value_and_grad(one, has_aux=True), in_axes=(None, 0, None))
+            gradient = gradient_fn(one, spec.optimizer.gradient, len(spec.tune))
+            per_scenario = jax.vmap(gradient, in_axes=(None, 0, None))
             (J, terms), grads = per_scenario(theta, self.train_params, self.training_config)
             if robust:
                 grads = {k: jnp.clip(g, -robust * jnp.median(jnp.abs(g)), robust * jnp.median(jnp.abs(g)))

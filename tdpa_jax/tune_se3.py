@@ -14,7 +14,8 @@ Objective per case, averaged over the batch (``SE3Weights``):
   w_pos (rms |p_E| + |p_E(T)|) + w_rot (rms angle(R_E) + angle(R_E(T)))
   + w_force (P_p(|f_s|) + P_p(|f_m|)) + w_passivity max(-min margin, 0),
 with P_p(x) = (mean_k x_k^p)^(1/p) a smooth peak of the force parts of the slave and master wrenches.
-Reverse mode runs through ``scanning.checkpointed_scan``; the PC law is the exact one (the SE(3) loop has
+The gradient is by forward mode (two tangents; ``tune.gradient_fn``), or by reverse mode through
+``scanning.checkpointed_scan`` with ``gradient="reverse"``; the PC law is the exact one (the SE(3) loop has
 no relaxation), so a gradient is the exact derivative between PC switching events. Evaluate the tuned
 gains with the study runner on the full horizon: short training windows keep the gradients informative
 (the closed loop's sensitivity grows with the horizon, see ``tune``).
@@ -29,7 +30,7 @@ import numpy as np
 
 from . import drift, lie, se3_teleop
 from .scanning import checkpointed_scan
-from .tune import OptimizerSpec, constrain, optimizer as make_optimizer, root, smooth_peak, to_unconstrained
+from .tune import OptimizerSpec, constrain, gradient_fn, optimizer as make_optimizer, root, smooth_peak, to_unconstrained
 
 GAINS = ("k_R", "K_T")
 
@@ -113,11 +114,13 @@ def batch_loss_fn(make_slave, config, in_axes, batch: int, weights: SE3Weights =
 
 
 def tune_gains(make_slave, config, params, in_axes, batch: int, start: dict, iterations: int = 20, learning_rate: float = 0.3,
-               optimizer: str = "adam", weights: SE3Weights = SE3Weights(), segment=None, progress=None):
+               optimizer: str = "adam", weights: SE3Weights = SE3Weights(), segment=None, progress=None,
+               gradient: str = "auto"):
     """Optimise ``start``'s gains (a subset of k_R, K_T, values in (0, 2)) with an optax optimiser by name.
 
     Returns {"history": [{"iteration", "loss", "k_R", "K_T"}...] (the gains before each step, then the
-    final ones), "gains": final values}. ``progress(i, loss, gains)`` is called each iteration."""
+    final ones), "gains": final values}. ``progress(i, loss, gains)`` is called each iteration. ``gradient``:
+    "auto" (forward mode for these at most two gains), "forward" or "reverse" (``tune.gradient_fn``)."""
     import optax
 
     unknown = set(start) - set(GAINS)
@@ -127,7 +130,7 @@ def tune_gains(make_slave, config, params, in_axes, batch: int, start: dict, ite
         if not 0.0 < float(value) < 2.0:
             raise ValueError(f"start value '{key}' = {value}: allowed range (0, 2) (3.49)")
     loss = batch_loss_fn(make_slave, config, in_axes, batch, weights, segment)
-    value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    value_and_grad = jax.jit(gradient_fn(loss, gradient, len(start)))
     dtype = params.K_trans.dtype
     theta = {k: jnp.asarray(v, dtype) for k, v in to_unconstrained({k: float(v) for k, v in start.items()}).items()}
     opt = make_optimizer(OptimizerSpec(name=optimizer, learning_rate=learning_rate, clip_norm=None))  # constant rate

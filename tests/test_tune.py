@@ -53,6 +53,16 @@ def test_exact_law_gradient_matches_central_differences(problem):
     np.testing.assert_allclose(float(grad["K"]), (plus - minus) / (2 * h), rtol=1e-4)
 
 
+def test_forward_and_reverse_mode_give_the_same_gradient(problem):
+    *_, prob = problem
+    theta = {"K": jnp.asarray(tune.to_unconstrained({"K": 0.0025})["K"])}
+    (J_fwd, _), g_fwd = jax.jit(tune.gradient_fn(prob.evaluate_train, "forward", 1))(theta)
+    (J_rev, _), g_rev = jax.jit(tune.gradient_fn(prob.evaluate_train, "reverse", 1))(theta)
+    assert float(J_fwd) == pytest.approx(float(J_rev), rel=1e-12)
+    assert abs(float(g_rev["K"])) > 0
+    np.testing.assert_allclose(float(g_fwd["K"]), float(g_rev["K"]), rtol=1e-8)
+
+
 def test_tuning_lowers_the_objective_and_beats_the_start_on_held_out_scenarios(uninterrupted):
     result, out = uninterrupted
     assert result["training_loss_last"] < result["training_loss_first"]
@@ -110,8 +120,10 @@ def test_gradients_are_finite_at_zero_delay_and_at_rest():
     def loss(theta):
         return tune.objective(cfg, tune.apply_gains(params, tune.constrain(theta), 1), spec.objective)[0]
 
-    grad = jax.grad(loss)({"K": jnp.asarray(0.0), "slave_kp": jnp.asarray(1.0)})
-    assert all(np.isfinite(float(v)) for v in grad.values())
+    theta = {"K": jnp.asarray(0.0), "slave_kp": jnp.asarray(1.0)}
+    for mode in ("reverse", "forward"):
+        _, grad = tune.gradient_fn(lambda th: (loss(th), None), mode, 2)(theta)
+        assert all(np.isfinite(float(v)) for v in grad.values()), mode
 
 
 @pytest.mark.parametrize("change, message", [
@@ -119,6 +131,7 @@ def test_gradients_are_finite_at_zero_delay_and_at_rest():
     (("tune", {"K": 2.5}), "tune.K"),
     (("optimizer", {"name": "adamx"}), "optimizer.name"),
     (("optimizer", {"learning_rate": -1.0}), "learning_rate"),
+    (("optimizer", {"gradient": "sideways"}), "optimizer.gradient"),
 ])
 def test_bad_tuning_input_is_named(change, message):
     raw = small()
