@@ -71,8 +71,8 @@ class OptimizerSpec(_Strict):
     temperature: NonNeg = 0.0  # J: 0 trains with the exact PC law (recommended, see the module docstring)
     checkpoint_every: Annotated[int, Field(ge=1)] = 5
     segment: Annotated[int, Field(ge=1)] | None = None  # checkpointed-scan segment (default ~sqrt(steps))
-    # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain, costs about
-    # 1.5 forwards per gain and a forward's memory; reverse mode about 4-8 forwards whatever the count of gains
+    # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain (1.45x a forward
+    # for one gain, 1.73x for three, a forward's memory); reverse mode 4-8x whatever the count of gains
     gradient: Literal["auto", "forward", "reverse"] = "auto"  # auto: forward up to FORWARD_MODE_MAX_GAINS gains
 
 
@@ -192,23 +192,29 @@ def root(x):
     return jnp.sqrt(x + 1e-24)
 
 
+def resolved_gradient_mode(mode: str, n_gains: int) -> str:
+    """"forward" or "reverse" for ``optimizer.gradient`` = mode with n_gains tuned gains."""
+    if mode not in ("auto", "forward", "reverse"):
+        raise ValueError(f"gradient = {mode!r}: allowed values 'auto', 'forward', 'reverse'")
+    if mode == "auto":
+        return "forward" if n_gains <= FORWARD_MODE_MAX_GAINS else "reverse"
+    return mode
+
+
 def gradient_fn(fn, mode: str, n_gains: int):
     """``jax.value_and_grad(fn, has_aux=True)`` for ``fn(theta, *args) -> (J, aux)``, theta a dict of scalars.
 
     mode "reverse": reverse mode (through ``scanning.checkpointed_scan``: the outer pass, a segment replay
     and the backward pass). mode "forward": the same derivative by forward mode, one jvp per gain,
     vmapped over the tangents so the primal rollout runs once; no backward pass and no stored residuals,
-    so it costs about a forward per gain on top of the forward and a forward's memory. "auto": forward
+    so it costs a fraction of a forward per gain on top of the forward (measured: 1.45x a forward for
+    one gain, 1.73x for three; reverse 5.5x) and a forward's memory. "auto": forward
     up to ``FORWARD_MODE_MAX_GAINS`` gains (what the tuners have: K, slave_kp, slave_kd; k_R, K_T), else
     reverse. Both give the exact derivative of the rollout between PC switching events."""
     import jax
     from jax.flatten_util import ravel_pytree
 
-    if mode not in ("auto", "forward", "reverse"):
-        raise ValueError(f"gradient = {mode!r}: allowed values 'auto', 'forward', 'reverse'")
-    if mode == "auto":
-        mode = "forward" if n_gains <= FORWARD_MODE_MAX_GAINS else "reverse"
-    if mode == "reverse":
+    if resolved_gradient_mode(mode, n_gains) == "reverse":
         return jax.value_and_grad(fn, has_aux=True)
 
     def value_and_grad(theta, *args):
@@ -380,7 +386,8 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
     if ckpt.exists():
         start, theta, opt_state, history = _load_checkpoint(ckpt, spec.config_hash(), theta, opt_state)
     n = spec.optimizer.steps
-    bar = tqdm(total=n, initial=start, desc=f"tune {spec.name}", unit="it", disable=not progress)
+    mode = resolved_gradient_mode(spec.optimizer.gradient, len(spec.tune))
+    bar = tqdm(total=n, initial=start, desc=f"tune {spec.name} ({mode} mode)", unit="it", disable=not progress)
     for it in range(start, n):
         (loss, _), grads = problem.value_and_grad(theta)
         updates, opt_state = opt.update(grads, opt_state, theta)
@@ -411,6 +418,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
     result = {
         "name": spec.name, "description": spec.description, "config_hash": spec.config_hash(),
         "initial_gains": dict(spec.tune), "tuned_gains": tuned, "iterations": len(history),
+        "gradient_mode": resolved_gradient_mode(spec.optimizer.gradient, len(spec.tune)),
         "training_loss_first": history[0]["loss"] if history else None,
         "training_loss_last": history[-1]["loss"] if history else None,
         "evaluation": rows,

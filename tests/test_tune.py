@@ -73,6 +73,7 @@ def test_tuning_lowers_the_objective_and_beats_the_start_on_held_out_scenarios(u
     for name in ("summary.json", "history.csv", "tuning.png", "before_after.png", "checkpoint.npz"):
         assert (out / name).stat().st_size > 0
     assert json.loads((out / "summary.json").read_text())["tuned_gains"] == result["tuned_gains"]
+    assert result["gradient_mode"] == "forward"  # auto, one gain
 
 
 def test_killed_run_resumes_to_the_same_result(problem, uninterrupted, tmp_path):
