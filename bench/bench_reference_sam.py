@@ -22,6 +22,7 @@ It cross-checks every recorded quantity step by step against tdpa_jax (float64 b
 the same batch and horizon (both record every step).
 
     python bench/bench_reference_sam.py [--batch 64] [--seconds 3] [--json OUT.json]
+    python bench/bench_reference_sam.py --components    # the controller's quantities alone, one random state
 """
 from __future__ import annotations
 
@@ -34,6 +35,8 @@ parser = argparse.ArgumentParser()
 parser.add_argument("--batch", type=int, default=64)
 parser.add_argument("--seconds", type=float, default=3.0)
 parser.add_argument("--q0-noise", type=float, default=0.02, help="std of a per-scenario offset of q0 [rad, m]")
+parser.add_argument("--components", action="store_true",
+                    help="only compare the reference's controller quantities with wbc.whole_body at a random (q, qd)")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
@@ -63,7 +66,7 @@ p = host
 for ch in (p.forward, p.backward):
     assert np.all(ch.jitter_steps == 0) and np.all(ch.delay_trace == 0), "the reference has constant delays"
     assert np.all(ch.loss_good == 0) and np.all(ch.loss_bad == 0), "the reference has no loss"
-assert np.all(p.slave_pd.twist_feedforward == 0) and np.all(p.wall.stiffness == 0), "c = 0 and no wall, as ch5"
+assert np.all(p.wall.stiffness == 0), "no wall, as ch5"
 assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER and np.isclose(model.opt.timestep, cfg.dt)
 
 # ----------------------------------------------------------------------------- SO(3) / SE(3), batched NumPy
@@ -199,7 +202,7 @@ def bias_at(d, v, out):
 
 
 def sense(d):
-    """Everything the controller needs at the MjData's (qpos, qvel), per scenario."""
+    """Everything the controller needs at the MjData's (qpos, qvel), per scenario; leaves qpos and qvel as found."""
     q, qd = d.qpos.copy(), d.qvel.copy()
     mujoco.mj_fwdPosition(model, d)
     M = np.zeros((NV, NV))
@@ -259,7 +262,7 @@ def whole_body_torques(s, F_x, gains):
     proj = gains.null_space_projection[:, None]
     tau = (mv(T(J), F_x) + proj * tau_n_projected + (1 - proj) * tau_n_direct
            + gains.coriolis_decoupling[:, None] * tau_mu + s["G"])  # (4.6), (4.7)
-    return tau, J @ M_inv @ T(J), V, np.max(np.abs(Lam[:, :6, 6:]))
+    return tau, J @ M_inv @ T(J), np.max(np.abs(Lam[:, :6, 6:]))
 
 
 def reference(p, steps, datas):
@@ -294,7 +297,7 @@ def reference(p, steps, datas):
         Rt, pt = s["R"], s["p"]
         Vt = mv(s["J"], s["qd"])
         # 1. samples: F_s toward the reference (4.16); the master twist
-        F_s = pd_wrench(R_ref, p_ref, 0.0 * V_ref, Rt, pt, Vt, pd.k_v, pd.k_w, pd.K_D)
+        F_s = pd_wrench(R_ref, p_ref, pd.twist_feedforward[:, None] * V_ref, Rt, pt, Vt, pd.k_v, pd.k_w, pd.K_D)
         v_hist[k], f_hist[k] = Vm, F_s
         v_del, f_hat = delayed(v_hist, k, df), delayed(f_hist, k, db)
         # 2. ports, the compensator (3.36)-(3.40) in D~, mapped into D (3.37)
@@ -315,7 +318,7 @@ def reference(p, steps, datas):
         em_rx, es_rx = delayed(em_hist, k, df), delayed(es_hist, k, db)
         # 4. coupled PCs (3.17)-(3.24); deficits below the library's rounding tolerance pass
         tol = 0.25 * np.maximum(1e-9, 64 * eps * (em_rx + es_rx))
-        tau, Lam_x_inv, _, coupling = whole_body_torques(s, F_s, gains)
+        tau, Lam_x_inv, coupling = whole_body_torques(s, F_s, gains)
         block_coupling = max(block_coupling, coupling)
 
         def pc(W, x, metric):
@@ -343,8 +346,7 @@ def reference(p, steps, datas):
         u = mv(B_pinv, np.linalg.solve(T(s["J_platform"][:, :, :6]), tau[:, :6][..., None])[..., 0])  # (4.11)
         feasible += np.all((u >= 0) & (u <= u_max[:, None]), -1)
         for i, d in enumerate(datas):
-            d.qpos[:], d.qvel[:] = s["q"][i], s["qd"][i]
-            d.qfrc_applied[:] = tau[i]
+            d.qfrc_applied[:] = tau[i]  # qpos, qvel are as ``sense`` found them
             mujoco.mj_step(model, d)
             constrained[i] += d.nefc > 0
         for key, value in (("p_slave", pt), ("p_master", pm), ("p_ref", p_ref), ("wrench_master", wrench_master),
@@ -365,6 +367,40 @@ def fresh_datas(q0):
         d.qpos[:] = q
         datas.append(d)
     return datas
+
+
+def component_check(seed=1):
+    """Max |reference - tdpa_jax| of M, bias, G, J, J-dot, J_platform, the tool pose, Lambda_x^-1 and tau at a
+    random (q, qd) and tool wrench (tau with the full-matrix mu of (4.4) against wbc's product form)."""
+    from tdpa_jax.sam import wbc
+
+    gains = jax.tree.map(lambda x: np.asarray(x)[0], p.slave.wbc)
+    rng = np.random.default_rng(seed)
+    q, qd, F_x = np.asarray(model.key_qpos[0]) + 0.2 * rng.normal(size=NV), 0.5 * rng.normal(size=NV), 10 * rng.normal(size=6)
+    d = mujoco.MjData(model)
+    d.qpos[:], d.qvel[:] = q, qd
+    s = sense(d)
+    mx, sites = plant.put(model)
+    wb = jax.jit(lambda q, qd: wbc.whole_body(mx, sites, q, qd))(q, qd)
+    tau_jax = wbc.torques(wb, F_x, wbc.secondary_force(q, qd, wb.manipulability_gradient, gains), gains).tau
+    tau, Lam_x_inv, _ = whole_body_torques({k: v[None] for k, v in s.items()}, F_x[None],
+                                           jax.tree.map(lambda x: np.asarray(x)[None], gains))
+    pairs = {"M": (s["M"], wb.M), "bias": (s["bias"], wb.bias), "G": (s["G"], wb.gravity), "J": (s["J"], wb.J_tool),
+             "J_dot": (s["J_dot"], wb.J_tool_dot), "J_platform": (s["J_platform"], wb.J_platform),
+             "R_tool": (s["R"], wb.R_world_tool), "p_tool": (s["p"], wb.p_world_tool),
+             "Lambda_x_inv": (Lam_x_inv[0], wb.Lambda_x_inv), "tau": (tau[0], tau_jax)}
+    return {k: {"max_abs_difference": float(np.max(np.abs(np.asarray(a) - np.asarray(b)))),
+                "max_abs_value": float(np.max(np.abs(np.asarray(b))))} for k, (a, b) in pairs.items()}
+
+
+if args.components:
+    check = component_check()
+    for name, row in check.items():
+        print(f"{name:13s} max |reference - tdpa_jax| {row['max_abs_difference']:.2g} (values up to {row['max_abs_value']:.3g})")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"jax": jax.__version__, "mujoco": mujoco.__version__, "components": check}, f, indent=2)
+    raise SystemExit(0)
 
 
 def tdpa(params):

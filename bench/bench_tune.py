@@ -61,21 +61,21 @@ def plain_scan(step, state, steps, segment=None):
     return jax.lax.scan(lambda s, _: (step(s)[0], None), state, None, length=steps)[0]
 
 
-# the scan under the objective: segments checkpointed (the default), also every step, or none
+# (the scan under the objective, the gradient mode): reverse mode through segments checkpointed (the scan's
+# default), also every step, none, or the segments' steps unrolled; and forward mode (one tangent: K)
 VARIANTS = {
-    "segments": scanning.checkpointed_scan,
-    "segments+steps": functools.partial(scanning.checkpointed_scan, remat_steps=True),
-    "plain": plain_scan,
-    "segments+unroll4": functools.partial(scanning.checkpointed_scan, unroll=4),
-    "forward-mode": scanning.checkpointed_scan,  # tune.gradient_fn's forward mode (one tangent: K); no backward pass
+    "segments": (scanning.checkpointed_scan, "reverse"),
+    "segments+steps": (functools.partial(scanning.checkpointed_scan, remat_steps=True), "reverse"),
+    "plain": (plain_scan, "reverse"),
+    "segments+unroll4": (functools.partial(scanning.checkpointed_scan, unroll=4), "reverse"),
+    "forward-mode": (scanning.checkpointed_scan, "forward"),
 }
-MODE = {label: "forward" if label == "forward-mode" else "reverse" for label in VARIANTS}
 
 
 @contextlib.contextmanager
 def scan_variant(label):
     original = scanning.checkpointed_scan
-    scanning.checkpointed_scan = VARIANTS[label]
+    scanning.checkpointed_scan = VARIANTS[label][0]
     try:
         yield
     finally:
@@ -91,7 +91,7 @@ rows["forward_s"] = t_forward
 labels = list(VARIANTS) if args.variants is None else args.variants.split(",")
 for label in labels:
     with scan_variant(label):
-        _, prob_v = problem_for(args.batch, args.seconds, MODE[label])
+        _, prob_v = problem_for(args.batch, args.seconds, VARIANTS[label][1])
         t_grad = timed(prob_v.value_and_grad, theta)  # traced (and compiled) inside the context
     rows["timing"].append({"scan": label, "value_and_grad_s": t_grad, "ratio": t_grad / t_forward})
     print(f"batch {args.batch}, {args.seconds} s, {label}: forward {t_forward:.3f} s, value+gradient {t_grad:.3f} s, "
@@ -106,7 +106,7 @@ for batch in [int(b) for b in args.memory_batches.split(",") if b]:  # "" skips 
                 J = jnp.mean(jax.vmap(lambda p: tune.objective(prob_m.training_config, p, spec_m.objective)[0])(params))
                 return J, None
 
-            compiled = jax.jit(tune.gradient_fn(loss, MODE[label], len(theta))).lower(theta).compile()
+            compiled = jax.jit(tune.gradient_fn(loss, VARIANTS[label][1], len(theta))).lower(theta).compile()
         temp = getattr(compiled.memory_analysis(), "temp_size_in_bytes", None)
         rows["memory"].append({"batch": batch, "seconds": args.memory_seconds, "scan": label, "temp_bytes": temp})
         print(f"gradient of a {args.memory_seconds:g} s rollout, batch {batch}, {label}: temp {temp / 2**20:.1f} MiB",

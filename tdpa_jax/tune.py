@@ -275,6 +275,7 @@ class Problem:
         from .sampling import sweep_loop_config
 
         self.spec, self.dof = spec, train.sim.dof
+        self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, len(spec.tune))
         self.train_params = self._params(train)
         self.holdout_params = self._params(holdout)
         cfg = sweep_loop_config(train, record_every=0)
@@ -295,7 +296,7 @@ class Problem:
         def value_and_grad(theta):
             """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
             scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
-            gradient = gradient_fn(one, spec.optimizer.gradient, len(spec.tune))
+            gradient = gradient_fn(one, self.gradient_mode, len(spec.tune))
             per_scenario = jax.vmap(gradient, in_axes=(None, 0, None))
             (J, terms), grads = per_scenario(theta, self.train_params, self.training_config)
             if robust:
@@ -386,8 +387,8 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
     if ckpt.exists():
         start, theta, opt_state, history = _load_checkpoint(ckpt, spec.config_hash(), theta, opt_state)
     n = spec.optimizer.steps
-    mode = resolved_gradient_mode(spec.optimizer.gradient, len(spec.tune))
-    bar = tqdm(total=n, initial=start, desc=f"tune {spec.name} ({mode} mode)", unit="it", disable=not progress)
+    bar = tqdm(total=n, initial=start, desc=f"tune {spec.name} ({problem.gradient_mode} mode)", unit="it",
+               disable=not progress)
     for it in range(start, n):
         (loss, _), grads = problem.value_and_grad(theta)
         updates, opt_state = opt.update(grads, opt_state, theta)
@@ -418,7 +419,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
     result = {
         "name": spec.name, "description": spec.description, "config_hash": spec.config_hash(),
         "initial_gains": dict(spec.tune), "tuned_gains": tuned, "iterations": len(history),
-        "gradient_mode": resolved_gradient_mode(spec.optimizer.gradient, len(spec.tune)),
+        "gradient_mode": problem.gradient_mode,
         "training_loss_first": history[0]["loss"] if history else None,
         "training_loss_last": history[-1]["loss"] if history else None,
         "evaluation": rows,
