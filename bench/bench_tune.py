@@ -23,6 +23,8 @@ parser.add_argument("--batch", type=int, default=64)
 parser.add_argument("--seconds", type=float, default=2.0)
 parser.add_argument("--memory-batches", default="1,1024")
 parser.add_argument("--memory-seconds", type=float, default=20.0)
+parser.add_argument("--gains", default=None, help="tuned gains and start values, e.g. K=0.0025,slave_kp=50,slave_kd=2 "
+                    "(default: the tune-1dof-wall config's K)")
 parser.add_argument("--variants", default=None, help="comma-separated subset of the scans (default: all)")
 parser.add_argument("--profile", default=None, help="trace one forward and one value+gradient (default scan) into DIR/forward, DIR/gradient")
 parser.add_argument("--json", default=None)
@@ -38,6 +40,8 @@ from tdpa_jax import scanning, tune  # noqa: E402
 import tomllib  # noqa: E402
 
 raw = tomllib.loads(tune.builtin_tunes()["tune-1dof-wall"].read_text())
+if args.gains:
+    raw["tune"] = {k: float(v) for k, v in (item.split("=") for item in args.gains.split(","))}
 
 
 def problem_for(batch, seconds, gradient="reverse"):
