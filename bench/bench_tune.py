@@ -86,8 +86,8 @@ def scan_variant(label):
         scanning.checkpointed_scan = original
 
 
-rows = {"device": str(jax.devices()[0]), "jax": jax.__version__, "batch": args.batch, "seconds": args.seconds,
-        "timing": [], "memory": []}
+rows = {"device": str(jax.devices()[0]), "card": jax.devices()[0].device_kind, "jax": jax.__version__,
+        "batch": args.batch, "seconds": args.seconds, "timing": [], "memory": []}
 spec, prob = problem_for(args.batch, args.seconds)
 theta = {k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()}
 t_forward = timed(prob.evaluate_train, theta)

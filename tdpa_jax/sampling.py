@@ -227,10 +227,12 @@ def _name_salt(name: str) -> int:
 def _scenario_draws(seed, ids, salts):
     """Uniforms u[i, j] from fold_in(fold_in(key(seed), id_i), salt_j), and the channel keys of each
     scenario (split of fold_in(root_i, crc32("channel"))). One compiled function per shape."""
+    uniform_dtype = jax.dtypes.canonicalize_dtype(jnp.float64)
 
     def one(i):
         root = jax.random.fold_in(jax.random.key(seed), i)
-        u = jax.vmap(lambda s: jax.random.uniform(jax.random.fold_in(root, s), (), jnp.float64))(salts)
+        # float64 draws where x64 is on; float32 without a truncation warning where it is off
+        u = jax.vmap(lambda s: jax.random.uniform(jax.random.fold_in(root, s), (), uniform_dtype))(salts)
         channel_keys = jax.random.split(jax.random.fold_in(root, _name_salt("channel")))
         return u, jax.random.key_data(channel_keys)
 

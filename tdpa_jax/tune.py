@@ -71,8 +71,8 @@ class OptimizerSpec(_Strict):
     temperature: NonNeg = 0.0  # J: 0 trains with the exact PC law (recommended, see the module docstring)
     checkpoint_every: Annotated[int, Field(ge=1)] = 5
     segment: Annotated[int, Field(ge=1)] | None = None  # checkpointed-scan segment (default ~sqrt(steps))
-    # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain (1.4-1.45x a forward
-    # for one gain, 1.74x for three, a forward's memory); reverse mode 4-8x whatever the count of gains
+    # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain (1.4-1.7x a forward
+    # for one gain, 1.7-2.2x for three, a forward's memory); reverse mode 4-8x whatever the count of gains
     gradient: Literal["auto", "forward", "reverse"] = "auto"  # auto: forward up to FORWARD_MODE_MAX_GAINS gains
 
 
@@ -208,7 +208,7 @@ def gradient_fn(fn, mode: str, n_gains: int):
     and the backward pass). mode "forward": the same derivative by forward mode, one jvp per gain,
     vmapped over the tangents so the primal rollout runs once; no backward pass and no stored residuals,
     so it costs a fraction of a forward per gain on top of the forward (measured: 1.4-1.45x a forward for
-    one gain, 1.74x for three; reverse 5.5x) and a forward's memory. "auto": forward
+    one gain, 1.74x for three, reverse 5.5x on a CPU; 1.71x, 2.17x and 8.3x on an H100) and a forward's memory. "auto": forward
     up to ``FORWARD_MODE_MAX_GAINS`` gains (what the tuners have: K, slave_kp, slave_kd; k_R, K_T), else
     reverse. Both give the exact derivative of the rollout between PC switching events."""
     import jax

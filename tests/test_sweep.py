@@ -64,6 +64,20 @@ def test_draws_depend_on_seed_and_id_only():
     assert np.all((v["K"] >= 1e-4) & (v["K"] <= 1.0))
 
 
+def test_draws_without_x64_warn_nothing_and_stay_in_range():
+    """Float32 users (JAX_ENABLE_X64=0) get float32 uniforms, not a truncation warning per sweep."""
+    import warnings
+
+    import jax
+
+    sweep = _parse(_sweep_text())
+    with jax.enable_x64(False), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        values, _ = sampling.sample(sweep, np.arange(32))
+    assert np.all((values["slave.mass"] >= 0.01) & (values["slave.mass"] <= 0.03))
+    assert np.all((values["K"] >= 1e-4) & (values["K"] <= 1.0))
+
+
 def test_sampled_parameters_are_the_values_the_rollout_used():
     sweep = _parse(_sweep_text())
     runner = ChunkRunner(sweep)
