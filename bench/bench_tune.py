@@ -72,6 +72,8 @@ VARIANTS = {
     "segments+steps": (functools.partial(scanning.checkpointed_scan, remat_steps=True), "reverse"),
     "plain": (plain_scan, "reverse"),
     "segments+unroll4": (functools.partial(scanning.checkpointed_scan, unroll=4), "reverse"),
+    "segments+unroll16": (functools.partial(scanning.checkpointed_scan, unroll=16), "reverse"),
+    "segments+unroll-all": (functools.partial(scanning.checkpointed_scan, unroll=True), "reverse"),
     "forward-mode": (scanning.checkpointed_scan, "forward"),
 }
 

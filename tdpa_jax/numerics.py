@@ -25,11 +25,16 @@ def safe_div(num, den, fallback=0.0, threshold=None):
     return jnp.where(ok, num / safe_den, fallback)
 
 
+def safe_sqrt(x):
+    """sqrt(x) for x >= 0 with a zero (not infinite, and so not NaN after a zero cotangent) derivative at 0."""
+    ok = x > tiny(jnp.result_type(x)) ** 2
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
+
+
 def safe_norm(x, axis=-1, keepdims=False):
-    """Euclidean norm with a zero (not NaN) gradient at x = 0."""
-    sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)
-    ok = sq > tiny(sq.dtype) ** 2
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1.0)), 0.0)
+    """Euclidean norm with a zero (not NaN) gradient at x = 0: the metrics' norms start at 0 (no drift, no
+    force at rest), where jnp.linalg.norm's derivative is 0/0."""
+    return safe_sqrt(jnp.sum(x * x, axis=axis, keepdims=keepdims))
 
 
 def taylor_switch(theta_sq, exact_fn, series_fn, threshold):

@@ -48,6 +48,7 @@ import jax
 import jax.numpy as jnp
 
 from . import cartesian, channel, drift, geometric_pd, lie, passivity
+from .numerics import safe_norm, safe_sqrt
 from .scanning import recorded_scan
 from .teleop import passivity_tolerance
 
@@ -291,16 +292,16 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     wrench_env = cartesian.plane_wall_wrench(sense.pose, sense.twist, params.wall)
     slave_state, feasible = slave.advance(params.slave, state.slave, sense, force_slave, wrench_env, dt)
 
-    pos_drift, rot_drift = jnp.linalg.norm(g_drift_now.p), lie.so3_distance(g_drift_now.R)
+    pos_drift, rot_drift = safe_norm(g_drift_now.p), lie.so3_distance(g_drift_now.R)
     pc_on_m = jnp.any(pc_m.active)
     m = state.metrics
     metrics = Metrics(
         min_passivity_margin=jnp.minimum(m.min_passivity_margin, margin),
         pos_drift_max=jnp.maximum(m.pos_drift_max, pos_drift), rot_drift_max=jnp.maximum(m.rot_drift_max, rot_drift),
-        peak_force_master=jnp.maximum(m.peak_force_master, jnp.linalg.norm(wrench_master[3:])),
-        peak_torque_master=jnp.maximum(m.peak_torque_master, jnp.linalg.norm(wrench_master[:3])),
-        peak_force_slave=jnp.maximum(m.peak_force_slave, jnp.linalg.norm(force_slave[3:])),
-        peak_torque_slave=jnp.maximum(m.peak_torque_slave, jnp.linalg.norm(force_slave[:3])),
+        peak_force_master=jnp.maximum(m.peak_force_master, safe_norm(wrench_master[3:])),
+        peak_torque_master=jnp.maximum(m.peak_torque_master, safe_norm(wrench_master[:3])),
+        peak_force_slave=jnp.maximum(m.peak_force_slave, safe_norm(force_slave[3:])),
+        peak_torque_slave=jnp.maximum(m.peak_torque_slave, safe_norm(force_slave[:3])),
         pc_steps_master=m.pc_steps_master + pc_on_m.astype(jnp.int32),
         pc_steps_slave=m.pc_steps_slave + jnp.any(pc_s.active).astype(jnp.int32),
         pc_onsets_master=m.pc_onsets_master + (pc_on_m & ~state.pc_active_master).astype(jnp.int32),
@@ -327,7 +328,7 @@ def summarize(state: State, config: SE3TeleopConfig) -> Summary:
     m, n = state.metrics, float(max(config.steps, 1))
     g_E = drift.se3_drift(state.g_delayed, state.g_ref)
     return Summary(
-        pos_drift_final=jnp.linalg.norm(g_E.p), rot_drift_final=lie.so3_distance(g_E.R),
+        pos_drift_final=safe_norm(g_E.p), rot_drift_final=lie.so3_distance(g_E.R),
         pos_drift_max=m.pos_drift_max, rot_drift_max=m.rot_drift_max,
         peak_force_master=m.peak_force_master, peak_torque_master=m.peak_torque_master,
         peak_force_slave=m.peak_force_slave, peak_torque_slave=m.peak_torque_slave,
@@ -336,7 +337,7 @@ def summarize(state: State, config: SE3TeleopConfig) -> Summary:
         energy_pc_master=state.port_master.energy_pc.sum(), energy_pc_slave=state.port_slave.energy_pc.sum(),
         pc_fraction_master=m.pc_steps_master / n, pc_fraction_slave=m.pc_steps_slave / n,
         pc_onset_rate_master=m.pc_onsets_master / (n * config.dt),
-        master_wrench_rate_rms=jnp.sqrt(m.master_wrench_rate_sq / n) / config.dt,
+        master_wrench_rate_rms=safe_sqrt(m.master_wrench_rate_sq / n) / config.dt,
         slave_feasible_fraction=m.slave_feasible_steps / n, finite=m.finite,
     )
 

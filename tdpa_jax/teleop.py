@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from .scanning import recorded_scan
 from . import channel, devices, drift, passivity
-from .numerics import vdot
+from .numerics import safe_norm, safe_sqrt, vdot
 
 
 class LoopConfig(NamedTuple):
@@ -190,7 +190,7 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     tracking = x_delayed - slave.position
     metrics = Metrics(
         min_passivity_margin=jnp.minimum(m.min_passivity_margin, jnp.minimum(margin_m.min(), margin_s.min())),
-        drift_max=jnp.maximum(m.drift_max, jnp.linalg.norm(new_drift)),
+        drift_max=jnp.maximum(m.drift_max, safe_norm(new_drift)),
         drift_sq_sum=m.drift_sq_sum + vdot(new_drift, new_drift),
         tracking_sq_sum=m.tracking_sq_sum + vdot(tracking, tracking),
         peak_slave_force=jnp.maximum(m.peak_slave_force, jnp.max(jnp.abs(force_slave))),
@@ -251,10 +251,10 @@ def summarize(state: LoopState, steps: int) -> Summary:
     last bit) in sharded and unsharded programs."""
     m, steps = state.metrics, float(max(steps, 1))
     return Summary(
-        drift_final=jnp.linalg.norm(state.drift),
+        drift_final=safe_norm(state.drift),
         drift_max=m.drift_max,
-        drift_rms=jnp.sqrt(m.drift_sq_sum / steps),
-        tracking_rms=jnp.sqrt(m.tracking_sq_sum / steps),
+        drift_rms=safe_sqrt(m.drift_sq_sum / steps),
+        tracking_rms=safe_sqrt(m.tracking_sq_sum / steps),
         peak_slave_force=m.peak_slave_force,
         peak_master_force=m.peak_master_force,
         energy_injected=m.energy_drift_comp,

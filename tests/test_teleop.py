@@ -145,3 +145,27 @@ def test_deterministic_channel_path_is_the_random_path_without_draws():
     from tdpa_jax.sampling import load_sweep, sweep_loop_config
 
     assert sweep_loop_config(load_sweep("mc-1dof-stability")).random_channel  # the base is lossless, the sweep is not
+
+
+def test_every_summary_metric_has_a_finite_derivative_at_rest():
+    """d(summary)/dK is finite for every metric, also where the drift and the forces are exactly 0 (zero
+    delay: the norms and square roots of the metrics sit at 0, where jnp.linalg.norm's derivative is 0/0),
+    and by reverse mode one metric at a time: a NaN there poisons any gradient that carries a zero cotangent
+    through the metric (a packed or custom VJP of the step, a loss mixing metrics)."""
+    cases = [dict(WALL_CASE, name=f"rtt{rtt}", compensator="gain", K=0.05, rtt_ms=rtt) for rtt in (0, 100)]
+    study = _study(cases, duration=0.3, max_delay_ms=60)
+    params, axes = scenario.study_params(study)
+    cfg = scenario.loop_config(study)
+    fields = [f for f in teleop.Summary._fields if not f.startswith(("pc_", "finite"))]
+
+    def metrics(K, i):
+        p_i = jax.tree_util.tree_map(lambda x, a: x[i] if a == 0 else x, params, axes)
+        summary = teleop.rollout(cfg, p_i._replace(comp_gain=K * np.eye(1)))[1]
+        return [getattr(summary, f) for f in fields]
+
+    for i in range(2):
+        values = metrics(0.05, i)
+        assert all(np.isfinite(np.asarray(v)) for v in values)
+        for name, d in zip(fields, jax.jit(jax.jacrev(metrics), static_argnums=1)(0.05, i)):
+            assert np.all(np.isfinite(np.asarray(d))), (cases[i]["name"], name)
+    assert float(metrics(0.05, 0)[fields.index("drift_max")]) == 0.0  # the at-rest case really sits at 0

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from .. import geometric_pd, lie, trajectory
+from ..numerics import safe_norm
 from ..scanning import recorded_scan
 from . import plant, thrust, wbc
 
@@ -132,14 +133,14 @@ def step(mx, sites: plant.Sites, config: TrackingConfig, params: TrackingParams,
 
     position_error = wb.p_world_tool - g_des.p
     R_err = g_des.R.T @ wb.R_world_tool
-    norms = [jnp.linalg.norm(x) for x in (tau.tau_x, tau.tau_n, tau.tau_mu)]
+    norms = [safe_norm(x) for x in (tau.tau_x, tau.tau_n, tau.tau_mu)]
     base_sq = jnp.sum(q[:6] ** 2)
     sums = Sums(jnp.abs(position_error), jnp.abs(lie.rpy(R_err)), base_sq, wb.manipulability, *norms,
                 thrust.feasible(u, params.u_max).astype(q.dtype))
     sums = jax.tree.map(jnp.add, state.sums, sums)
     e = state.extremes
     extremes = Extremes(
-        position_error=jnp.maximum(e.position_error, jnp.linalg.norm(position_error)),
+        position_error=jnp.maximum(e.position_error, safe_norm(position_error)),
         rotation_error=jnp.maximum(e.rotation_error, lie.so3_distance(R_err)),
         thrust_max=jnp.maximum(e.thrust_max, jnp.max(u)),
         thrust_min_neg=jnp.maximum(e.thrust_min_neg, -jnp.min(u)),
