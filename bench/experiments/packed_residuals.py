@@ -1,8 +1,8 @@
 """NEGATIVE RESULT, kept to start the follow-up from (bench/RESULTS.md, session 6): reverse mode through
 the 1-DoF tune objective with each step's residuals packed into one array per dtype (a custom_vjp around
 the step, symbolic zeros, only perturbed inputs differentiated). It cuts the compiled gradient's
-dynamic-update-slice ops (134 -> 38) but on the CPU it is slower than the default and its gradient is NaN
-where the default's is finite; the cause is not found. Not used by the library.
+dynamic-update-slice ops (134 -> 38) and gives the default's gradient (since the metrics' norms are
+differentiable at 0), but on the CPU it is slower than the default. Not used by the library.
 
     python bench/experiments/packed_residuals.py BATCH SECONDS [hlo]     e.g. 16 0.3 hlo
 """
