@@ -73,7 +73,6 @@ VARIANTS = {
     "plain": (plain_scan, "reverse"),
     "segments+unroll4": (functools.partial(scanning.checkpointed_scan, unroll=4), "reverse"),
     "segments+unroll16": (functools.partial(scanning.checkpointed_scan, unroll=16), "reverse"),
-    "segments+unroll-all": (functools.partial(scanning.checkpointed_scan, unroll=True), "reverse"),
     "forward-mode": (scanning.checkpointed_scan, "forward"),
 }
 

@@ -208,8 +208,8 @@ def gradient_fn(fn, mode: str, n_gains: int):
     and the backward pass). mode "forward": the same derivative by forward mode, one jvp per gain,
     vmapped over the tangents so the primal rollout runs once; no backward pass and no stored residuals,
     so it costs a fraction of a forward per gain on top of the forward (measured: 1.4-1.45x a forward for
-    one gain, 1.74x for three, reverse 5.5x on a CPU; 1.71x, 2.17x and 8.3x on an H100) and a forward's memory. "auto": forward
-    up to ``FORWARD_MODE_MAX_GAINS`` gains (what the tuners have: K, slave_kp, slave_kd; k_R, K_T), else
+    one gain, 1.74x for three, reverse 5.5x on a CPU; 1.71x, 2.17x and 8.3x on an H100) and a forward's
+    memory. "auto": forward up to ``FORWARD_MODE_MAX_GAINS`` gains (what the tuners have: K, slave_kp, slave_kd; k_R, K_T), else
     reverse. Both give the exact derivative of the rollout between PC switching events."""
     import jax
     from jax.flatten_util import ravel_pytree

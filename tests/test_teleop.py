@@ -166,6 +166,7 @@ def test_every_summary_metric_has_a_finite_derivative_at_rest():
     for i in range(2):
         values = metrics(0.05, i)
         assert all(np.isfinite(np.asarray(v)) for v in values)
+        if i == 0:
+            assert float(values[fields.index("drift_max")]) == 0.0  # the at-rest case really sits at 0
         for name, d in zip(fields, jax.jit(jax.jacrev(metrics), static_argnums=1)(0.05, i)):
             assert np.all(np.isfinite(np.asarray(d))), (cases[i]["name"], name)
-    assert float(metrics(0.05, 0)[fields.index("drift_max")]) == 0.0  # the at-rest case really sits at 0

@@ -48,7 +48,10 @@ def _fwd(f, *primals):
     for i, leaf in enumerate(leaves):
         groups.setdefault(jnp.result_type(leaf), []).append(i)
     pattern = "".join("1" if p else "0" for p in perturbed)
-    _layouts[(f, pattern)] = (treedef, [jnp.shape(l) for l in leaves], groups, idx, len(values))
+    shapes = [jnp.shape(leaf) for leaf in leaves]
+    _layouts[(f, pattern)] = (treedef, shapes, groups, idx, len(values))
+    print("packed residuals per instance:", {str(k): sum(math.prod(shapes[i]) for i in g) for k, g in groups.items()},
+          f"({len(idx)} of {len(values)} inputs perturbed)")
     flats = tuple(jnp.concatenate([jnp.ravel(leaves[i]) for i in g]) for g in groups.values())
     return y, {pattern: flats}  # the pattern rides in the residuals' tree structure to the matching bwd
 
