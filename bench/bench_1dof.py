@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 
 import tomllib  # noqa: E402
 
-from tdpa_jax import config, scenario, teleop  # noqa: E402
+from tdpa_jax import config, scenario, teleop, verdicts  # noqa: E402
 
 raw = tomllib.loads(config.builtin_studies()["ch3-1dof-wall"].read_text())
 direction = {"jitter_ms": args.jitter_ms, "loss": args.loss}
@@ -92,7 +92,7 @@ for batch in [int(b) for b in args.batches.split(",")]:
     if args.profile:
         with jax.profiler.trace(args.profile, create_perfetto_trace=True):
             jax.block_until_ready(compiled(params))
-    passive = bool(np.all(np.asarray(teleop.passivity_verdict(out[0])[1])))
+    passive = bool(np.all(np.asarray(verdicts.verdicts(out[0])["passive"])))
     one = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], params)
     floor, carry, par = traffic_floor_bytes(one)
     rate = batch * args.steps / run

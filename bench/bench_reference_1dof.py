@@ -52,7 +52,7 @@ def reference(p, steps):
     em_hist, es_hist = np.zeros((steps, B)), np.zeros((steps, B))
     rows = np.arange(B)
     mm, bm, ms, bs = p.master.mass[:, 0], p.master.damping[:, 0], p.slave.mass[:, 0], p.slave.damping[:, 0]
-    kp, kd = p.slave_pd.stiffness[:, 0], p.slave_pd.damping[:, 0]
+    kp, kd, c = p.slave_pd.stiffness[:, 0], p.slave_pd.damping[:, 0], np.broadcast_to(p.slave_pd.feedforward, (B,))
     op = p.operator
     K = p.comp_gain[:, 0, 0]
     wall = p.wall
@@ -64,7 +64,7 @@ def reference(p, steps):
 
     for k in range(steps):
         t = k * dt
-        f_s = kp * (x_ref - xs) + kd * (v_ref - vs)
+        f_s = kp * (x_ref - xs) + kd * (c * v_ref - vs)  # damping on the measured velocity by default (c = 0)
         v_hist[k], f_hist[k] = vm, f_s
         v_d, f_hat = delayed(v_hist, k, df), delayed(f_hist, k, db)
         p_m = f_hat * vm

@@ -98,6 +98,10 @@ for label in labels:
     with scan_variant(label):
         _, prob_v = problem_for(args.batch, args.seconds, VARIANTS[label][1])
         t_grad = timed(prob_v.value_and_grad, theta)  # traced (and compiled) inside the context
+        (_, _), grad = prob_v.value_and_grad(theta)
+        if not all(np.all(np.isfinite(np.asarray(g))) for g in grad.values()):
+            raise SystemExit(f"{label}: the gradient is not finite ({ {k: np.asarray(g).tolist() for k, g in grad.items()} }); "
+                             "a time of a NaN gradient is not reported")
     rows["timing"].append({"scan": label, "value_and_grad_s": t_grad, "ratio": t_grad / t_forward})
     print(f"batch {args.batch}, {args.seconds} s, {label}: forward {t_forward:.3f} s, value+gradient {t_grad:.3f} s, "
           f"ratio {t_grad / t_forward:.2f}", flush=True)

@@ -12,13 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import StudyError
-from .storage import atomic_write
+from .config import StudyError, check_writable_file
+from .storage import atomic_write, strict_json
 from .sampling import SweepSpec
 
 DEFAULT_METRICS = [
     "drift_final", "drift_max", "drift_rms", "tracking_rms", "peak_slave_force", "peak_master_force",
     "energy_injected", "min_passivity_margin", "pc_fraction_master", "pc_fraction_slave", "passive", "finite",
+    "stable", "slave_termination_active", "slave_termination_margin", "peak_stored_energy",
 ]
 
 
@@ -38,14 +39,22 @@ def load_baseline(path: Path, sweep: SweepSpec) -> dict:
         base = json.loads(Path(path).read_text())
     except FileNotFoundError:
         raise StudyError(f"--baseline {path}: not found (create it with --update-baseline)") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as err:
+        raise StudyError(f"--baseline {path}: not a readable baseline file ({type(err).__name__})") from None
     except json.JSONDecodeError as err:
         raise StudyError(f"--baseline {path}: not valid JSON: {err}") from None
+    if not isinstance(base, dict) or not isinstance(base.get("metrics", {}), dict):
+        raise StudyError(f"--baseline {path}: not a baseline (a JSON object with a 'metrics' object, as "
+                         "--update-baseline writes)")
     metrics = base.get("metrics", {})
     for name in _metrics(sweep):
         if name not in metrics:
             raise StudyError(f"--baseline {path}: missing metric '{name}' (the config checks {_metrics(sweep)})")
-        if len(metrics[name]) != sweep.scenarios:
-            raise StudyError(f"--baseline {path}: metric '{name}' has {len(metrics[name])} scenarios, the config {sweep.scenarios}")
+        values = metrics[name]
+        if not isinstance(values, list) or not all(v is None or isinstance(v, (int, float)) for v in values):
+            raise StudyError(f"--baseline {path}: metric '{name}' must be a list of numbers, booleans or null")
+        if len(values) != sweep.scenarios:
+            raise StudyError(f"--baseline {path}: metric '{name}' has {len(values)} scenarios, the config {sweep.scenarios}")
     return base
 
 
@@ -63,6 +72,8 @@ def compare(sweep: SweepSpec, baseline: dict, now: dict[str, np.ndarray]) -> lis
     for name in _metrics(sweep):
         base = np.asarray(baseline["metrics"][name])
         cur = np.asarray(now[name])
+        if base.dtype == object:  # nulls: non-finite values in the baseline (strict JSON)
+            base = np.asarray([np.nan if v is None else v for v in base], dtype=float)
         if base.dtype == bool or cur.dtype == bool:
             bad = base.astype(bool) != cur.astype(bool)
             dev, tol_txt = bad.astype(float), "exact"
@@ -93,12 +104,14 @@ def format_table(rows: list[dict]) -> str:
 
 def run_check(sweep: SweepSpec, baseline_path: Path, update: bool = False, out=print) -> int:
     metrics = _metrics(sweep)
+    if update:
+        check_writable_file(Path(baseline_path), "--baseline")  # before anything is computed
     baseline = None if update else load_baseline(baseline_path, sweep)
     now = _run(sweep)
     if update:
         data = {"config": sweep.name, "config_hash": sweep.config_hash(), "scenarios": sweep.scenarios,
                 "metrics": {m: now[m].tolist() for m in metrics}}
-        atomic_write(Path(baseline_path), json.dumps(data, indent=1).encode())
+        atomic_write(Path(baseline_path), strict_json(data, indent=1))
         out(f"wrote baseline for {sweep.scenarios} scenarios x {len(metrics)} metrics to {baseline_path}")
         return 0
     if baseline.get("config_hash") != sweep.config_hash():

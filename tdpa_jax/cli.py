@@ -5,7 +5,7 @@
   tdpa-jax studies              list the built-in studies, sweeps and tuning configs
   tdpa-jax sweep CONFIG --out DIR [--quick] [--precision ...] [--distributed] [--no-progress]
   tdpa-jax check CONFIG --baseline FILE [--update-baseline] [--quick]
-  tdpa-jax tune CONFIG --out DIR [--no-progress]   tune gains by gradient (optax); rerun to resume
+  tdpa-jax tune CONFIG --out DIR [--precision ...] [--no-progress]   tune gains by gradient (optax); rerun to resume
 
 STUDY is a built-in name or a TOML path. Bad input exits with status 2 and a message naming the
 field and the allowed range, before anything is compiled or written.
@@ -46,6 +46,8 @@ def _parser() -> argparse.ArgumentParser:
     tu = sub.add_parser("tune", help="tune gains by gradient over training scenarios (optax); rerun to resume")
     tu.add_argument("config", help="tuning TOML path or built-in name")
     tu.add_argument("--out", type=Path, required=True)
+    tu.add_argument("--precision", choices=["float64", "float32"], default="float64",
+                    help="the rollouts' float type (float32 with x64 off: draws and gradients in float32 too)")
     tu.add_argument("--no-progress", action="store_true")
     return p
 
@@ -56,7 +58,7 @@ def main(argv=None) -> int:
         args = _parser().parse_args(["run", DEFAULT_STUDY])
     # The application (not the library) chooses the precision, before jax is imported. Sweeps and
     # checks always enable x64 (scenario draws are float64) and cast the rollout to --precision.
-    os.environ.setdefault("JAX_ENABLE_X64", "0" if getattr(args, "precision", "float64") == "float32" and args.command == "run" else "1")
+    os.environ.setdefault("JAX_ENABLE_X64", "0" if getattr(args, "precision", "float64") == "float32" and args.command in ("run", "tune") else "1")
     from .config import StudyError, builtin_studies, resolve_study, with_duration
 
     if args.command == "studies":
@@ -154,9 +156,8 @@ def _sweep_or_check(args) -> int:
 
         if args.distributed:
             jax.distributed.initialize()
-        from .sweep import prepare_out_dir, run_sweep
+        from .sweep import run_sweep
 
-        prepare_out_dir(sweep, args.out)  # refuses a changed config before anything is compiled
         summary = run_sweep(sweep, args.out, progress=not args.no_progress, precision=args.precision)
         if summary and "fraction_passive" in summary:
             t = summary["timing"]

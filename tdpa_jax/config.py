@@ -19,16 +19,19 @@ from __future__ import annotations
 import copy
 import itertools
 import math
+import os
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
 from .storage import read_toml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 NonNeg = Annotated[float, Field(ge=0.0)]
 Pos = Annotated[float, Field(gt=0.0)]
 Prob = Annotated[float, Field(ge=0.0, le=1.0)]
+MAX_STEPS = 2**31 - 2  # the loops count steps in int32
 
 
 class StudyError(ValueError):
@@ -36,7 +39,8 @@ class StudyError(ValueError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
+    # strict: no silent coercion (TOML's `duration = true` is not 1 s, `scenarios = 1e12` not an int)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True, strict=True)
 
 
 class SimSpec(_Strict):
@@ -47,10 +51,20 @@ class SimSpec(_Strict):
     record_every: Annotated[int, Field(ge=0)] = 10
     max_delay_ms: NonNeg | None = None  # ring size; default: the largest delay any case can draw
     drift_from_slave_velocity: bool = False
+    # the explicit-stability pre-check (check_explicit_stability): "error" refuses a case beyond the
+    # bound before compiling, "warn" runs it (its `stable` verdict will tell), "off" skips the check
+    stability_check: Literal["error", "warn", "off"] = "error"
 
     @property
     def steps(self) -> int:
         return int(round(self.duration / self.dt))
+
+    @model_validator(mode="after")
+    def _step_count(self):
+        if not 1 <= self.steps <= MAX_STEPS:
+            raise ValueError(f"duration / dt = {self.duration:g} / {self.dt:g} rounds to {self.steps} steps; allowed range "
+                             f"[1, {MAX_STEPS}] steps (the step counter is int32): change sim.duration or sim.dt")
+        return self
 
 
 class ChannelSpec(_Strict):
@@ -105,6 +119,10 @@ class WallSpec(_Strict):
 class PDSpec(_Strict):
     stiffness: NonNeg | list[NonNeg] = 10.0
     damping: NonNeg | list[NonNeg] = 0.3
+    # weight c of the reference velocity in the damping term, K_d (c V_sd - V_s): 0 (default) damps the
+    # measured velocity, a passive termination; 1 is Fig. 3.5 verbatim, whose one-step-late V_sd can
+    # make the slave port active (devices.pd_force; the termination audit flags it)
+    feedforward: Prob = 0.0
 
 
 class CaseSpec(_Strict):
@@ -219,26 +237,44 @@ def _reject_nonfinite(obj, path=""):
 
 
 def _grid_label(key: str, val) -> str:
-    """'rtt_ms', 100 -> 'rtt100'; 'compensator', 'gain' -> 'gain'."""
+    """'rtt_ms', 100 -> 'rtt100'; 'compensator', 'gain' -> 'gain'; characters that are unsafe in a
+    file name (a list value's brackets and spaces) mapped to '_'."""
     if isinstance(val, str):
-        return val
-    short = key.split(".")[-1].removesuffix("_ms")
-    return f"{short}{val:g}" if isinstance(val, (int, float)) else f"{short}{val}"
+        label = val
+    else:
+        short = key.split(".")[-1].removesuffix("_ms")
+        label = f"{short}{val:g}" if isinstance(val, (int, float)) else f"{short}{val}"
+    return re.sub(r"[^A-Za-z0-9_.,+=@-]+", "_", label).strip("_") or "v"
+
+
+SAFE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.,+=@-]{0,127}")
+
+
+def check_name(field: str, name: str):
+    """Study and case names become file and directory names (``case-<name>.png``, ``tdpa-runs/<study>``):
+    letters, digits and _ . , + = @ -, not starting with '.' or '-', no '..', at most 128 characters."""
+    if not isinstance(name, str) or not SAFE_NAME.fullmatch(name) or ".." in name:
+        raise StudyError(f"field '{field}': {name!r} is not a safe file name: use letters, digits and _ . , + = @ - "
+                         "(not starting with '.' or '-', no '..', 1 to 128 characters)")
 
 
 TOP_KEYS = {"name", "description", "kind", "sim", "defaults", "grid", "cases"}
 
 
-def expand_cases(raw: dict, case_model, sim_model):
+def expand_cases(raw: dict, case_model, sim_model, file_names: bool = True):
     """defaults x cases x grid -> ([validated cases], validated sim); raises StudyError listing every problem.
 
-    Shared by every kind of study: ``case_model`` and ``sim_model`` are the pydantic models."""
+    Shared by every kind of study: ``case_model`` and ``sim_model`` are the pydantic models.
+    ``file_names``: the study and case names must be safe file names (``check_name``); False only for
+    internal validation studies, whose case names are labels in messages and name no file."""
     _reject_nonfinite(raw)
     unknown = sorted(set(raw) - TOP_KEYS)
     if unknown:
         raise StudyError(f"unknown top-level key(s) {unknown}; allowed: {sorted(TOP_KEYS)}")
     if not raw.get("name"):
         raise StudyError("field 'name': a study needs a name")
+    if file_names:
+        check_name("name", raw["name"])
     grid = raw.get("grid", {})
     for key, values in grid.items():
         if not isinstance(values, list) or not values:
@@ -254,6 +290,8 @@ def expand_cases(raw: dict, case_model, sim_model):
             suffix = "-".join(_grid_label(k, v) for k, v in zip(grid, combo))
             merged["name"] = "-".join(filter(None, [merged.get("name", ""), suffix])) or f"case{i}"
             try:
+                if file_names:
+                    check_name(f"cases[{i}].name", merged["name"])
                 cases.append(case_model.model_validate(merged))
             except ValidationError as err:
                 errors += _format(err, f"case '{merged['name']}': ")
@@ -269,13 +307,20 @@ def expand_cases(raw: dict, case_model, sim_model):
     return cases, sim
 
 
-def parse_study(raw: dict) -> StudySpec:
-    """Expand defaults x cases x grid and validate everything; raises StudyError."""
+def parse_study(raw: dict, file_names: bool = True) -> StudySpec:
+    """Expand defaults x cases x grid and validate everything; raises StudyError. ``file_names``:
+    see ``expand_cases``."""
     if raw.get("kind", "teleop") != "teleop":
         raise StudyError(f"field 'kind': this parser reads 'teleop' studies, got {raw.get('kind')!r}")
-    cases, sim = expand_cases(raw, CaseSpec, SimSpec)
+    cases, sim = expand_cases(raw, CaseSpec, SimSpec, file_names)
     study = StudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
     _check_dimensions(study)
+    for direction in ("forward", "backward"):
+        trace_dts = sorted({getattr(c.channel, direction).trace_dt for c in study.cases})
+        if len(trace_dts) > 1:
+            raise StudyError(f"field 'channel.{direction}.trace_dt': must be the same for every case of a study "
+                             f"(one delay-trace grid a batch), got {trace_dts}")
+    check_explicit_stability(study)
     if sim.max_delay_ms is not None:
         for case, d in zip(study.cases, study.one_way_delays_ms):
             if d > sim.max_delay_ms + 1e-9:
@@ -308,6 +353,80 @@ def _check_dimensions(study: StudySpec):
             raise StudyError(f"case '{case.name}': field 'wall.normal' must be a unit vector")
 
 
+def step_spectral_radius(mass, implicit_damping, stiffness, explicit_damping, dt) -> float:
+    """Spectral radius of one axis' semi-implicit Euler step (``devices.device_step``) under an
+    explicit spring-damper: V+ = (V + dt (-k x - b V) / m) / (1 + dt d / m), x+ = x + dt V+."""
+    s = 1.0 / (1.0 + dt * implicit_damping / mass)
+    keep = s * (1.0 - dt * explicit_damping / mass)
+    step = np.array([[1.0 - s * dt * dt * stiffness / mass, dt * keep], [-s * dt * stiffness / mass, keep]])
+    return float(np.max(np.abs(np.linalg.eigvals(step))))
+
+
+def _largest_stable_stiffness(mass, implicit_damping, explicit_damping, dt) -> float:
+    """The stiffness beyond which the step above diverges (bisection; 0 if none is stable)."""
+    stable = lambda k: step_spectral_radius(mass, implicit_damping, k, explicit_damping, dt) <= 1.0 + 1e-12
+    if not stable(0.0):
+        return 0.0
+    low, high = 0.0, 4.0 * mass / dt**2 + 1.0  # the undamped bound; implicit damping extends it
+    while stable(high):
+        if high > 1e30:
+            return float("inf")
+        low, high = high, 2.0 * high
+    for _ in range(60):
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if stable(mid) else (low, mid)
+    return low
+
+
+def _axis(value, i):
+    return value[i] if isinstance(value, list) else value
+
+
+def check_explicit_stability(study: StudySpec, warn=None):
+    """The explicit-stability pre-check of the Euclidean loop, before anything is compiled.
+
+    Per case and axis, the linear spring-dampers each device feels are explicit in the loop, the
+    device's own damping implicit (``devices.device_step``): the slave feels its PD and, in contact,
+    the wall (worst case: both on every axis); the master feels the operator impedance and, through
+    F_s at zero delay, the slave PD. A step whose spectral radius exceeds 1 diverges (a 1e6 N m/rad
+    wall on a 0.02 kg m^2 slave at dT = 1 ms grew to 1e22 J). ``sim.stability_check = "error"``
+    raises StudyError naming the case, the field and its allowed range; "warn" calls ``warn(message)``
+    (default: warnings.warn) and lets the run's ``stable`` verdict tell; "off" skips the check."""
+    mode, dt = study.sim.stability_check, study.sim.dt
+    if mode == "off":
+        return
+    for case in study.cases:
+        wall_k = case.wall.stiffness
+        wall_b = case.wall.damping if wall_k > 0 else 0.0
+        for i in range(study.sim.dof):
+            kp, kd = _axis(case.slave_pd.stiffness, i), _axis(case.slave_pd.damping, i)
+            sides = [
+                ("slave", _axis(case.slave.mass, i), _axis(case.slave.damping, i), kp + wall_k, kd + wall_b,
+                 "slave_pd.stiffness + wall.stiffness" if wall_k > 0 else "slave_pd.stiffness"),
+                ("master", _axis(case.master.mass, i), _axis(case.master.damping, i),
+                 _axis(case.operator.stiffness, i) + kp, _axis(case.operator.damping, i) + kd,
+                 "operator.stiffness + slave_pd.stiffness"),
+            ]
+            for side, mass, damping, k, b, field in sides:
+                radius = step_spectral_radius(mass, damping, k, b, dt)
+                if radius <= 1.0 + 1e-12:
+                    continue
+                k_max = _largest_stable_stiffness(mass, damping, b, dt)
+                msg = (f"case '{case.name}': the {side} (axis {i}) is beyond the explicit-stability bound at "
+                       f"sim.dt = {dt:g}: field '{field}' = {k:g} with {side}.mass = {mass:g} and explicit damping "
+                       f"{b:g} gives a step spectral radius {radius:.3g} > 1 (the run diverges); allowed range "
+                       f"[0, {k_max:.4g}] at this mass, damping and dt (lower the stiffness or sim.dt, raise the "
+                       f"mass, or set sim.stability_check = \"warn\" to run it anyway)")
+                if mode == "error":
+                    raise StudyError(msg)
+                if warn is None:
+                    import warnings
+
+                    warnings.warn(msg, stacklevel=2)
+                else:
+                    warn(msg)
+
+
 def with_duration(study, duration: float):
     """The same study (any kind) with sim.duration replaced, validated again (delays, ranges)."""
     raw = study.model_dump()
@@ -316,9 +435,24 @@ def with_duration(study, duration: float):
 
 
 def check_out_dir(out_dir: Path):
-    """An output directory may be missing or a directory, never a file."""
-    if Path(out_dir).exists() and not Path(out_dir).is_dir():
+    """An output directory may be missing or a writable directory, never a file; checked before
+    anything is computed (the nearest existing parent of a missing one must be writable)."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
         raise StudyError(f"--out {out_dir}: exists and is not a directory")
+    existing = next(p for p in [out_dir, *out_dir.absolute().parents] if p.exists())
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise StudyError(f"--out {out_dir}: {existing} is not writable; choose another --out")
+
+
+def check_writable_file(path: Path, field: str):
+    """A file to be written: not a directory, and its nearest existing folder writable."""
+    path = Path(path)
+    if path.is_dir():
+        raise StudyError(f"{field} {path}: is a directory, expected a file")
+    existing = next(p for p in path.absolute().parents if p.exists())
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise StudyError(f"{field} {path}: {existing} is not a writable folder")
 
 
 STUDY_KINDS = ("teleop", "sam-wbc", "sam-teleop", "cartesian-teleop")

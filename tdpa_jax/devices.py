@@ -86,8 +86,19 @@ def wall_force(state: DeviceState, params: WallParams):
 class PDParams(NamedTuple):
     stiffness: jnp.ndarray  # (n,)
     damping: jnp.ndarray  # (n,)
+    feedforward: jnp.ndarray  # () c in [0, 1]: the reference velocity's weight in the damping term
 
 
 def pd_force(x_ref, v_ref, state: DeviceState, params: PDParams):
-    """Slave local controller F_s = K_p (x_sd - x_s) + K_d (V_sd - V_s) (Fig. 3.5)."""
-    return params.stiffness * (x_ref - state.position) + params.damping * (v_ref - state.velocity)
+    """Slave local controller F_s = K_p (x_sd - x_s) + K_d (c V_sd - V_s) (Fig. 3.5 with c = 1).
+
+    The loop hands the PD the reference of the previous step (V_sd(k-1)): with c = 1 the damper sees
+    the PC-corrected reference velocity one step late, and the slave port's power contains
+    c K_d V_sd(k-1) . V_sd(k), negative wherever the admittance PC makes V_sd chatter, so the slave
+    termination can become ACTIVE (found: a 3-DoF concatenated case emitted 2e11 J from the slave
+    port while every PO margin looked fine; the same mechanism as the SE(3) loop's
+    ``twist_feedforward``, see ``se3_teleop``). The default c = 0 damps the measured velocity: spring
+    to the reference + damper to ground + the passive device is a passive termination (up to the
+    spring's K_p dT^2 |V_sd|^2 / 2 a step). The loops' termination audit flags an active one."""
+    damping_velocity = params.feedforward * v_ref - state.velocity
+    return params.stiffness * (x_ref - state.position) + params.damping * damping_velocity

@@ -31,3 +31,15 @@ def pd_wrench(g_base_desired: lie.SE3, V_desired, g_base_tool: lie.SE3, V_tool, 
     position_in_tool = (jnp.swapaxes(g_DT.R, -1, -2) @ g_DT.p[..., None])[..., 0]
     stiffness = jnp.concatenate([k_w * lie.so3_log(g_DT.R), k_v * position_in_tool], axis=-1)
     return -stiffness - (K_D @ twist_error(g_DT, V_tool, V_desired)[..., None])[..., 0]
+
+
+def spring_energy(g_base_desired: lie.SE3, g_base_tool: lie.SE3, k_v, k_w):
+    """The potential k_v |p_DT|^2 / 2 + k_w |log R_DT|^2 / 2 of the PD's spring (4.16) (J).
+
+    Exact for the translational part; for the rotational part it is the potential whose gradient is
+    k_w log(R_DT) up to the right Jacobian of SO(3) (equal near the identity): the energy audit's
+    storage term (``verdicts``), not a term of the control law."""
+    g_DT = pose_error(g_base_desired, g_base_tool)
+    log_R = lie.so3_log(g_DT.R)
+    return 0.5 * k_v * jnp.sum(g_DT.p * g_DT.p, axis=-1) + 0.5 * k_w * jnp.sum(log_R * log_R, axis=-1)
+

@@ -87,7 +87,10 @@ def pc_gain(observed, norm_sq, dt, tolerance=0.0, temperature=0.0):
     else:
         deficit, switched_on = -observed, observed < -tolerance
     active = switched_on & (norm_sq > tiny(norm_sq.dtype))
-    return jnp.where(active, safe_div(deficit, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype)), 0.0), active
+    # (deficit / dT) / |x|^2, not deficit / (dT |x|^2): the derivative of a quotient carries the
+    # denominator's inverse square, which overflowed float32 for dT |x|^2 < 5e-20 (a PC acting at a
+    # force of 1e-9 N gave NaN tuning gradients); with |x|^2 > tiny it stays below 1 / tiny^2 < 1e38
+    return jnp.where(active, safe_div(deficit / dt, norm_sq, threshold=tiny(norm_sq.dtype)), 0.0), active
 
 
 class PCResult(NamedTuple):

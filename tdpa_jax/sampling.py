@@ -47,8 +47,11 @@ CATEGORICAL = {"compensator": scenario.COMPENSATORS, "channel.forward.loss_model
                "channel.backward.loss_model": scenario.LOSS_MODELS}
 
 
+MAX_SCENARIOS = 2**31 - 1
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class Distribution(_Strict):
@@ -100,7 +103,7 @@ class CheckSpec(_Strict):
 
 
 class QuickSpec(_Strict):
-    scenarios: Annotated[int, Field(ge=1)] = 256
+    scenarios: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)] = 256
     duration: Annotated[float, Field(gt=0.0)] | None = None
     chunk_size: Annotated[int, Field(ge=1)] | None = None
 
@@ -109,9 +112,9 @@ class SweepSpec(_Strict):
     name: str
     description: str = ""
     base: str | None = None
-    scenarios: Annotated[int, Field(ge=1)]
+    scenarios: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)]  # scenario ids are folded into the keys as uint32
     seed: Annotated[int, Field(ge=0)] = 0
-    chunk_size: Annotated[int, Field(ge=1)] = 1024
+    chunk_size: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)] = 1024
     axes: list[str] = []
     sim: SimSpec
     defaults: dict = {}
@@ -215,7 +218,7 @@ def _validate_params(sweep: SweepSpec):
         merged["name"] = label
         cases.append(merged)
     # rtt_ms and delays are checked against the buffer through the study validator
-    parse_study({"name": sweep.name, "sim": sweep.sim.model_dump(), "cases": cases})
+    parse_study({"name": sweep.name, "sim": sweep.sim.model_dump(), "cases": cases}, file_names=False)
 
 
 # ----------------------------------------------------------------------------- sampling

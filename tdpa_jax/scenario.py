@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import channel, devices, teleop
-from .config import CaseSpec, SimSpec, StudySpec, as_gain_matrix, channel_is_random
+from .config import CaseSpec, SimSpec, StudyError, StudySpec, as_gain_matrix, channel_is_random
 
 COMPENSATORS = ("none", "accumulator", "gain")
 LOSS_MODELS = ("bernoulli", "gilbert_elliott")
@@ -77,7 +77,9 @@ def _per_axis(col, batch, n):
 
 
 def _steps(ms, dt):
-    return np.round(np.asarray(ms) * 1e-3 / dt).astype(np.int32)
+    """Delays in ms as int32 steps; beyond 2^30 steps (longer than any run: the ring clips every delay
+    to the run length) they saturate, so sums of two stay inside int32."""
+    return np.minimum(np.round(np.asarray(ms) * 1e-3 / dt), 2**30).astype(np.int32)
 
 
 def channel_params(cols, direction, keys, sim):
@@ -87,7 +89,8 @@ def channel_params(cols, direction, keys, sim):
     base_ms = np.where(np.isnan(c("delay_ms")), cols["rtt_ms"] / 2.0, c("delay_ms"))
     hold = np.maximum(1, np.round(c("trace_dt") / dt)).astype(int)
     if np.any(hold != hold[0]):
-        raise ValueError("channel.*.trace_dt must be the same for every case of a batch")
+        raise StudyError(f"field 'channel.{direction}.trace_dt': must be the same for every case of a batch, got "
+                         f"{sorted(set(np.asarray(c('trace_dt')).tolist()))}")
     trace = np.repeat(_steps(c("delay_trace_ms"), dt), hold[0], axis=1)
     gilbert = c("loss_model") == LOSS_MODELS.index("gilbert_elliott")
     return channel.ChannelParams(
@@ -140,7 +143,7 @@ def batch_params(cols: dict[str, np.ndarray], sim: SimSpec, keys=None) -> teleop
         ),
         wall=devices.WallParams(scalar("wall.position"), np.asarray(cols["wall.normal"], float),
                                 scalar("wall.stiffness"), scalar("wall.damping")),
-        slave_pd=devices.PDParams(ax("slave_pd.stiffness"), ax("slave_pd.damping")),
+        slave_pd=devices.PDParams(ax("slave_pd.stiffness"), ax("slave_pd.damping"), scalar("slave_pd.feedforward")),
         comp_gain=compensator_gains(cols, batch, n),
         forward=channel_params(cols, "forward", keys[0], sim),
         backward=channel_params(cols, "backward", keys[1], sim),
@@ -155,21 +158,30 @@ def _as_jnp(x):
 
 
 def unbatch_shared(params: teleop.Params):
-    """Leaves equal across the batch become unbatched; returns (jnp params, in_axes of 0 / None)."""
+    """Leaves equal across the batch become unbatched; returns (jnp params, in_axes of 0 / None).
+
+    The first leaf (``dt``) stays batched when every leaf is shared (one case, or identical cases),
+    so the batch keeps its size and vmap has an axis to map."""
     leaves, treedef = jax.tree_util.tree_flatten(params)
-    out, axes = [], []
-    for leaf in leaves:
-        leaf = np.asarray(leaf)
-        shared = bool(np.all(leaf == leaf[:1]))
-        out.append(_as_jnp(leaf[0] if shared else leaf))
-        axes.append(None if shared else 0)
+    shared = [bool(np.all(np.asarray(leaf) == np.asarray(leaf)[:1])) for leaf in leaves]
+    if all(shared):
+        shared[0] = False
+    out = [_as_jnp(np.asarray(leaf)[0] if same else leaf) for leaf, same in zip(leaves, shared)]
+    axes = [None if same else 0 for same in shared]
     return jax.tree_util.tree_unflatten(treedef, out), jax.tree_util.tree_unflatten(treedef, axes)
 
 
 def max_delay_steps(study: StudySpec) -> int:
-    """The ring size - 1: sim.max_delay_ms, or the largest delay any case can draw."""
+    """The ring size - 1: sim.max_delay_ms, or the largest delay any case can draw, at most the run's
+    step count (a packet delayed by more never arrives within the run, as one delayed by exactly
+    that many steps, so the results are the same and the ring stays as small as the run)."""
     ms = study.sim.max_delay_ms if study.sim.max_delay_ms is not None else max(study.one_way_delays_ms, default=0.0)
-    return max(1, int(math.ceil(ms * 1e-3 / study.sim.dt - 1e-9)))
+    return clip_delay_steps(ms, study.sim)
+
+
+def clip_delay_steps(ms: float, sim) -> int:
+    """A delay bound in ms as ring steps in [1, sim.steps] (see ``max_delay_steps``)."""
+    return max(1, min(int(math.ceil(ms * 1e-3 / sim.dt - 1e-9)), sim.steps))
 
 
 def loop_config(study: StudySpec, **overrides) -> teleop.LoopConfig:

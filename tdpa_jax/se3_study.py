@@ -163,7 +163,7 @@ def max_delay_steps(study) -> int:
     ms = study.sim.max_delay_ms
     if ms is None:
         ms = max(max(config._max_delay_ms(c, "forward"), config._max_delay_ms(c, "backward")) for c in study.cases)
-    return max(1, int(round(ms * 1e-3 / study.sim.dt)))
+    return max(1, min(int(round(ms * 1e-3 / study.sim.dt)), study.sim.steps))  # see scenario.max_delay_steps
 
 
 def channel_case(case) -> config.CaseSpec:
@@ -246,18 +246,18 @@ SUMMARY_KEYS = ["pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drif
 def case_rows(study, summary, thrust_check: bool) -> list[dict]:
     """One dict per case; ``thrust_feasible_fraction`` is the slave's own check where it has one
     (``thrust_check``), else null."""
-    from .teleop import passivity_verdict
+    from .study import audit_row
+    from .verdicts import verdicts
 
     s = {k: np.asarray(v) for k, v in summary._asdict().items()}
-    _, passive = map(np.asarray, passivity_verdict(summary))
+    verdict = {k: np.asarray(v) for k, v in verdicts(summary).items()}
     rows = []
     for i, case in enumerate(study.cases):
         row = {"name": case.name, "rtt_ms": case.rtt_ms, "loss": case.loss if case.loss is not None else case.channel.forward.loss,
                "pc": case.pc, "compensator": case.compensator, "master_filter": case.master_filter.enabled}
         row.update({k: float(s[k][i]) for k in SUMMARY_KEYS})
         row["thrust_feasible_fraction"] = float(s["slave_feasible_fraction"][i]) if thrust_check else None
-        row["passive"] = bool(passive[i])
-        row["finite"] = bool(s["finite"][i])
+        row.update(audit_row(s, verdict, i))
         rows.append(row)
     return rows
 
@@ -273,8 +273,16 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     from . import se3_teleop
     from .study import compile_and_run, table_files, write_all
 
+    from . import sizes
+
+    for indices, params, _, cfg in batches.values():
+        energy_dim = 1 if cfg.coupled else 6
+        sizes.check_batch(len(indices), cfg.steps, cfg.max_delay_steps + 1, 6 + energy_dim + 1, cfg.record_every,
+                          len(se3_teleop.Output._fields) * 12, np.shape(params.forward.delay_trace)[-1],
+                          "the number of cases")
     progress(f"study {study.name}: {len(study.cases)} cases x {study.sim.steps} steps ({what}), "
-             f"{len(batches)} compiled batch{'es' if len(batches) > 1 else ''}")
+             f"{len(batches)} compiled batch{'es' if len(batches) > 1 else ''}; "
+             f"{sizes.describe_cost(len(study.cases), study.sim.steps)}")
     order, summaries, records, timing = [], [], [], {"compile_s": 0.0, "run_s": 0.0}
     for indices, params, in_axes, cfg in batches.values():
         if all(axis is None for axis in jax.tree.leaves(in_axes, is_leaf=lambda x: x is None)):  # a batch of one
@@ -293,8 +301,9 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     rows = case_rows(study, summary, thrust_check)
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows, "timing": timing,
               "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))}
-    progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s; "
-             f"{sum(r['passive'] for r in rows)}/{len(rows)} cases passive")
+    from .study import verdict_counts
+
+    progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s; {verdict_counts(rows)}")
     if out_dir is not None:
         files = table_files(result, rows)
         traj = {k: np.asarray(v) for k, v in records._asdict().items() if k not in ("drift_prev", "drift_now")}

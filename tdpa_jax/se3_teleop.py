@@ -47,10 +47,9 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import cartesian, channel, drift, geometric_pd, lie, passivity
+from . import cartesian, channel, drift, geometric_pd, lie, passivity, verdicts
 from .numerics import safe_norm, safe_sqrt
 from .scanning import recorded_scan
-from .teleop import passivity_tolerance
 
 
 class SE3TeleopConfig(NamedTuple):
@@ -138,6 +137,7 @@ class Metrics(NamedTuple):
     master_wrench_rate_sq: jnp.ndarray  # sum |F_m(k) - F_m(k-1)|^2: high-frequency content of the master wrench
     slave_feasible_steps: jnp.ndarray  # the slave model's own check (the SAM: thrusts in range)
     finite: jnp.ndarray
+    audit: verdicts.EnergyAudit  # E_mech is ``stored_energy``
 
 
 class State(NamedTuple):
@@ -183,6 +183,10 @@ class Output(NamedTuple):
     v_drift_comp: jnp.ndarray  # D~ V_ad(k)
     pc_active_master: jnp.ndarray
     pc_active_slave: jnp.ndarray
+    v_port_master: jnp.ndarray  # the twist at the network's master port (device or proxy), this step
+    wrench_port: jnp.ndarray  # the wrench the network applies there, after the impedance PC
+    v_ref: jnp.ndarray  # D V_sd, the slave termination's flow after the admittance PC
+    stored_energy: jnp.ndarray  # E_mech at the start of this step
 
 
 class Summary(NamedTuple):
@@ -203,6 +207,11 @@ class Summary(NamedTuple):
     pc_onset_rate_master: jnp.ndarray  # master PC activations per second
     master_wrench_rate_rms: jnp.ndarray  # rms |dF_m/dt| [N/s (and N m/s)]
     slave_feasible_fraction: jnp.ndarray
+    energy_budget: jnp.ndarray  # E_mech(0) + the operator's work + spring_sampling_energy (``verdicts``)
+    peak_stored_energy: jnp.ndarray
+    slave_termination_margin: jnp.ndarray
+    slave_termination_received: jnp.ndarray
+    spring_sampling_energy: jnp.ndarray
     finite: jnp.ndarray
 
 
@@ -210,10 +219,30 @@ def _energy_dim(config: SE3TeleopConfig) -> int:
     return 1 if config.coupled else 6
 
 
+def _kinetic(inertia, twist):
+    return 0.5 * jnp.dot(twist, inertia @ twist)
+
+
+def stored_energy(config: SE3TeleopConfig, params: SE3TeleopParams, master, proxy, sense: SlaveSense, g_ref):
+    """E_mech: kinetic energies of the master (and proxy), of the slave tool (V^T Lambda V / 2, with
+    the slave's Lambda), the slave PD's and the filter coupling's springs, and the wall's (J)."""
+    pd = params.slave_pd
+    energy = _kinetic(params.master.inertia, master.twist)
+    energy += 0.5 * jnp.dot(sense.twist, jnp.linalg.solve(sense.inertia_inv, sense.twist))
+    energy += geometric_pd.spring_energy(g_ref, sense.pose, pd.k_v, pd.k_w)
+    if config.master_filter:
+        coupling = params.master_filter.coupling
+        energy += _kinetic(params.master_filter.proxy.inertia, proxy.twist)
+        energy += geometric_pd.spring_energy(proxy.pose, master.pose, coupling.k_v, coupling.k_w)
+    depth = jnp.maximum(-jnp.dot(sense.pose.p - params.wall.point, params.wall.normal), 0.0)
+    return energy + 0.5 * params.wall.stiffness * depth * depth
+
+
 def init(slave, config: SE3TeleopConfig, params: SE3TeleopParams) -> State:
     """The initial state: the master (and the proxy) start at the slave's tool pose, at rest."""
     slave_state = slave.init(params.slave)
-    g0 = slave.sense(params.slave, slave_state).pose
+    sense0 = slave.sense(params.slave, slave_state)
+    g0 = sense0.pose
     dtype = g0.p.dtype
     zero, izero = jnp.zeros((), dtype), jnp.array(0, jnp.int32)
     ch = functools.partial(channel.init, 6, _energy_dim(config), config.max_delay_steps, dtype, config.steps)
@@ -224,7 +253,7 @@ def init(slave, config: SE3TeleopConfig, params: SE3TeleopParams) -> State:
         g_delayed=g0, forward=ch(), backward=ch(), port_master=port(), port_slave=port(), wrench_master=jnp.zeros(6, dtype),
         pc_active_master=jnp.array(False),
         metrics=Metrics(jnp.array(jnp.inf, dtype), zero, zero, zero, zero, zero, zero, izero, izero, izero, zero, izero,
-                        jnp.array(True)),
+                        jnp.array(True), verdicts.init_audit(stored_energy(config, params, at_rest, at_rest, sense0, g0))),
     )
 
 
@@ -264,7 +293,7 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     bwd, energy_in_slave_rx = channel.energy_phase(bwd, bwd_packet, port_s.energy_in, k)
     # 4. PCs: impedance with the master-port inertia, admittance with the slave's Lambda^-1 (3.21)
     # rounding-level deficits pass (see passivity.pc_gain): a quarter of the verdict's tolerance
-    rounding = 0.25 * passivity_tolerance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
+    rounding = 0.25 * verdicts.passivity_tolerance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
     pc_m = passivity.pc_correction(observed_m, v_master, port_inertia, dt, coupled, rounding)
     wrench_port = -force_hat - pc_m.correction
@@ -295,6 +324,11 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     pos_drift, rot_drift = safe_norm(g_drift_now.p), lie.so3_distance(g_drift_now.R)
     pc_on_m = jnp.any(pc_m.active)
     m = state.metrics
+    e_stored = stored_energy(config, params, state.master, state.proxy, sense, state.g_ref)
+    # the sampled spring's own injection, dT^2 (k_w |omega_sd|^2 + k_v |v_sd|^2) / 2 (teleop, devices.pd_force)
+    spring_sampling = 0.5 * dt * dt * (pd.k_w * jnp.dot(V_ref[:3], V_ref[:3]) + pd.k_v * jnp.dot(V_ref[3:], V_ref[3:]))
+    audit = verdicts.update_audit(m.audit, dt, jnp.dot(wrench_operator, master.twist), e_stored,
+                                  jnp.dot(force_slave, V_ref), spring_sampling)  # slave port: post-PC
     metrics = Metrics(
         min_passivity_margin=jnp.minimum(m.min_passivity_margin, margin),
         pos_drift_max=jnp.maximum(m.pos_drift_max, pos_drift), rot_drift_max=jnp.maximum(m.rot_drift_max, rot_drift),
@@ -308,6 +342,7 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
         master_wrench_rate_sq=m.master_wrench_rate_sq + jnp.sum((wrench_master - state.wrench_master) ** 2),
         slave_feasible_steps=m.slave_feasible_steps + feasible.astype(jnp.int32),
         finite=m.finite & jnp.all(jnp.isfinite(sense.twist)) & jnp.all(jnp.isfinite(master.twist)),
+        audit=audit,
     )
     new_state = State(k + 1, master, proxy, state.master_pose0, slave_state, g_ref, V_ref, g_delayed, fwd, bwd, port_m,
                       port_s, wrench_master, pc_on_m, metrics)
@@ -320,6 +355,7 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
         energy_out_slave=port_s.energy_out.sum(), energy_pc_slave=port_s.energy_pc.sum(),
         pos_drift=pos_drift, rot_drift=rot_drift, drift_prev=g_drift, drift_now=g_drift_now,
         v_delayed=v_delayed, v_drift_comp=v_drift_comp, pc_active_master=pc_on_m, pc_active_slave=jnp.any(pc_s.active),
+        v_port_master=v_master, wrench_port=wrench_port, v_ref=V_ref, stored_energy=e_stored,
     )
     return new_state, out
 
@@ -338,7 +374,8 @@ def summarize(state: State, config: SE3TeleopConfig) -> Summary:
         pc_fraction_master=m.pc_steps_master / n, pc_fraction_slave=m.pc_steps_slave / n,
         pc_onset_rate_master=m.pc_onsets_master / (n * config.dt),
         master_wrench_rate_rms=safe_sqrt(m.master_wrench_rate_sq / n) / config.dt,
-        slave_feasible_fraction=m.slave_feasible_steps / n, finite=m.finite,
+        slave_feasible_fraction=m.slave_feasible_steps / n,
+        **verdicts.audit_summary(m.audit), finite=m.finite,
     )
 
 

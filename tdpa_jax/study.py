@@ -5,22 +5,21 @@ from __future__ import annotations
 import csv
 import functools
 import io
-import json
 import time
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from . import plots, scenario, teleop
-from .config import StudySpec, check_out_dir
-from .storage import atomic_write, package_versions
+from . import plots, scenario, sizes, teleop, verdicts
+from .config import StudyError, StudySpec, check_out_dir
+from .storage import atomic_write, package_versions, strict_json
 
 
 def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
     """One dict per case: the summary keys of the issue plus diagnostics."""
     s = {k: np.asarray(v) for k, v in summary._asdict().items()}
-    tol, passive = map(np.asarray, teleop.passivity_verdict(summary))
+    verdict = {k: np.asarray(v) for k, v in verdicts.verdicts(summary).items()}
     rows = []
     for i, case in enumerate(study.cases):
         rows.append(
@@ -37,20 +36,44 @@ def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
                 "peak_master_force": float(s["peak_master_force"][i]),
                 "energy_injected": float(s["energy_injected"][i]),
                 "min_passivity_margin": float(s["min_passivity_margin"][i]),
-                "passivity_tolerance": float(tol[i]),
-                "passive": bool(passive[i]),
                 "pc_fraction_master": float(s["pc_fraction_master"][i]),
                 "pc_fraction_slave": float(s["pc_fraction_slave"][i]),
-                "finite": bool(s["finite"][i]),
+                **audit_row(s, verdict, i),
             }
         )
     return rows
 
 
+AUDIT_KEYS = ("energy_budget", "peak_stored_energy", "slave_termination_margin", "slave_termination_received",
+              "spring_sampling_energy")
+
+
+def audit_row(summary: dict, verdict: dict, i: int) -> dict:
+    """Case i's energy audit and verdicts (``verdicts``), shared by every study kind's rows."""
+    row = {k: float(summary[k][i]) for k in AUDIT_KEYS}
+    row["passivity_tolerance"] = float(verdict["passivity_tolerance"][i])
+    row.update({k: bool(verdict[k][i]) for k in ("passive", "stable", "slave_termination_active", "finite")})
+    return row
+
+
+def verdict_counts(rows: list[dict]) -> str:
+    """'9/9 passive, 9/9 stable, 0 slave terminations active' for the progress line."""
+    n = len(rows)
+    count = lambda key: sum(bool(r[key]) for r in rows)
+    return (f"{count('passive')}/{n} passive, {count('stable')}/{n} stable, "
+            f"{count('slave_termination_active')} slave termination{'s' if count('slave_termination_active') != 1 else ''} active")
+
+
 def write_all(out_dir: Path, files: dict[str, bytes]):
-    """Each file atomically; a failure before this point leaves DIR as it was."""
+    """Each file atomically; a failure before this point leaves DIR as it was. Every file name is
+    checked to land inside DIR (names come from validated study and case names; this is the guard)."""
+    root = Path(out_dir).resolve()
+    paths = {name: (root / name).resolve() for name in files}
+    outside = [name for name, path in paths.items() if path.parent != root]
+    if outside:
+        raise StudyError(f"refusing to write outside --out {out_dir}: {outside}")
     for name, data in files.items():
-        atomic_write(Path(out_dir) / name, data)
+        atomic_write(paths[name], data)
 
 
 def compile_and_run(fn, params, batch: int, steps: int):
@@ -71,7 +94,7 @@ def table_files(result: dict, rows: list[dict]) -> dict[str, bytes]:
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
     writer.writeheader()
     writer.writerows(rows)
-    return {"summary.json": json.dumps(result, indent=2).encode(), "metrics.csv": buf.getvalue().encode()}
+    return {"summary.json": strict_json(result), "metrics.csv": buf.getvalue().encode()}
 
 
 def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, progress=print) -> dict:
@@ -81,12 +104,16 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     cfg = scenario.loop_config(study)
     params, in_axes = scenario.study_params(study)
     batch = len(study.cases)
-    progress(f"study {study.name}: {batch} cases x {cfg.steps} steps (dof {cfg.dof}, {'coupled' if cfg.coupled else 'concatenated'} PC)")
+    sizes.check_batch(batch, cfg.steps, cfg.max_delay_steps + 1, cfg.dof + cfg.energy_dim + 1, cfg.record_every,
+                      len(teleop.StepOutput._fields) * cfg.dof, params.forward.delay_trace.shape[-1], "the number of cases")
+    progress(f"study {study.name}: {batch} cases x {cfg.steps} steps (dof {cfg.dof}, "
+             f"{'coupled' if cfg.coupled else 'concatenated'} PC; {sizes.describe_cost(batch, cfg.steps)})")
     fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
     (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps)
     rows = case_rows(study, summary)
     result = {"study": study.name, "description": study.description, "cases": rows, "timing": timing, "versions": package_versions()}
-    progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s)")
+    progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s); "
+             f"{verdict_counts(rows)}")
     if out_dir is None:
         return result
     files = table_files(result, rows)

@@ -21,6 +21,7 @@ c % process_count == p on its local devices, and process 0 merges once every chu
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -28,31 +29,72 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import scenario, teleop
+from . import scenario, sizes, teleop
 from .config import StudyError, check_out_dir
-from .storage import atomic_write, git_commit, package_versions
+from .storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
+                      remove_stale_temp_files, strict_json)
 from .sampling import SweepSpec, sample, sweep_columns, sweep_loop_config
+from .verdicts import VERDICTS, verdicts
 
-METRICS = list(teleop.Summary._fields) + ["passivity_tolerance", "passive"]
+METRICS = list(teleop.Summary._fields) + [v for v in VERDICTS if v != "finite"]
 
 
-def prepare_out_dir(sweep: SweepSpec, out_dir: Path) -> dict:
-    """Create DIR and its manifest, or check that DIR holds a run of the same config (resume)."""
+def resolved_precision(precision: str | None) -> str:
+    """The rollouts' float type: ``precision``, or jax's default float."""
+    import jax.numpy as jnp
+
+    return str(np.dtype(precision)) if precision else str(np.dtype(jnp.result_type(float)))
+
+
+def results_hash(sweep: SweepSpec, precision: str | None = None) -> str:
+    """The hash of everything that changes a sweep's results: the config, the rollouts' precision,
+    and the float type of the scenario draws (float64 with x64 on, float32 without). Not the chunk
+    size or the devices, which do not change them (module docstring)."""
+    import hashlib
+
+    import jax.numpy as jnp
+
+    key = {"config": sweep.config_hash(), "precision": resolved_precision(precision),
+           "draws": str(jax.dtypes.canonicalize_dtype(jnp.float64))}
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+
+
+LOCK_PREFIX = ".lock"
+
+
+def _read_manifest(path: Path) -> dict:
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise StudyError(f"{path}: not a readable sweep manifest ({type(err).__name__}: {err}); refusing to resume "
+                         "into this directory: choose a new --out or repair the file") from None
+    if not isinstance(manifest, dict):
+        raise StudyError(f"{path}: not a sweep manifest (a JSON object); choose a new --out")
+    return manifest
+
+
+def prepare_out_dir(sweep: SweepSpec, out_dir: Path, precision: str | None = None) -> dict:
+    """Create DIR and its manifest, or check that DIR holds a run with the same results hash (resume)."""
     check_out_dir(out_dir)
     manifest_path = out_dir / "manifest.json"
+    run_hash = results_hash(sweep, precision)
     if manifest_path.exists():
-        manifest = json.loads(manifest_path.read_text())
-        if manifest.get("config_hash") != sweep.config_hash():
+        manifest = _read_manifest(manifest_path)
+        if manifest.get("results_hash") != run_hash:
             raise StudyError(
-                f"--out {out_dir} holds a sweep of another configuration (config hash {manifest.get('config_hash')}, "
-                f"this one {sweep.config_hash()}); refusing to resume into it: choose a new --out or remove the directory"
+                f"--out {out_dir} holds a sweep of another configuration or precision (results hash "
+                f"{manifest.get('results_hash')}, config {manifest.get('config_hash')}, precision "
+                f"{manifest.get('precision')}; this one {run_hash}, config {sweep.config_hash()}, precision "
+                f"{resolved_precision(precision)}); refusing to resume into it: choose a new --out or remove the directory"
             )
         return manifest
-    if out_dir.exists() and any(out_dir.iterdir()):
+    if out_dir.exists() and any(not p.name.startswith(LOCK_PREFIX) for p in out_dir.iterdir()):
         raise StudyError(f"--out {out_dir}: not empty and has no manifest.json; refusing to write into it")
     manifest = {
         "sweep": sweep.name,
+        "results_hash": run_hash,
         "config_hash": sweep.config_hash(),
+        "precision": resolved_precision(precision),
         "config": sweep.model_dump(),
         "versions": package_versions(),
         "git_commit": git_commit(),
@@ -74,8 +116,14 @@ class ChunkRunner:
         self.dtype = np.dtype(precision) if precision else None  # default: jax's default float
         self.config = sweep_loop_config(sweep, record_every=0)
         self.devices = list(devices if devices is not None else jax.local_devices())
-        size = chunk_size or sweep.chunk_size
+        size = min(chunk_size or sweep.chunk_size, sweep.scenarios)  # never pad beyond the scenarios there are
         self.padded = -(-size // len(self.devices)) * len(self.devices)  # a multiple of the device count
+        cfg = self.config
+        itemsize = self.dtype.itemsize if self.dtype is not None else None
+        trace = len(sweep.base_case().channel.forward.delay_trace_ms) * max(1, round(
+            sweep.base_case().channel.forward.trace_dt / sweep.sim.dt)) + 1
+        sizes.check_batch(self.padded // len(self.devices), cfg.steps, cfg.max_delay_steps + 1,
+                          cfg.dof + cfg.energy_dim + 1, 0, 0, trace, "chunk_size", itemsize=itemsize)
         self.mesh = Mesh(np.array(self.devices), ("batch",))
         self.sharding = NamedSharding(self.mesh, PartitionSpec("batch"))
         self.compiled = None
@@ -127,8 +175,7 @@ class ChunkRunner:
         for name, vals in values.items():
             table[name] = vals[:real]
         s = {k: np.asarray(v)[:real] for k, v in summary._asdict().items()}
-        s["passivity_tolerance"], s["passive"] = (np.asarray(v)[:real] for v in teleop.passivity_verdict(summary))
-        s["finite"] = s["finite"].astype(bool)
+        s.update({k: np.asarray(v)[:real] for k, v in verdicts(summary).items()})  # finite: every value too
         table.update(s)
         return table
 
@@ -137,27 +184,94 @@ class ChunkRunner:
         return self.collect(self.submit(ids))
 
 
-def _to_arrow(table: dict):
+CHUNK_METADATA_KEY = b"tdpa_jax.chunk"
+
+
+def _to_arrow(table: dict, chunk_metadata: dict | None = None):
     import pyarrow as pa
 
-    return pa.table({k: pa.array(v.tolist() if v.dtype == object else v) for k, v in table.items()})
+    arrow = pa.table({k: pa.array(v.tolist() if v.dtype == object else v) for k, v in table.items()})
+    if chunk_metadata is not None:
+        arrow = arrow.replace_schema_metadata({**(arrow.schema.metadata or {}),
+                                               CHUNK_METADATA_KEY: json.dumps(chunk_metadata).encode()})
+    return arrow
 
 
 def _chunk_path(out_dir: Path, c: int) -> Path:
     return out_dir / "chunks" / f"chunk-{c:05d}.parquet"
 
 
+def _chunk_range(sweep: SweepSpec, c: int) -> tuple[int, int]:
+    size = sweep.chunk_size
+    return c * size, min((c + 1) * size, sweep.scenarios)
+
+
+def chunk_status(path: Path, run_hash: str, first: int, stop: int) -> str:
+    """"missing", "ok", or why a chunk on disk cannot be used: "unreadable: ..." (a torn or garbage
+    file: it is recomputed) or "foreign: ..." (readable, but of another run or range: refused)."""
+    import pyarrow.parquet as pq
+
+    if not path.exists():
+        return "missing"
+    try:
+        meta = pq.read_metadata(path)
+        info = json.loads((meta.schema.to_arrow_schema().metadata or {})[CHUNK_METADATA_KEY])
+    except KeyError:
+        return "foreign: it carries no tdpa_jax chunk record"
+    except Exception as err:  # pyarrow raises ArrowInvalid / OSError for torn or garbage files
+        return f"unreadable: {type(err).__name__}: {err}"
+    if info.get("results_hash") != run_hash:
+        return f"foreign: written by a run with results hash {info.get('results_hash')}, this run's is {run_hash}"
+    if (info.get("first"), info.get("stop")) != (first, stop) or meta.num_rows != stop - first:
+        return (f"foreign: holds scenarios [{info.get('first')}, {info.get('stop')}) in {meta.num_rows} rows, "
+                f"expected [{first}, {stop})")
+    return "ok"
+
+
+def chunks_to_run(sweep: SweepSpec, out_dir: Path, chunks: list[int], run_hash: str, say=print) -> list[int]:
+    """The chunks of ``chunks`` that must be (re)computed; a foreign chunk is a StudyError naming it."""
+    todo = []
+    for c in chunks:
+        path = _chunk_path(out_dir, c)
+        status = chunk_status(path, run_hash, *_chunk_range(sweep, c))
+        if status.startswith("foreign"):
+            raise StudyError(f"{path}: {status}; refusing to merge it: remove it (or the directory) to recompute")
+        if status.startswith("unreadable"):
+            say(f"{path}: {status}; recomputing it")
+        if status != "ok":
+            todo.append(c)
+    return todo
+
+
 def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=None, precision: str | None = None) -> dict:
-    """Run (or resume) the sweep into out_dir; returns summary.json's content (process 0)."""
+    """Run (or resume) the sweep into out_dir; returns summary.json's content (process 0).
+
+    Resume integrity: the directory is locked for the run (a second process on it refuses, naming
+    the holder); temp files of a killed run are removed; each chunk records the results hash and its
+    scenario range, checked before it is reused: an unreadable chunk is recomputed with a message, a
+    foreign one (another run's, or another range) is refused."""
+    out_dir = Path(out_dir)
+    check_out_dir(out_dir)
+    runner = ChunkRunner(sweep, devices=devices, precision=precision)  # size checks; compiles nothing yet
+    try:
+        with directory_lock(out_dir, f"{LOCK_PREFIX}-process{jax.process_index()}"):
+            return _run_locked(sweep, out_dir, runner, progress, precision)
+    except DirectoryLocked as err:
+        raise StudyError(str(err)) from None
+
+
+def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress: bool, precision: str | None) -> dict:
     import pyarrow.parquet as pq
     from tqdm import tqdm
 
-    out_dir = Path(out_dir)
-    prepare_out_dir(sweep, out_dir)
+    prepare_out_dir(sweep, out_dir, precision)
+    run_hash = results_hash(sweep, precision)
+    for directory in (out_dir, out_dir / "chunks"):
+        if directory.is_dir():
+            remove_stale_temp_files(directory)  # left by a killed run; we hold the lock
     n, size = sweep.scenarios, sweep.chunk_size
     chunks = [c for c in range(-(-n // size)) if c % jax.process_count() == jax.process_index()]
-    todo = [c for c in chunks if not _chunk_path(out_dir, c).exists()]
-    runner = ChunkRunner(sweep, devices=devices, precision=precision)
+    todo = chunks_to_run(sweep, out_dir, chunks, run_hash, say=lambda msg: tqdm.write(msg, file=sys.stderr))
     done_scenarios = sum(min(size, n - c * size) for c in chunks if c not in todo)
     bar = tqdm(total=sum(min(size, n - c * size) for c in chunks), initial=done_scenarios, unit="scen",
                desc=sweep.name, disable=not progress, smoothing=0.1)
@@ -166,7 +280,9 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
     def write(c, pending):
         nonlocal ran
         table = runner.collect(pending)
-        atomic_write(_chunk_path(out_dir, c), writer=lambda tmp: pq.write_table(_to_arrow(table), tmp))
+        first, stop = _chunk_range(sweep, c)
+        record = {"results_hash": run_hash, "first": first, "stop": stop}
+        atomic_write(_chunk_path(out_dir, c), writer=lambda tmp: pq.write_table(_to_arrow(table, record), tmp))
         ran += len(table["scenario"])
         bar.update(len(table["scenario"]))
         rate = ran * runner.config.steps / max(time.perf_counter() - t_start - runner.compile_s, 1e-9)
@@ -185,7 +301,7 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
     elapsed = time.perf_counter() - t_start - runner.compile_s
     if jax.process_index() != 0:
         return {}
-    missing = [c for c in range(-(-n // size)) if not _chunk_path(out_dir, c).exists()]
+    missing = [c for c in range(-(-n // size)) if chunk_status(_chunk_path(out_dir, c), run_hash, *_chunk_range(sweep, c)) != "ok"]
     if missing:  # other hosts are still running
         return {"incomplete_chunks": missing}
     return finalize(sweep, out_dir, {"run_s": elapsed, "compile_s": runner.compile_s, "scenarios_run": ran,
@@ -193,10 +309,11 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
                                      "devices": [str(d) for d in runner.devices]})
 
 
-def read_results(out_dir: Path):
+def read_results(out_dir: Path, sweep: SweepSpec):
+    """The sweep's chunks (only its own: chunk 0 .. ceil(scenarios / chunk_size) - 1) in id order."""
     import pandas as pd
 
-    files = sorted((Path(out_dir) / "chunks").glob("chunk-*.parquet"))
+    files = [_chunk_path(Path(out_dir), c) for c in range(-(-sweep.scenarios // sweep.chunk_size))]
     return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
 
 
@@ -227,14 +344,14 @@ def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
     """Merge the chunks into results.parquet, write summary.json and the figures."""
     from . import plots
 
-    df = read_results(out_dir)
+    df = read_results(out_dir, sweep)
     atomic_write(out_dir / "results.parquet", writer=lambda tmp: df.to_parquet(tmp, index=False))
     summary = aggregate(df, sweep)
     if timing.get("scenarios_run"):
         timing["scenarios_per_s"] = timing["scenarios_run"] / max(timing["run_s"], 1e-12)
         timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
     summary["timing"] = timing
-    atomic_write(out_dir / "summary.json", json.dumps(summary, indent=2).encode())
+    atomic_write(out_dir / "summary.json", strict_json(summary))
     for name, png in plots.sweep_figures(df, sweep.axes).items():
         atomic_write(out_dir / name, png)
     return summary

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from .scanning import recorded_scan
-from . import channel, devices, drift, passivity
+from . import channel, devices, drift, passivity, verdicts
 from .numerics import safe_norm, safe_sqrt, vdot
 
 
@@ -75,6 +75,7 @@ class Metrics(NamedTuple):
     pc_steps_master: jnp.ndarray  # number of steps the master PC acted
     pc_steps_slave: jnp.ndarray
     finite: jnp.ndarray  # bool, the state stayed finite
+    audit: verdicts.EnergyAudit  # E_mech is ``stored_energy``
 
 
 class LoopState(NamedTuple):
@@ -117,6 +118,23 @@ class StepOutput(NamedTuple):
     pc_active_master: jnp.ndarray
     pc_active_slave: jnp.ndarray
     energy_drift_comp: jnp.ndarray
+    v_port_master: jnp.ndarray  # V_m at the master port this step (the flow the channel sent)
+    v_delayed: jnp.ndarray  # V~_sd, the delayed master velocity the slave side received
+    v_ref: jnp.ndarray  # V_sd, the flow the slave termination received (after the PC)
+    stored_energy: jnp.ndarray  # E_mech after the step
+
+
+def stored_energy(master: devices.DeviceState, slave: devices.DeviceState, x_ref, params: Params):
+    """E_mech: kinetic energy of both devices + the slave PD's spring + the wall's spring (J).
+
+    With the channel passivated (the compensator's V_ad is inside the network the POs observe) and
+    passive terminations, E_mech(k) stays below what the sources put in (E_mech(0) + the operator's
+    work), up to the integrator's bounded energy error; a blow-up does not (``verdicts``)."""
+    kinetic = 0.5 * (vdot(params.master.mass * master.velocity, master.velocity)
+                     + vdot(params.slave.mass * slave.velocity, slave.velocity))
+    spring = x_ref - slave.position
+    pen = jnp.maximum(vdot(params.wall.normal, slave.position) - params.wall.position, 0.0)
+    return kinetic + 0.5 * vdot(params.slave_pd.stiffness * spring, spring) + 0.5 * params.wall.stiffness * pen * pen
 
 
 def init(config: LoopConfig, params: Params) -> LoopState:
@@ -139,6 +157,7 @@ def init(config: LoopConfig, params: Params) -> LoopState:
         metrics=Metrics(
             jnp.array(jnp.inf, dtype), zero, zero, zero, zero, zero, zero,
             jnp.array(0, jnp.int32), jnp.array(0, jnp.int32), jnp.array(True),
+            verdicts.init_audit(stored_energy(at_rest, at_rest, params.x0, params)),
         ),
     )
 
@@ -188,6 +207,11 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     m = state.metrics
     energy_drift_comp = m.energy_drift_comp + dt * jnp.maximum(vdot(force_slave, v_drift_comp), 0.0)
     tracking = x_delayed - slave.position
+    e_stored = stored_energy(master, slave, x_ref, params)
+    spring_sampling = 0.5 * dt * dt * vdot(params.slave_pd.stiffness * v_ref, v_ref)  # devices.pd_force
+    # the slave termination's power from the applied (post-PC) variables
+    audit = verdicts.update_audit(m.audit, dt, vdot(force_operator, master.velocity), e_stored,
+                                  vdot(force_slave, v_ref), spring_sampling)
     metrics = Metrics(
         min_passivity_margin=jnp.minimum(m.min_passivity_margin, jnp.minimum(margin_m.min(), margin_s.min())),
         drift_max=jnp.maximum(m.drift_max, safe_norm(new_drift)),
@@ -199,6 +223,7 @@ def step(config: LoopConfig, state: LoopState, params: Params):
         pc_steps_master=m.pc_steps_master + jnp.any(pc_m.active).astype(jnp.int32),
         pc_steps_slave=m.pc_steps_slave + jnp.any(pc_s.active).astype(jnp.int32),
         finite=m.finite & jnp.all(jnp.isfinite(master.position)) & jnp.all(jnp.isfinite(slave.position)),
+        audit=audit,
     )
     new_state = LoopState(
         k=k + 1, master=master, slave=slave, x_ref=x_ref, v_ref=v_ref, x_delayed=x_delayed, drift=new_drift,
@@ -212,7 +237,8 @@ def step(config: LoopConfig, state: LoopState, params: Params):
         energy_in_slave=port_s.energy_in, energy_out_slave=port_s.energy_out, energy_pc_slave=port_s.energy_pc,
         margin_master=margin_m, margin_slave=margin_s, drift=new_drift, v_drift_comp=v_drift_comp,
         pc_active_master=jnp.any(pc_m.active), pc_active_slave=jnp.any(pc_s.active),
-        energy_drift_comp=energy_drift_comp,
+        energy_drift_comp=energy_drift_comp, v_port_master=v_master, v_delayed=v_delayed, v_ref=v_ref,
+        stored_energy=e_stored,
     )
     return new_state, out
 
@@ -229,19 +255,12 @@ class Summary(NamedTuple):
     pc_fraction_master: jnp.ndarray
     pc_fraction_slave: jnp.ndarray
     energy_throughput: jnp.ndarray  # E_in^M + E_in^S at the end: the scale of rounding in the margin
+    energy_budget: jnp.ndarray  # E_mech(0) + the operator's work + spring_sampling_energy: what the sources put in
+    peak_stored_energy: jnp.ndarray  # max_k E_mech(k)
+    slave_termination_margin: jnp.ndarray  # min_k of the net energy into the slave termination + E_mech(0)
+    slave_termination_received: jnp.ndarray  # the energy it received (the audit's scale)
+    spring_sampling_energy: jnp.ndarray  # the sampled PD spring's injection, credited in the margin
     finite: jnp.ndarray
-
-
-def passivity_tolerance(energy_throughput, dtype):
-    """The margin below which a run counts as not passive: 1e-9 J, or 64 ulp of the energies handled
-    (the float32 case), whichever is larger."""
-    return jnp.maximum(1e-9, 64.0 * jnp.finfo(dtype).eps * energy_throughput)
-
-
-def passivity_verdict(summary: Summary):
-    """(tolerance, passive) per run: passive iff min_passivity_margin >= -tolerance."""
-    tol = passivity_tolerance(summary.energy_throughput, summary.min_passivity_margin.dtype)
-    return tol, summary.min_passivity_margin >= -tol
 
 
 def summarize(state: LoopState, steps: int) -> Summary:
@@ -262,6 +281,7 @@ def summarize(state: LoopState, steps: int) -> Summary:
         pc_fraction_master=m.pc_steps_master / steps,
         pc_fraction_slave=m.pc_steps_slave / steps,
         energy_throughput=jnp.sum(state.port_master.energy_in) + jnp.sum(state.port_slave.energy_in),
+        **verdicts.audit_summary(m.audit),
         finite=m.finite,
     )
 

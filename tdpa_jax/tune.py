@@ -42,6 +42,7 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from .config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir, read_toml
+from .storage import strict_json
 from .storage import atomic_write, package_versions
 
 BUILTIN_DIR = Path(__file__).parent / "studies" / "tune"
@@ -104,6 +105,18 @@ def _sweep(raw: dict, which: str, name: str, base_dir):
     return sweep
 
 
+def _is_optimiser(fn) -> bool:
+    """An optax function that builds an optimiser from a learning rate (``chain`` and friends do not)."""
+    import inspect
+
+    if not callable(fn):
+        return False
+    try:
+        return "learning_rate" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+
+
 def parse_tune(raw: dict, base_dir: Path | None = None):
     """(TuneSpec, train SweepSpec, holdout SweepSpec); every check before anything compiles."""
     try:
@@ -119,8 +132,9 @@ def parse_tune(raw: dict, base_dir: Path | None = None):
             raise StudyError(f"field 'tune.{key}': start value {value} must be {PARAMETERS[key]}")
     import optax
 
-    if not callable(getattr(optax, spec.optimizer.name, None)):
-        raise StudyError(f"field 'optimizer.name': {spec.optimizer.name!r} is not an optax optimiser")
+    if not _is_optimiser(getattr(optax, spec.optimizer.name, None)):
+        raise StudyError(f"field 'optimizer.name': {spec.optimizer.name!r} is not an optax optimiser taking a "
+                         "learning_rate (e.g. adam, adamw, sgd, lion, rmsprop)")
     train = _sweep(spec.train, "train", spec.name, base_dir)
     holdout = _sweep(spec.holdout, "holdout", spec.name, base_dir)
     for key in ("dt", "dof", "pc"):  # the durations may differ: train on short windows
@@ -332,6 +346,14 @@ def optimizer(spec: OptimizerSpec):
 
 
 # ------------------------------------------------------------------ checkpoints
+def run_hash(spec: TuneSpec) -> str:
+    """The checkpoint's hash: the config and the float type the run computes in (``--precision``), so
+    a resume cannot continue a float64 run in float32 or the reverse."""
+    import jax.numpy as jnp
+
+    return f"{spec.config_hash()}-{np.dtype(jnp.result_type(float))}"
+
+
 def _save_checkpoint(path: Path, config_hash: str, iteration: int, theta, opt_state, history: list[dict]):
     import jax
 
@@ -347,19 +369,47 @@ def _save_checkpoint(path: Path, config_hash: str, iteration: int, theta, opt_st
     atomic_write(path, writer=writer)
 
 
-def _load_checkpoint(path: Path, config_hash: str, theta_template, opt_template):
+def _load_checkpoint(path: Path, config_hash: str, theta_template, opt_template, steps: int):
+    """(iteration, theta, optimiser state, history) of a checkpoint, validated before resuming: the
+    config hash, 0 <= iteration <= steps, one history row per iteration, parameters and optimiser
+    state of the template's shapes and finite. Anything else is a StudyError naming the file."""
+    import zipfile
+
     import jax
     import jax.numpy as jnp
 
-    with np.load(path) as data:
-        meta = json.loads(str(data["meta"]))
-        if meta["config_hash"] != config_hash:
-            raise StudyError(f"{path}: made by a different tuning config (hash {meta['config_hash']}, this one "
-                             f"{config_hash}); use another --out or delete the checkpoint")
-        theta = {k: jnp.asarray(data[f"theta_{k}"]) for k in theta_template}
-        leaves, treedef = jax.tree.flatten(opt_template)
-        opt_state = jax.tree.unflatten(treedef, [jnp.asarray(data[f"opt_{i}"]) for i in range(len(leaves))])
-    return meta["iteration"], theta, opt_state, meta["history"]
+    def bad(why):
+        return StudyError(f"{path}: {why}; delete the checkpoint to start over, or use another --out")
+
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            arrays = {k: np.asarray(data[k]) for k in data.files if k != "meta"}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as err:
+        raise bad(f"not a readable tuning checkpoint ({type(err).__name__}: {err})") from None
+    if not isinstance(meta, dict) or not {"config_hash", "iteration", "history"} <= set(meta):
+        raise bad("incomplete checkpoint metadata (needs config_hash, iteration, history)")
+    if meta["config_hash"] != config_hash:
+        raise StudyError(f"{path}: made by a different tuning config or precision (hash {meta['config_hash']}, this one "
+                         f"{config_hash}); use another --out or delete the checkpoint")
+    iteration, history = meta["iteration"], meta["history"]
+    if not isinstance(iteration, int) or isinstance(iteration, bool) or not 0 <= iteration <= steps:
+        raise bad(f"iteration {iteration!r} outside the allowed range [0, {steps}] (optimizer.steps)")
+    if not isinstance(history, list) or len(history) != iteration:
+        raise bad(f"{len(history) if isinstance(history, list) else 'no'} history rows for iteration {iteration}")
+    leaves, treedef = jax.tree.flatten(opt_template)
+    expected = {f"theta_{k}": np.shape(v) for k, v in theta_template.items()}
+    expected.update({f"opt_{i}": np.shape(x) for i, x in enumerate(leaves)})
+    for key, shape in expected.items():
+        if key not in arrays:
+            raise bad(f"missing array '{key}'")
+        if arrays[key].shape != shape:
+            raise bad(f"array '{key}' has shape {arrays[key].shape}, expected {shape}")
+        if np.issubdtype(arrays[key].dtype, np.floating) and not np.all(np.isfinite(arrays[key])):
+            raise bad(f"array '{key}' is not finite")
+    theta = {k: jnp.asarray(arrays[f"theta_{k}"]) for k in theta_template}
+    opt_state = jax.tree.unflatten(treedef, [jnp.asarray(arrays[f"opt_{i}"]) for i in range(len(leaves))])
+    return iteration, theta, opt_state, history
 
 
 # ------------------------------------------------------------------ the run
@@ -385,12 +435,18 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
     start, history = 0, []
     ckpt = out_dir / "checkpoint.npz"
     if ckpt.exists():
-        start, theta, opt_state, history = _load_checkpoint(ckpt, spec.config_hash(), theta, opt_state)
+        start, theta, opt_state, history = _load_checkpoint(ckpt, run_hash(spec), theta, opt_state,
+                                                            spec.optimizer.steps)
     n = spec.optimizer.steps
     bar = tqdm(total=n, initial=start, desc=f"tune {spec.name} ({problem.gradient_mode} mode)", unit="it",
                disable=not progress)
     for it in range(start, n):
         (loss, _), grads = problem.value_and_grad(theta)
+        if not (np.isfinite(float(loss)) and all(np.all(np.isfinite(np.asarray(g))) for g in grads.values())):
+            bar.close()
+            raise StudyError(f"iteration {it}: the objective or its gradient is not finite (loss {float(loss)}); the "
+                             f"checkpoint keeps the last finite iterate: lower optimizer.learning_rate or shorten "
+                             f"the training window (train.sim.duration)")
         updates, opt_state = opt.update(grads, opt_state, theta)
         gains = {k: float(v) for k, v in constrain(theta).items()}
         grad_norm = float(np.sqrt(sum(float(g) ** 2 for g in grads.values())))
@@ -400,7 +456,7 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
         bar.update(1)
         done = it + 1
         if done % spec.optimizer.checkpoint_every == 0 or done == n:
-            _save_checkpoint(ckpt, spec.config_hash(), done, theta, opt_state, history)
+            _save_checkpoint(ckpt, run_hash(spec), done, theta, opt_state, history)
         if stop_after is not None and done - start >= stop_after and done < n:
             bar.close()
             return {"stopped_at": done}
@@ -418,6 +474,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
     tuned = {k: float(v) for k, v in constrain(theta).items()}
     result = {
         "name": spec.name, "description": spec.description, "config_hash": spec.config_hash(),
+        "precision": run_hash(spec).rsplit("-", 1)[1],
         "initial_gains": dict(spec.tune), "tuned_gains": tuned, "iterations": len(history),
         "gradient_mode": problem.gradient_mode,
         "training_loss_first": history[0]["loss"] if history else None,
@@ -426,7 +483,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
         "tuned_beats_initial_on_holdout": rows["tuned_holdout"]["objective"] < rows["initial_holdout"]["objective"],
         "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "optax", "numpy")),
     }
-    files = {"summary.json": (json.dumps(result, indent=2) + "\n").encode(), "history.csv": _history_csv(history)}
+    files = {"summary.json": strict_json(result) + b"\n", "history.csv": _history_csv(history)}
     from . import plots
 
     files["tuning.png"] = plots.tuning_figure(history, sorted(tuned))

@@ -106,3 +106,68 @@ def test_bad_input_is_named_before_compiling(changes, message):
     raw["defaults"].update(changes)
     with pytest.raises(config.StudyError, match=message):
         device_study.build(config.parse_any_study(raw))
+
+
+@pytest.fixture(scope="module")
+def every_step():
+    """The hug study's first 5 s (the first wall contact), recorded every step, plus the same with the
+    PD's one-step-late twist feedforward (c = 1) on the coupled compensated case."""
+    raw = copy.deepcopy(RAW)
+    raw["sim"].update(duration=5.0, record_every=1)
+    ff = copy.deepcopy([c for c in raw["cases"] if c["name"] == "coupled-se3-compensator"][0])
+    ff.update(name="coupled-se3-compensator-feedforward", twist_feedforward=1.0)
+    raw["cases"].append(ff)
+    study = config.parse_any_study(raw)
+    result, summary, records = device_study.run_device_study(study, None, progress=lambda *_: None, return_arrays=True)
+    return study, result, summary, records
+
+
+def test_se3_network_absorbs_energy_at_every_step(every_step):
+    """The independent audit of the SE(3) loop: dT sum[(-F_port) . V_m - F_s . V_sd] >= 0 at every step,
+    from the applied port variables (master port: the device or the filter's proxy; slave port in D)."""
+    study, _, summary, rec = every_step
+    dt = study.sim.dt
+    power = -(rec.wrench_port * rec.v_port_master).sum(-1) - (rec.wrench_slave * rec.v_ref).sum(-1)
+    energy = np.cumsum(dt * np.asarray(power), axis=1)
+    # each SE(3) PO lets rounding-level deficits of a quarter of 1e-9 J pass (passivity.pc_gain's
+    # tolerance): 2 POs coupled, 2 x 6 concatenated
+    pos = {row.name: 2 * (1 if row.pc == "coupled" else 6) for row in study.cases}
+    bound = np.array([0.25e-9 * pos[c.name] + 1e-12 for c in study.cases])
+    assert np.all(energy.min(axis=1) >= -bound), energy.min(axis=1)
+    assert np.asarray(summary.pc_fraction_slave).max() > 0.01
+
+
+def test_se3_slave_termination_audit(every_step):
+    """The Cartesian device slave under the default PD (c = 0) is a passive termination (the sampled
+    spring credited); with the one-step-late desired twist (c = 1) the audit flags it."""
+    study, result, summary, rec = every_step
+    flags = {row["name"]: row["slave_termination_active"] for row in result["cases"]}
+    assert flags.pop("coupled-se3-compensator-feedforward") is True
+    assert not any(flags.values()), flags
+    # the loop's audit equals the one recomputed from the recorded variables
+    dt, i = study.sim.dt, NAMES.index("coupled-se3-compensator")
+    pd = study.cases[i].slave
+    v = np.asarray(rec.v_ref[i])
+    received = (np.asarray(rec.wrench_slave[i]) * v).sum(-1) * dt
+    sampling = 0.5 * dt * dt * (pd.k_w * (v[:, :3] ** 2).sum(-1) + pd.k_v * (v[:, 3:] ** 2).sum(-1))
+    np.testing.assert_allclose(min(np.cumsum(received + sampling).min(), 0.0),
+                               summary.slave_termination_margin[i], rtol=1e-9, atol=1e-12)
+
+
+def test_se3_drift_relation_in_the_device_loop(every_step):
+    """g_E(k) = exp(-V~ dT) exp((V~ + V_ad) dT) g_E(k-1) wherever the admittance PC is inactive (3.36)
+    with (3.39)-(3.40): the drift evolves only through what the compensator adds."""
+    import jax.numpy as jnp
+
+    from tdpa_jax import lie
+
+    study, _, _, rec = every_step
+    dt, case = study.sim.dt, NAMES.index("coupled-se3-compensator")
+    free = np.flatnonzero(~np.asarray(rec.pc_active_slave[case]))
+    assert len(free) > 1000
+    for k in free[::97]:
+        prev = lie.SE3(jnp.asarray(rec.drift_prev.R[case, k]), jnp.asarray(rec.drift_prev.p[case, k]))
+        v_tilde, v_ad = jnp.asarray(rec.v_delayed[case, k]), jnp.asarray(rec.v_drift_comp[case, k])
+        predicted = lie.compose(lie.compose(lie.se3_exp(-v_tilde * dt), lie.se3_exp((v_tilde + v_ad) * dt)), prev)
+        np.testing.assert_allclose(predicted.R, rec.drift_now.R[case, k], atol=1e-12)
+        np.testing.assert_allclose(predicted.p, rec.drift_now.p[case, k], atol=1e-12)

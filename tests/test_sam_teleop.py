@@ -154,7 +154,8 @@ def drift_jvp():
     raw["cases"] = [{"name": "gradient", "compensator": "se3"}]
     study = config.parse_any_study(raw)
     batches, model = teleop_study.build(study)
-    (_, params, _, cfg), = batches.values()
+    (_, params, in_axes, cfg), = batches.values()
+    params = jax.tree.map(lambda x, axis: x[0] if axis == 0 else x, params, in_axes)  # the one case, unbatched
     cfg = cfg._replace(record_every=0)
     mx, sites = plant.put(model)
 

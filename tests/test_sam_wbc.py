@@ -178,6 +178,29 @@ def test_decoupling_of_the_cartesian_dynamics(sam):
         assert np.abs(mu_xn_Vn).max() > 1e-3  # the coupling the decoupling removes is really there
 
 
+def test_decoupling_of_the_nullspace_dynamics(sam):
+    """The null-space row of (4.10): with tau_mu, Lambda_n V_n-dot + mu_n V_n = Z J_2^T F_n whatever the
+    task velocity V; without it the residual is -mu_nx V (the term N^T mu_nx V of tau_mu removes)."""
+    model, _, _, whole_body = sam
+    rng = np.random.default_rng(11)
+    q, qd = random_state(model, rng)
+    ref = reference_terms(model, q, qd)
+    wb = jax.tree.map(np.asarray, whole_body(q, qd))
+    V_bar = ref["Jbar"] @ qd
+    V, V_n = V_bar[:6], V_bar[6:]
+    mu = ref["mu"]
+    J2 = wbc.secondary_selection(13)
+    F_x, F_n = rng.normal(size=6) * 20, rng.normal(size=7) * 50
+    for decoupling in (1.0, 0.0):
+        tau = np.asarray(wbc.torques(wb, F_x, F_n, gains(decoupling=decoupling)).tau)
+        qdd = np.linalg.solve(wb.M, tau - wb.bias)
+        V_n_dot = ref["Jbar"][6:] @ qdd + ref["Jbar_dot"][6:] @ qd
+        residual = wb.Lambda_n @ V_n_dot + mu[6:, 6:] @ V_n - wb.Z @ J2.T @ F_n
+        expected = np.zeros(7) if decoupling else -mu[6:, :6] @ V
+        np.testing.assert_allclose(residual, expected, atol=1e-6 * (1 + np.abs(F_n).max()))
+    assert np.abs(mu[6:, :6] @ V).max() > 1e-3  # the coupling is really there
+
+
 # ---------------------------------------------------------------- integrator and thrusts
 def test_semi_implicit_euler_matches_mujoco_step(sam):
     model, _, _, whole_body = sam

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from tdpa_jax import config, scenario, teleop
+from tdpa_jax import config, scenario, teleop, verdicts
 
 
 def _short(name, duration):
@@ -77,9 +77,13 @@ def test_float32_gives_the_same_verdicts_and_drift(wall_1dof):
     params32 = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, params)
     s32 = teleop.batched_rollout(scenario.loop_config(study, record_every=0), params32, axes)[0]
     assert np.asarray(s32.min_passivity_margin).dtype == np.float32
-    tol32 = np.asarray(teleop.passivity_tolerance(s32.energy_throughput, jnp.float32))
-    passive32 = np.asarray(s32.min_passivity_margin) >= -tol32
-    passive64 = s64["min_passivity_margin"] >= -1e-9
-    np.testing.assert_array_equal(passive32, passive64)
+    v32 = {k: np.asarray(v) for k, v in verdicts.verdicts(s32).items()}
+    v64 = {k: np.asarray(v) for k, v in verdicts.verdicts(teleop.Summary(**s64)).items()}
+    for name in ("passive", "stable", "slave_termination_active", "finite"):
+        np.testing.assert_array_equal(v32[name], v64[name], err_msg=name)
+    assert np.all(v64["passive"]) and np.all(v64["stable"])
+    # Fig. 3.5's PD (feedforward 1, as the study ships): the audit flags the slave termination in the
+    # delayed cases (200 and 500 ms), in both precisions alike
+    assert v64["slave_termination_active"].sum() == 6
     smooth = [i for name, i in idx.items() if not name.endswith("accumulator")]
     np.testing.assert_allclose(np.asarray(s32.drift_rms)[smooth], s64["drift_rms"][smooth], rtol=0.15)

@@ -79,7 +79,8 @@ def test_vmap_equals_loop_and_no_recompile(random_1dof):
             # A PC switch at W = 0 to within rounding may flip between the two compilations
             # (it dissipates ~1e-16 J); the activation counts get a few steps of slack.
             atol = 3e-3 if name.startswith("pc_fraction") else 1e-11
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b)[i], rtol=1e-8, atol=atol, err_msg=name)
+            # (and such a flip moves the drift by ~1e-8 relative over the run)
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b)[i], rtol=1e-6, atol=atol, err_msg=name)
     before = teleop.batched_rollout._cache_size()
     shuffled = jax.tree_util.tree_map(lambda x, a: x[::-1] if a == 0 else x, params, axes)
     jax.block_until_ready(teleop.batched_rollout(cfg, shuffled, axes))

@@ -153,3 +153,29 @@ def test_cli_tune_runs_and_names_bad_input(tmp_path):
     (tmp_path / "bad.toml").write_text(text.replace("K = 0.0025", "K = 3.0"))
     res = run_cli("tune", "bad.toml", "--out", "bad", cwd=tmp_path)
     assert res.returncode == 2 and "tune.K" in res.stderr and not (tmp_path / "bad").exists()
+
+
+def test_float32_gradients_are_finite_and_follow_float64():
+    """The float32 defect (issue 22): a PC acting at forces of ~1e-9 N divided by dT |F|^2 < 5e-20,
+    whose inverse square in the quotient's derivative overflowed float32 (NaN gradients in forward and
+    reverse mode). Now finite; on the same scenarios float32 follows float64 in most of them (the
+    exact-law gradient of a switching loop is sensitive to where rounding moves a PC switch: the
+    float64 gradient itself is smooth, it is the float32 trajectory that switches elsewhere). Measured:
+    at 0.3 s windows the median per-scenario difference is 10 %, at 1 s 190 %: float32 tuning only
+    on short windows."""
+    spec, train, holdout = tune.parse_tune(small(train_s=0.3, holdout_s=0.3, scenarios=16), ROOT)
+    prob = tune.Problem(spec, train, holdout)
+    one = lambda th, prm, cfg: tune.objective(cfg, tune.apply_gains(prm, tune.constrain(th), prob.dof), spec.objective,
+                                              spec.optimizer.segment)
+    grads = {}
+    for label, dtype, mode in (("f64", jnp.float64, "forward"), ("f32", jnp.float32, "forward"),
+                               ("f32-reverse", jnp.float32, "reverse")):
+        theta = {k: jnp.asarray(v, dtype) for k, v in tune.to_unconstrained(spec.tune).items()}
+        params = jax.tree.map(lambda x: x.astype(dtype) if x.dtype == jnp.float64 else x, prob.train_params)
+        gradient = jax.vmap(tune.gradient_fn(one, mode, 1), in_axes=(None, 0, None))
+        grads[label] = np.asarray(gradient(theta, params, prob.training_config)[1]["K"], float)
+    assert np.all(np.isfinite(grads["f32"])) and np.all(np.isfinite(grads["f32-reverse"]))
+    np.testing.assert_allclose(grads["f32-reverse"], grads["f32"], rtol=2e-2, atol=1e-9)
+    rel = np.abs(grads["f32"] - grads["f64"]) / np.maximum(np.abs(grads["f64"]), 1e-12)
+    assert np.median(rel) < 0.25, rel
+    assert np.mean(np.sign(grads["f32"]) == np.sign(grads["f64"])) >= 0.75, (grads["f32"], grads["f64"])

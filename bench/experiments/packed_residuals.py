@@ -135,6 +135,8 @@ for label, sc in (("segments", orig), ("packed", packed_scan)):
     p = tune.Problem(spec, train, holdout)
     tg = timed(p.value_and_grad, theta)
     (J, _), g = p.value_and_grad(theta)
+    if not all(np.all(np.isfinite(np.asarray(v))) for v in g.values()):
+        raise SystemExit(f"{label}: the gradient is not finite ({ {k: float(v) for k, v in g.items()} }): no time reported")
     res[label] = (J, g)
     hlo = jax.jit(p.value_and_grad).lower(theta).compile().as_text() if len(sys.argv) > 3 else ""
     print(label, f"forward {tf:.4f} grad {tg:.4f} ratio {tg/tf:.2f}", "DUS", hlo.count("dynamic-update-slice("), "J", float(J), {k: float(v) for k, v in g.items()}, flush=True)

@@ -1,0 +1,62 @@
+"""The mutation sample of issue 17: apply plausible one-line mutations of the numerics and the hard
+edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
+(the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
+on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
+tests)."""
+import subprocess, sys, pathlib, time
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+FAST = ["tests/test_verdicts.py", "tests/test_passivity.py", "tests/test_channel.py", "tests/test_lie.py",
+        "tests/test_hard_edges.py"]
+MUTATIONS = [
+    ("port power without V_ad", "tdpa_jax/teleop.py", "-passivity.port_power(force_slave, v_in, coupled)", "-passivity.port_power(force_slave, v_delayed, coupled)", FAST[:1]),
+    ("impedance PC sign", "tdpa_jax/teleop.py", "force_master = -force_hat - pc_m.correction", "force_master = -force_hat + pc_m.correction", FAST[:1]),
+    ("admittance metric Lambda", "tdpa_jax/teleop.py", "metric_s_inv = jnp.diag(1.0 / params.slave.mass)", "metric_s_inv = jnp.diag(params.slave.mass)", ["tests/test_verdicts.py::test_the_loops_admittance_correction_is_along_the_slaves_inverse_inertia"]),
+    ("delay trace one step late", "tdpa_jax/channel.py", "trace = params.delay_trace[jnp.minimum(k, params.delay_trace.shape[0] - 1)]", "trace = params.delay_trace[jnp.clip(k - 1, 0, params.delay_trace.shape[0] - 1)]", FAST[:1]),
+    ("jitter from 0..J-1", "tdpa_jax/channel.py", "jnp.floor(u_jitter * (params.jitter_steps + 1))", "jnp.floor(u_jitter * params.jitter_steps)", FAST[:1]),
+    ("A^-1 Taylor coefficient", "tdpa_jax/lie.py", "lambda s: 1.0 / 12.0 + s / 720.0", "lambda s: 1.0 / 12.0 + s / 700.0", FAST[:1]),
+    ("verdict floor 1e-3", "tdpa_jax/verdicts.py", "ENERGY_FLOOR = 1e-9", "ENERGY_FLOOR = 1e-3", FAST[:1]),
+    ("x~_sd integrates V_sd", "tdpa_jax/teleop.py", "x_delayed = state.x_delayed + dt * v_delayed", "x_delayed = state.x_delayed + dt * v_ref", FAST[:1]),
+    ("termination power pre-PC", "tdpa_jax/teleop.py", "vdot(force_slave, v_ref), spring_sampling)", "vdot(force_slave, v_in), spring_sampling)", FAST[:1]),
+    ("stable ratio 1e6", "tdpa_jax/verdicts.py", "STORED_ENERGY_RATIO = 10.0", "STORED_ENERGY_RATIO = 1e6", FAST[:1]),
+    ("finite ignores metrics", "tdpa_jax/verdicts.py", "            ok = ok & jnp.isfinite(value)", "            ok = ok", FAST[:1]),
+    ("rounding allowance for unstable runs", "tdpa_jax/verdicts.py", "scale = jnp.where(stable, summary.energy_throughput, 0.0)", "scale = summary.energy_throughput", FAST[:1]),
+    ("PD default feedforward 1", "tdpa_jax/config.py", "    feedforward: Prob = 0.0", "    feedforward: Prob = 1.0", FAST[:1]),
+    ("PD damping sign", "tdpa_jax/devices.py", "damping_velocity = params.feedforward * v_ref - state.velocity", "damping_velocity = params.feedforward * v_ref + state.velocity", FAST[:1]),
+    ("stored energy without wall", "tdpa_jax/teleop.py", " + 0.5 * params.wall.stiffness * pen * pen", "", FAST[:1]),
+    ("operator work sign", "tdpa_jax/verdicts.py", "dt * jnp.maximum(operator_power, 0.0)", "dt * jnp.maximum(-operator_power, 0.0)", FAST[:1]),
+    ("stability check off by default", "tdpa_jax/config.py", 'stability_check: Literal["error", "warn", "off"] = "error"', 'stability_check: Literal["error", "warn", "off"] = "off"', FAST[:1]),
+    ("stability radius: implicit damping as explicit", "tdpa_jax/config.py", "    s = 1.0 / (1.0 + dt * implicit_damping / mass)", "    s = 1.0", FAST[:1]),
+    ("one-case vmap fallback dropped", "tdpa_jax/scenario.py", "        shared[0] = False", "        pass", FAST[:1]),
+    ("chmod dropped", "tdpa_jax/storage.py", "        os.chmod(tmp, 0o666 & ~current_umask())\n", "", FAST[4:]),
+    ("strict json allows nan", "tdpa_jax/storage.py", "        nonfinite.append(path)\n        return None", "        nonfinite.append(path)\n        return obj", FAST[4:]),
+    ("name check dropped", "tdpa_jax/config.py", '    if not isinstance(name, str) or not SAFE_NAME.fullmatch(name) or ".." in name:', '    if False:', FAST[4:]),
+    ("chunk hash not checked", "tdpa_jax/sweep.py", '    if info.get("results_hash") != run_hash:', '    if False:', FAST[4:]),
+    ("precision not in hash", "tdpa_jax/sweep.py", '"precision": resolved_precision(precision),\n           "draws"', '"draws"', FAST[4:]),
+    ("lock dropped", "tdpa_jax/storage.py", "            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)", "            pass", FAST[4:]),
+    ("tmp cleanup dropped", "tdpa_jax/storage.py", "            tmp.unlink()\n", "            pass\n", FAST[4:]),
+    ("tau_mu missing N^T mu_nx V", "tdpa_jax/sam/wbc.py", "(wb.J_tool.T @ wb.mu_xn_Vn + wb.N.T @ wb.mu_nx_V)", "(wb.J_tool.T @ wb.mu_xn_Vn)", ["tests/test_sam_wbc.py::test_decoupling_of_the_nullspace_dynamics"]),
+    ("SE(3) port power without V_ad", "tdpa_jax/se3_teleop.py", "-passivity.port_power(force_slave, v_in, coupled)", "-passivity.port_power(force_slave, lie.adjoint(lie.inverse(g_drift)) @ v_delayed, coupled)", ["tests/test_device_teleop.py::test_se3_network_absorbs_energy_at_every_step"]),
+    ("SE(3) termination power pre-PC", "tdpa_jax/se3_teleop.py", "jnp.dot(force_slave, V_ref), spring_sampling)", "jnp.dot(force_slave, v_in), spring_sampling)", ["tests/test_device_teleop.py::test_se3_slave_termination_audit"]),
+    ("PC gain as deficit / (dT |x|^2)", "tdpa_jax/passivity.py", "safe_div(deficit / dt, norm_sq, threshold=tiny(norm_sq.dtype))", "safe_div(deficit, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype))", ["tests/test_tune.py::test_float32_gradients_are_finite_and_follow_float64"]),
+    ("checkpoint history length unchecked", "tdpa_jax/tune.py", "or len(history) != iteration:", ":", FAST[4:]),
+]
+only = sys.argv[1:]
+results = []
+for name, path, old, new, tests in MUTATIONS:
+    if only and not any(o in name for o in only):
+        continue
+    p = ROOT / path
+    src = p.read_text()
+    assert src.count(old) == 1, (name, src.count(old))
+    p.write_text(src.replace(old, new))
+    t0 = time.time()
+    try:
+        r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests], cwd=ROOT,
+                           capture_output=True, text=True, timeout=900)
+        caught = r.returncode != 0
+        last = [l for l in r.stdout.splitlines() if l.startswith("FAILED")][:1]
+    finally:
+        p.write_text(src)
+    results.append((name, caught, last))
+    print(f"{'CAUGHT  ' if caught else 'SURVIVED'} {name} ({time.time() - t0:.0f} s) {last}", flush=True)
+print(f"{sum(c for _, c, _ in results)} of {len(results)} caught")
