@@ -33,7 +33,7 @@ def network_energy(traj, dt):
     return np.cumsum(dt * power, axis=1)
 
 
-def termination_audit(traj, params, summary, dt):
+def termination_audit(traj, params, dt):
     """The slave termination's net received energy with the sampled spring's injection credited, over
     time (batch, steps), from the recorded applied variables and the PD stiffness alone."""
     kp = np.asarray(params.slave_pd.stiffness)
@@ -74,7 +74,7 @@ def test_slave_termination_audit_from_the_recorded_variables(audited, key):
     """The passive default (damping on the measured velocity) never emits more than it received, the
     sampled spring's injection credited; the loop's own audit agrees with the recomputed one."""
     study, params, summary, traj = audited[key]
-    audit = termination_audit(traj, params, summary, study.sim.dt)
+    audit = termination_audit(traj, params, study.sim.dt)
     margin = np.minimum(audit.min(axis=1), 0.0) + stored_initial(params, study)  # the loop's minimum starts at 0
     np.testing.assert_allclose(summary["slave_termination_margin"], margin, rtol=1e-9, atol=1e-12)
     assert np.all(margin >= -(AUDIT_TOL + 1e-3 * summary["slave_termination_received"]))
