@@ -176,12 +176,7 @@ def max_delay_steps(study: StudySpec) -> int:
     step count (a packet delayed by more never arrives within the run, as one delayed by exactly
     that many steps, so the results are the same and the ring stays as small as the run)."""
     ms = study.sim.max_delay_ms if study.sim.max_delay_ms is not None else max(study.one_way_delays_ms, default=0.0)
-    return clip_delay_steps(ms, study.sim)
-
-
-def clip_delay_steps(ms: float, sim) -> int:
-    """A delay bound in ms as ring steps in [1, sim.steps] (see ``max_delay_steps``)."""
-    return max(1, min(int(math.ceil(ms * 1e-3 / sim.dt - 1e-9)), sim.steps))
+    return max(1, min(int(math.ceil(ms * 1e-3 / study.sim.dt - 1e-9)), study.sim.steps))
 
 
 def loop_config(study: StudySpec, **overrides) -> teleop.LoopConfig:

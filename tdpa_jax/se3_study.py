@@ -270,10 +270,8 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     batches, make_slave, what = build(study)
     import jax
 
-    from . import se3_teleop
-    from .study import compile_and_run, table_files, write_all
-
-    from . import sizes
+    from . import se3_teleop, sizes
+    from .study import compile_and_run, table_files, verdict_counts, write_all
 
     for indices, params, _, cfg in batches.values():
         energy_dim = 1 if cfg.coupled else 6
@@ -301,8 +299,6 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     rows = case_rows(study, summary, thrust_check)
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows, "timing": timing,
               "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))}
-    from .study import verdict_counts
-
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s; {verdict_counts(rows)}")
     if out_dir is not None:
         files = table_files(result, rows)

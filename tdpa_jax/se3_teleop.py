@@ -95,6 +95,7 @@ class SlaveSense(NamedTuple):
     pose: lie.SE3  # tool frame in the world
     twist: jnp.ndarray  # (6,) tool body twist
     inertia_inv: jnp.ndarray  # (6, 6) Lambda^-1 of the tool, the admittance PC's metric (3.21)
+    inertia: jnp.ndarray  # (6, 6) Lambda of the tool (the energy audit's kinetic energy)
     cache: Any  # model-specific (the SAM's WholeBody), handed back to ``advance``
 
 
@@ -107,7 +108,7 @@ class DeviceSlave(NamedTuple):
         return cartesian.CartesianState(params.pose0, jnp.zeros(6, params.pose0.p.dtype))
 
     def sense(self, params, state) -> SlaveSense:
-        return SlaveSense(state.pose, state.twist, self.inertia_inv, None)
+        return SlaveSense(state.pose, state.twist, self.inertia_inv, params.device.inertia, None)
 
     def advance(self, params, state, sense, wrench_control, wrench_env, dt):
         return cartesian.cartesian_step(state, wrench_control + wrench_env, params.device, dt), jnp.array(True)
@@ -228,7 +229,7 @@ def stored_energy(config: SE3TeleopConfig, params: SE3TeleopParams, master, prox
     the slave's Lambda), the slave PD's and the filter coupling's springs, and the wall's (J)."""
     pd = params.slave_pd
     energy = _kinetic(params.master.inertia, master.twist)
-    energy += 0.5 * jnp.dot(sense.twist, jnp.linalg.solve(sense.inertia_inv, sense.twist))
+    energy += _kinetic(sense.inertia, sense.twist)
     energy += geometric_pd.spring_energy(g_ref, sense.pose, pd.k_v, pd.k_w)
     if config.master_filter:
         coupling = params.master_filter.coupling

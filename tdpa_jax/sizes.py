@@ -14,7 +14,6 @@ import os
 from .config import StudyError
 
 MEMORY_FRACTION = 0.8  # of the device's memory that one batch may claim
-MAX_FLOAT32_STAMP = 2**24  # channel.MAX_FLOAT32_STAMP (not imported: this module loads before jax)
 
 
 def device_memory_bytes() -> int:
@@ -64,6 +63,8 @@ def check_memory(parts: dict, batch_field: str, limit: int | None = None):
 
 def check_float32_stamps(steps: int, ring_slots: int, itemsize: int):
     """A float32 channel stamps packets exactly only below 2^24 steps (``channel.init``)."""
+    from .channel import MAX_FLOAT32_STAMP
+
     if itemsize == 4 and steps + ring_slots >= MAX_FLOAT32_STAMP:
         raise StudyError(f"field 'sim.duration': {steps} steps; a float32 run stamps packets exactly only up to "
                          f"{MAX_FLOAT32_STAMP - ring_slots - 1} steps (allowed range [1, {MAX_FLOAT32_STAMP - ring_slots - 1}]): "

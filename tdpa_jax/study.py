@@ -44,13 +44,9 @@ def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
     return rows
 
 
-AUDIT_KEYS = ("energy_budget", "peak_stored_energy", "slave_termination_margin", "slave_termination_received",
-              "spring_sampling_energy")
-
-
 def audit_row(summary: dict, verdict: dict, i: int) -> dict:
     """Case i's energy audit and verdicts (``verdicts``), shared by every study kind's rows."""
-    row = {k: float(summary[k][i]) for k in AUDIT_KEYS}
+    row = {k: float(summary[k][i]) for k in verdicts.AUDIT_FIELDS}
     row["passivity_tolerance"] = float(verdict["passivity_tolerance"][i])
     row.update({k: bool(verdict[k][i]) for k in ("passive", "stable", "slave_termination_active", "finite")})
     return row

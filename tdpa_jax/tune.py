@@ -42,8 +42,7 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from .config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir, read_toml
-from .storage import strict_json
-from .storage import atomic_write, package_versions
+from .storage import atomic_write, package_versions, strict_json
 
 BUILTIN_DIR = Path(__file__).parent / "studies" / "tune"
 THETA_LIMIT = 30.0  # |theta| clip: K stays in [2 sigmoid(-30), 2 sigmoid(30)], strictly inside (0, 2)
@@ -349,9 +348,9 @@ def optimizer(spec: OptimizerSpec):
 def run_hash(spec: TuneSpec) -> str:
     """The checkpoint's hash: the config and the float type the run computes in (``--precision``), so
     a resume cannot continue a float64 run in float32 or the reverse."""
-    import jax.numpy as jnp
+    from .sweep import resolved_precision
 
-    return f"{spec.config_hash()}-{np.dtype(jnp.result_type(float))}"
+    return f"{spec.config_hash()}-{resolved_precision(None)}"
 
 
 def _save_checkpoint(path: Path, config_hash: str, iteration: int, theta, opt_state, history: list[dict]):
@@ -466,6 +465,8 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
 
 def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_dir: Path) -> dict:
     """Exact-law evaluation of the start and tuned gains on train and holdout; write the outputs."""
+    from .sweep import resolved_precision
+
     rows = {}
     for label, th in (("initial", theta_start), ("tuned", theta)):
         for which, fn in (("train", problem.evaluate_train), ("holdout", problem.evaluate_holdout)):
@@ -474,7 +475,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
     tuned = {k: float(v) for k, v in constrain(theta).items()}
     result = {
         "name": spec.name, "description": spec.description, "config_hash": spec.config_hash(),
-        "precision": run_hash(spec).rsplit("-", 1)[1],
+        "precision": resolved_precision(None),
         "initial_gains": dict(spec.tune), "tuned_gains": tuned, "iterations": len(history),
         "gradient_mode": problem.gradient_mode,
         "training_loss_first": history[0]["loss"] if history else None,

@@ -24,7 +24,7 @@ Verdicts (``verdicts``):
   is bounded and small inside the explicit-stability bound, ``config.check_explicit_stability``); a
   diverging run exceeds it by orders of magnitude within a few time constants (measured: the
   random 1-DoF/3-DoF scenarios of the tests peak at 0.7 x their budget, a 1e6 N m/rad wall at
-  dT = 1 ms at 235 x, growing);
+  dT = 1 ms at 234 x to 2e10 x: ``bench/experiments/verdict_figures.py audit`` / ``diverge``);
 - passive: finite and min_passivity_margin >= -tolerance. The tolerance is 1e-9 J, widened to 64 ulp
   of the energies handled (the float32 case) only for a stable run: a blow-up, whose throughput
   grows without bound, cannot widen its own tolerance;
@@ -35,7 +35,7 @@ Verdicts (``verdicts``):
   ``spring_sampling_energy`` reports it): with damping on the measured velocity the termination
   passes (the tests' random scenarios: margin >= -2e-15 of the received energy), with the
   one-step-late reference velocity in the damper (``slave_pd.feedforward = 1``) it is flagged
-  (8 of 24 random 1-DoF, 15 of 24 3-DoF concatenated scenarios). TDPA passivates the channel only:
+  (8 of 24 random 1-DoF, 17 and 15 of 24 3-DoF coupled and concatenated scenarios). TDPA passivates the channel only:
   a run with an active termination is not covered by its passivity argument, whatever the PO
   margins say.
 """
@@ -84,8 +84,12 @@ def update_audit(audit: EnergyAudit, dt, operator_power, stored_energy, terminat
     )
 
 
+AUDIT_FIELDS = ("energy_budget", "peak_stored_energy", "slave_termination_margin", "slave_termination_received",
+                "spring_sampling_energy")
+
+
 def audit_summary(audit: EnergyAudit) -> dict:
-    """The Summary fields of the audit (module docstring)."""
+    """The Summary fields of the audit, AUDIT_FIELDS (module docstring)."""
     return dict(
         energy_budget=audit.stored_energy_initial + audit.energy_operator + audit.spring_sampling_energy,
         peak_stored_energy=audit.peak_stored_energy,

@@ -160,9 +160,9 @@ def test_float32_gradients_are_finite_and_follow_float64():
     whose inverse square in the quotient's derivative overflowed float32 (NaN gradients in forward and
     reverse mode). Now finite; on the same scenarios float32 follows float64 in most of them (the
     exact-law gradient of a switching loop is sensitive to where rounding moves a PC switch: the
-    float64 gradient itself is smooth, it is the float32 trajectory that switches elsewhere). Measured:
-    at 0.3 s windows the median per-scenario difference is 10 %, at 1 s 190 %: float32 tuning only
-    on short windows."""
+    float64 gradient itself is smooth, it is the float32 trajectory that switches elsewhere). Measured
+    (``python3 bench/experiments/verdict_figures.py float32 0.3`` / ``1.0``): a median per-scenario
+    difference of 11 % at 0.3 s windows, 81 % at 1 s: float32 tuning only on short windows."""
     spec, train, holdout = tune.parse_tune(small(train_s=0.3, holdout_s=0.3, scenarios=16), ROOT)
     prob = tune.Problem(spec, train, holdout)
     one = lambda th, prm, cfg: tune.objective(cfg, tune.apply_gains(prm, tune.constrain(th), prob.dof), spec.objective,

@@ -40,7 +40,7 @@ class SamSlave(NamedTuple):
 
     def sense(self, params: SamSlaveParams, state: SamSlaveState) -> se3_teleop.SlaveSense:
         wb = wbc.whole_body(self.mx, self.sites, state.q, state.qd)
-        return se3_teleop.SlaveSense(lie.SE3(wb.R_world_tool, wb.p_world_tool), wb.V, wb.Lambda_x_inv, wb)
+        return se3_teleop.SlaveSense(lie.SE3(wb.R_world_tool, wb.p_world_tool), wb.V, wb.Lambda_x_inv, wb.Lambda_x, wb)
 
     def advance(self, params: SamSlaveParams, state: SamSlaveState, sense, wrench_control, wrench_env, dt):
         wb = sense.cache
