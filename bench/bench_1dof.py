@@ -38,9 +38,9 @@ import numpy as np  # noqa: E402
 
 import tomllib  # noqa: E402
 
-from tdpa_jax import config, scenario, teleop, verdicts  # noqa: E402
+from tdpa_jax import config, kinds, scenario, teleop, verdicts  # noqa: E402
 
-raw = tomllib.loads(config.builtin_studies()["ch3-1dof-wall"].read_text())
+raw = tomllib.loads(kinds.builtin_studies()["ch3-1dof-wall"].read_text())
 direction = {"jitter_ms": args.jitter_ms, "loss": args.loss}
 if args.gilbert:
     direction.update(loss_model="gilbert_elliott", p_good_to_bad=0.01, p_bad_to_good=0.2, loss_bad=0.8)

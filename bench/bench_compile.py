@@ -25,9 +25,9 @@ if args.one:
     import os
 
     os.environ.setdefault("JAX_ENABLE_X64", "1")  # the CLI's default precision (float64)
-    from tdpa_jax import cli, config
+    from tdpa_jax import cli, kinds
 
-    study = config.resolve_study(args.one)
+    study = kinds.resolve_study(args.one)
     run = cli.study_runner(study)  # before jax is imported (XLA flags for the MJX kinds on a CPU)
     import jax
 

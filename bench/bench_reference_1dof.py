@@ -25,10 +25,10 @@ os.environ.setdefault("JAX_ENABLE_X64", "1")
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tdpa_jax import config, scenario, teleop  # noqa: E402
+from tdpa_jax import kinds, scenario, teleop  # noqa: E402
 
-study = config.resolve_study("ch3-1dof-wall")
-study = config.with_duration(study, args.seconds)
+study = kinds.resolve_study("ch3-1dof-wall")
+study = kinds.with_duration(study, args.seconds)
 base, base_axes = scenario.study_params(study)
 idx = np.arange(args.batch) % len(study.cases)  # the nine cases tiled, every leaf batched (as bench_1dof)
 host = jax.tree.map(lambda x, a: np.asarray(x)[idx] if a == 0 else np.broadcast_to(np.asarray(x), (args.batch,) + np.shape(x)).copy(),

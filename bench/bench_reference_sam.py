@@ -47,10 +47,10 @@ import jax  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tdpa_jax import config, se3_teleop  # noqa: E402
+from tdpa_jax import kinds, se3_teleop  # noqa: E402
 from tdpa_jax.sam import plant, teleop, teleop_study  # noqa: E402
 
-study = config.resolve_study("ch5-sam-teleop")
+study = kinds.resolve_study("ch5-sam-teleop")
 study = study.model_copy(update={"sim": study.sim.model_copy(update={"duration": args.seconds})})
 batches, model = teleop_study.build(study)
 assert len(batches) == 1, "all ch5-sam-teleop cases are one coupled group"

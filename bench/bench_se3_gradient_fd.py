@@ -15,13 +15,13 @@ os.environ.setdefault("JAX_ENABLE_X64", "1")
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from tdpa_jax import config, tune_se3  # noqa: E402
+from tdpa_jax import kinds, tune_se3  # noqa: E402
 
-base = config.resolve_study("ch3-6dof-hug")
+base = kinds.resolve_study("ch3-6dof-hug")
 base = base.model_copy(update={"cases": [c for c in base.cases if c.name == "coupled-se3-compensator"]})
 theta = {k: jnp.asarray(v) for k, v in tune_se3.to_unconstrained({"k_R": 0.02, "K_T": 0.02}).items()}
 for seconds in [float(s) for s in args.seconds.split(",")]:
-    groups, make_slave = tune_se3.study_problem(config.with_duration(base, seconds))
+    groups, make_slave = tune_se3.study_problem(kinds.with_duration(base, seconds))
     indices, params, in_axes, cfg = groups[("coupled", False)]
     loss = tune_se3.batch_loss_fn(make_slave, cfg, in_axes, len(indices))
     _, grad = jax.jit(jax.value_and_grad(loss, has_aux=True))(theta, params)

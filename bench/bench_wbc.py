@@ -30,12 +30,12 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
-from tdpa_jax import config  # noqa: E402
+from tdpa_jax import kinds  # noqa: E402
 from tdpa_jax.sam import plant, simulate  # noqa: E402
 from tdpa_jax.sam import study as wbc_study  # noqa: E402
 
 if args.loop == "wbc":
-    study = config.resolve_study("ch4-wbc")
+    study = kinds.resolve_study("ch4-wbc")
     study = study.model_copy(update={"cases": study.cases[2:]})  # controller no. 3
     model, _, params, in_axes, _ = wbc_study.build(study)
     mx, sites = plant.put(model)
@@ -44,7 +44,7 @@ if args.loop == "wbc":
 else:
     from tdpa_jax.sam import teleop, teleop_study  # noqa: E402
 
-    study = config.resolve_study("ch5-sam-teleop")
+    study = kinds.resolve_study("ch5-sam-teleop")
     study = study.model_copy(update={"cases": [c for c in study.cases if c.name == "tdpa-se3-compensator"]})
     batches, model = teleop_study.build(study)
     _, params, in_axes, cfg = next(iter(batches.values()))

@@ -26,9 +26,9 @@ import tomllib  # noqa: E402
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-from tdpa_jax import config, scenario, teleop  # noqa: E402
+from tdpa_jax import config, kinds, scenario, teleop  # noqa: E402
 
-text = config.builtin_studies()["ch3-1dof-wall"].read_text()
+text = kinds.builtin_studies()["ch3-1dof-wall"].read_text()
 lossy = tomllib.loads(text)
 d = {"jitter_ms": 20.0, "loss": 0.1, "loss_model": "gilbert_elliott", "p_good_to_bad": 0.01, "p_bad_to_good": 0.2,
      "loss_bad": 0.8}

@@ -21,9 +21,9 @@ parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
 
-from tdpa_jax import cli, config  # noqa: E402
+from tdpa_jax import cli, kinds  # noqa: E402
 
-full = config.resolve_study("ch5-sam-teleop")
+full = kinds.resolve_study("ch5-sam-teleop")
 full = full.model_copy(update={"cases": [c for c in full.cases if c.name == "tdpa-se3-compensator"]})
 cli.study_runner(full)  # XLA fusion off for MJX on a CPU, before jax is imported
 import jax  # noqa: E402
@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 from tdpa_jax import tune_se3  # noqa: E402
 
 t0 = time.perf_counter()
-groups, make_slave = tune_se3.study_problem(config.with_duration(full, args.train_seconds))
+groups, make_slave = tune_se3.study_problem(kinds.with_duration(full, args.train_seconds))
 indices, params, in_axes, cfg = groups[("coupled", False)]
 start = {"k_R": 0.02, "K_T": 0.02}
 stamps = []

@@ -15,12 +15,12 @@ parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
 
-from tdpa_jax import cli, config  # noqa: E402
+from tdpa_jax import cli, kinds  # noqa: E402
 
-study = config.resolve_study("ch5-sam-teleop")
+study = kinds.resolve_study("ch5-sam-teleop")
 case = next(c for c in study.cases if c.name == "tdpa-se3-compensator")
 cases = [case.model_copy(update={"name": f"rtt{r}", "rtt_ms": float(r)}) for r in args.rtt_ms.split(",")]
-study = config.with_duration(study.model_copy(update={"cases": cases}), study.sim.duration)  # validated again
+study = kinds.with_duration(study.model_copy(update={"cases": cases}), study.sim.duration)  # validated again
 cli.study_runner(study)  # XLA fusion off for MJX on a CPU, before jax is imported
 import numpy as np  # noqa: E402
 

@@ -1,6 +1,6 @@
 """``tdpa-jax check``: a batch regression check for users' CI.
 
-Runs the sweep config's fixed scenario set in memory, compares every metric of every scenario with a
+Runs the sweep config's fixed scenario set (of any study kind with sweeps) in memory, compares every metric of every scenario with a
 baseline file within the config's ``[check]`` tolerances (|now - baseline| <= atol + rtol |baseline|;
 booleans exactly), prints one row per metric for its worst scenario, and returns 1 on any regression.
 ``--update-baseline`` writes the baseline instead.
@@ -16,20 +16,15 @@ from .config import StudyError, check_writable_file
 from .storage import atomic_write, strict_json
 from .sampling import SweepSpec
 
-DEFAULT_METRICS = [
-    "drift_final", "drift_max", "drift_rms", "tracking_rms", "peak_slave_force", "peak_master_force",
-    "energy_injected", "min_passivity_margin", "pc_fraction_master", "pc_fraction_slave", "passive", "finite",
-    "stable", "slave_termination_active", "slave_termination_margin", "peak_stored_energy",
-]
-
-
 def _metrics(sweep: SweepSpec) -> list[str]:
-    from .sweep import METRICS
+    """The checked metrics: the config's ``check.metrics``, or its kind's defaults."""
+    from .sweep import metric_names
 
-    names = sweep.check.metrics or DEFAULT_METRICS
-    unknown = [m for m in names if m not in METRICS]
+    allowed = metric_names(sweep)
+    names = sweep.check.metrics or list(sweep.study_kind().sweep.check_metrics)
+    unknown = [m for m in names if m not in allowed]
     if unknown:
-        raise StudyError(f"check.metrics: unknown metric(s) {unknown}; allowed: {METRICS}")
+        raise StudyError(f"check.metrics: unknown metric(s) {unknown} for a '{sweep.kind}' sweep; allowed: {allowed}")
     return names
 
 
@@ -58,11 +53,12 @@ def load_baseline(path: Path, sweep: SweepSpec) -> dict:
     return base
 
 
-def _run(sweep: SweepSpec) -> dict[str, np.ndarray]:
+def run_scenarios(sweep: SweepSpec, runner=None) -> dict[str, np.ndarray]:
+    """Every scenario's table, in memory (``runner``: a ChunkRunner of this sweep to reuse its compilation)."""
     from .sweep import ChunkRunner
 
     size = min(sweep.scenarios, sweep.chunk_size)
-    runner = ChunkRunner(sweep, chunk_size=size)
+    runner = ChunkRunner(sweep, chunk_size=size) if runner is None else runner
     parts = [runner.run(np.arange(s, min(s + size, sweep.scenarios))) for s in range(0, sweep.scenarios, size)]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
@@ -102,12 +98,12 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join([line(head), line(["-" * w for w in widths])] + [line(c) for c in cells])
 
 
-def run_check(sweep: SweepSpec, baseline_path: Path, update: bool = False, out=print) -> int:
+def run_check(sweep: SweepSpec, baseline_path: Path, update: bool = False, out=print, runner=None) -> int:
     metrics = _metrics(sweep)
     if update:
         check_writable_file(Path(baseline_path), "--baseline")  # before anything is computed
     baseline = None if update else load_baseline(baseline_path, sweep)
-    now = _run(sweep)
+    now = run_scenarios(sweep, runner)
     if update:
         data = {"config": sweep.name, "config_hash": sweep.config_hash(), "scenarios": sweep.scenarios,
                 "metrics": {m: now[m].tolist() for m in metrics}}

@@ -3,12 +3,20 @@
   tdpa-jax                      run the default study (ch3-1dof-wall) into ./tdpa-runs/ch3-1dof-wall
   tdpa-jax run STUDY [--out DIR] [--duration S] [--precision float32|float64] [--no-figures]
   tdpa-jax studies              list the built-in studies, sweeps and tuning configs
-  tdpa-jax sweep CONFIG --out DIR [--quick] [--precision ...] [--distributed] [--no-progress]
+  tdpa-jax sweep CONFIG --out DIR [--quick] [--precision ...] [--distributed [--coordinator-address HOST:PORT
+                 --num-processes N --process-id I]] [--no-progress]
   tdpa-jax check CONFIG --baseline FILE [--update-baseline] [--quick]
   tdpa-jax tune CONFIG --out DIR [--precision ...] [--no-progress]   tune gains by gradient (optax); rerun to resume
 
-STUDY is a built-in name or a TOML path. Bad input exits with status 2 and a message naming the
-field and the allowed range, before anything is compiled or written.
+STUDY is a built-in name or a TOML path, of any study kind (``tdpa_jax.kinds``); a sweep's or
+check's CONFIG starts from such a study (``base``). Bad input exits with status 2 and a message
+naming the field and the allowed range, before anything is compiled or written.
+
+Compiled programs are kept in JAX's persistent compilation cache, by default in
+``$XDG_CACHE_HOME/tdpa-jax/xla`` (``~/.cache/tdpa-jax/xla``): a rerun skips XLA's compilation (the
+MJX programs take minutes on a CPU). ``--compilation-cache DIR`` or the environment variable
+``TDPA_JAX_COMPILATION_CACHE`` choose another folder, ``off`` (or ``--no-compilation-cache``) disables
+it; a ``JAX_COMPILATION_CACHE_DIR`` already set in the environment is left alone.
 """
 from __future__ import annotations
 
@@ -21,35 +29,61 @@ from pathlib import Path
 DEFAULT_STUDY = "ch3-1dof-wall"
 
 
+CACHE_ENV = "TDPA_JAX_COMPILATION_CACHE"
+
+
 def _parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--compilation-cache", metavar="DIR", default=None,
+                        help=f"JAX's persistent compilation cache folder, or 'off' (default: ${CACHE_ENV}, "
+                             "else ~/.cache/tdpa-jax/xla)")
+    common.add_argument("--no-compilation-cache", action="store_const", const="off", dest="compilation_cache",
+                        help="compile everything afresh (same as --compilation-cache off)")
     p = argparse.ArgumentParser(prog="tdpa-jax", description="Time-delayed teleoperation with TDPA, in JAX.")
     sub = p.add_subparsers(dest="command")
-    run = sub.add_parser("run", help="run a study (built-in name or TOML path)")
+    add = lambda name, **kw: sub.add_parser(name, parents=[common], **kw)
+    run = add("run", help="run a study (built-in name or TOML path)")
     run.add_argument("study")
     run.add_argument("--out", type=Path, default=None, help="output directory (default ./tdpa-runs/STUDY)")
     run.add_argument("--duration", type=float, default=None, help="override sim.duration [s]")
     run.add_argument("--precision", choices=["float64", "float32"], default="float64")
     run.add_argument("--no-figures", action="store_true")
-    sub.add_parser("studies", help="list the built-in studies and sweeps")
-    sw = sub.add_parser("sweep", help="run (or resume) a Monte Carlo sweep into DIR")
+    add("studies", help="list the built-in studies and sweeps")
+    sw = add("sweep", help="run (or resume) a Monte Carlo sweep into DIR")
     sw.add_argument("config", help="sweep TOML path or built-in sweep name")
     sw.add_argument("--out", type=Path, required=True)
     sw.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
     sw.add_argument("--precision", choices=["float64", "float32"], default="float64")
-    sw.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() (multi-host)")
+    sw.add_argument("--distributed", action="store_true",
+                    help="one process of a multi-process sweep: jax.distributed.initialize() with the three options "
+                         "below, or auto-detected on a managed cluster (SLURM, ...) when none is given")
+    sw.add_argument("--coordinator-address", default=os.environ.get("JAX_COORDINATOR_ADDRESS"), metavar="HOST:PORT",
+                    help="process 0's address (default: $JAX_COORDINATOR_ADDRESS)")
+    sw.add_argument("--num-processes", type=int, default=_env_int("JAX_NUM_PROCESSES"), metavar="N",
+                    help="how many processes share the sweep (default: $JAX_NUM_PROCESSES)")
+    sw.add_argument("--process-id", type=int, default=_env_int("JAX_PROCESS_ID"), metavar="I",
+                    help="this process, 0 .. N-1 (default: $JAX_PROCESS_ID)")
     sw.add_argument("--no-progress", action="store_true")
-    ck = sub.add_parser("check", help="regression check of a sweep's scenario set against a baseline")
+    ck = add("check", help="regression check of a sweep's scenario set against a baseline")
     ck.add_argument("config")
     ck.add_argument("--baseline", type=Path, required=True)
     ck.add_argument("--update-baseline", action="store_true")
     ck.add_argument("--quick", action="store_true")
-    tu = sub.add_parser("tune", help="tune gains by gradient over training scenarios (optax); rerun to resume")
+    tu = add("tune", help="tune gains by gradient over training scenarios (optax); rerun to resume")
     tu.add_argument("config", help="tuning TOML path or built-in name")
     tu.add_argument("--out", type=Path, required=True)
     tu.add_argument("--precision", choices=["float64", "float32"], default="float64",
                     help="the rollouts' float type (float32 with x64 off: draws and gradients in float32 too)")
     tu.add_argument("--no-progress", action="store_true")
     return p
+
+
+def _env_int(name: str):
+    value = os.environ.get(name)
+    try:
+        return int(value) if value not in (None, "") else None
+    except ValueError:
+        return value  # reported by _distributed_options with the variable's name
 
 
 def main(argv=None) -> int:
@@ -59,19 +93,25 @@ def main(argv=None) -> int:
     # The application (not the library) chooses the precision, before jax is imported. Sweeps and
     # checks always enable x64 (scenario draws are float64) and cast the rollout to --precision.
     os.environ.setdefault("JAX_ENABLE_X64", "0" if getattr(args, "precision", "float64") == "float32" and args.command in ("run", "tune") else "1")
-    from .config import StudyError, builtin_studies, resolve_study, with_duration
+    from .config import StudyError
+    from .kinds import builtin_studies, kind_of, resolve_study, with_duration
 
+    try:
+        _compilation_cache(args.compilation_cache)
+    except StudyError as err:
+        print(f"tdpa-jax: error: {err}", file=sys.stderr)
+        return 2
     if args.command == "studies":
         for name, path in builtin_studies().items():
             study = resolve_study(str(path))
             first = study.description.strip().splitlines()[0] if study.description else ""
-            print(f"study  {name:20s} {len(study.cases):7d} cases      {first}")
+            print(f"study  {name:20s} {len(study.cases):7d} cases      [{kind_of(study).name}] {first}")
         from .sampling import builtin_sweeps, load_sweep
 
         for name in builtin_sweeps():
             sweep = load_sweep(name)
             first = sweep.description.strip().splitlines()[0] if sweep.description else ""
-            print(f"sweep  {name:20s} {sweep.scenarios:7d} scenarios  {first}")
+            print(f"sweep  {name:20s} {sweep.scenarios:7d} scenarios  [{sweep.kind}] {first}")
         from .tune import builtin_tunes, load_tune
 
         for name in builtin_tunes():
@@ -98,19 +138,36 @@ def main(argv=None) -> int:
 def study_runner(study):
     """The run function of a study's kind: ``run(study, out_dir or None, figures=...) -> result dict``.
 
-    For the MJX kinds on a CPU this first switches XLA fusion off, so call it before jax is imported."""
-    kind = getattr(study, "kind", "teleop")
-    if kind == "sam-wbc":
+    For the MJX kinds on a CPU this first switches XLA fusion off, so call it before jax computes anything."""
+    from .kinds import kind_of
+
+    kind = kind_of(study)
+    if kind.mjx:
         _unfused_cpu_compilation()
-        from .sam.study import run_wbc_study as run_study
-    elif kind == "sam-teleop":
-        _unfused_cpu_compilation()
-        from .sam.teleop_study import run_teleop_study as run_study
-    elif kind == "cartesian-teleop":
-        from .device_study import run_device_study as run_study
-    else:
-        from .study import run_study
-    return run_study
+    return kind.run
+
+
+def _compilation_cache(choice: str | None):
+    """Point JAX's persistent compilation cache at ``choice`` (a folder or "off"), else $TDPA_JAX_COMPILATION_CACHE,
+    else the user cache folder; a JAX_COMPILATION_CACHE_DIR set by the user wins over the default."""
+    from .config import StudyError
+
+    choice = choice if choice is not None else os.environ.get(CACHE_ENV)
+    if choice is None and os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    if choice is not None and choice.strip().lower() in ("off", "none", "0", ""):
+        return
+    folder = Path(choice).expanduser() if choice is not None else (
+        Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tdpa-jax" / "xla")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise StudyError(f"--compilation-cache {folder}: cannot create the folder ({err.strerror}); choose another "
+                         f"or 'off'") from None
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)  # only what is worth keeping
 
 
 def _unfused_cpu_compilation():
@@ -142,12 +199,39 @@ def _tune(args) -> int:
     return 0
 
 
+def _distributed_options(args):
+    """(address, processes, id) for jax.distributed.initialize, or None to let it detect a managed cluster;
+    StudyError naming the option where they are incomplete or out of range."""
+    from .config import StudyError
+
+    given = {"--coordinator-address": args.coordinator_address, "--num-processes": args.num_processes,
+             "--process-id": args.process_id}
+    if all(v is None for v in given.values()):
+        return None
+    missing = [k for k, v in given.items() if v is None]
+    if missing:
+        raise StudyError(f"{', '.join(missing)}: needed with the other distributed options (or their JAX_COORDINATOR_ADDRESS, "
+                         "JAX_NUM_PROCESSES, JAX_PROCESS_ID variables); give all three, or none on a managed cluster")
+    for option, value in (("--num-processes (JAX_NUM_PROCESSES)", args.num_processes),
+                          ("--process-id (JAX_PROCESS_ID)", args.process_id)):
+        if not isinstance(value, int):
+            raise StudyError(f"{option}: {value!r} is not an integer")
+    if args.num_processes < 1 or not 0 <= args.process_id < args.num_processes:
+        raise StudyError(f"--process-id {args.process_id} with --num-processes {args.num_processes}: allowed range "
+                         f"0 <= process id < number of processes, at least one process")
+    if ":" not in args.coordinator_address:
+        raise StudyError(f"--coordinator-address {args.coordinator_address!r}: expected HOST:PORT")
+    return args.coordinator_address, args.num_processes, args.process_id
+
+
 def _sweep_or_check(args) -> int:
     from .config import StudyError
     from .sampling import load_sweep
 
     try:
         sweep = load_sweep(args.config, quick=args.quick)
+        if sweep.study_kind().mjx:
+            _unfused_cpu_compilation()  # nothing has been computed yet
         if args.command == "check":
             from .check import run_check
 
@@ -155,7 +239,8 @@ def _sweep_or_check(args) -> int:
         import jax
 
         if args.distributed:
-            jax.distributed.initialize()
+            options = _distributed_options(args)
+            jax.distributed.initialize(*options) if options else jax.distributed.initialize()
         from .sweep import run_sweep
 
         summary = run_sweep(sweep, args.out, progress=not args.no_progress, precision=args.precision)

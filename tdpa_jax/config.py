@@ -34,6 +34,10 @@ Prob = Annotated[float, Field(ge=0.0, le=1.0)]
 MAX_STEPS = 2**31 - 2  # the loops count steps in int32
 
 
+COMPENSATORS = ("none", "accumulator", "gain")  # CaseSpec.compensator, in the order of its integer code
+LOSS_MODELS = ("bernoulli", "gilbert_elliott")  # ChannelSpec.loss_model, likewise
+
+
 class StudyError(ValueError):
     """A configuration error; the message names the offending field and the allowed range."""
 
@@ -427,13 +431,6 @@ def check_explicit_stability(study: StudySpec, warn=None):
                     warn(msg)
 
 
-def with_duration(study, duration: float):
-    """The same study (any kind) with sim.duration replaced, validated again (delays, ranges)."""
-    raw = study.model_dump()
-    raw["sim"]["duration"] = duration
-    return parse_any_study({key: raw[key] for key in ("name", "description", "kind", "sim", "cases") if key in raw})
-
-
 def check_out_dir(out_dir: Path):
     """An output directory may be missing or a writable directory, never a file; checked before
     anything is computed (the nearest existing parent of a missing one must be writable)."""
@@ -453,54 +450,3 @@ def check_writable_file(path: Path, field: str):
     existing = next(p for p in path.absolute().parents if p.exists())
     if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
         raise StudyError(f"{field} {path}: {existing} is not a writable folder")
-
-
-STUDY_KINDS = ("teleop", "sam-wbc", "sam-teleop", "cartesian-teleop")
-
-
-def parse_any_study(raw: dict):
-    """A study of any kind (top-level ``kind``, default "teleop"): StudySpec, sam.study.WbcStudySpec,
-    sam.teleop_study.TeleopStudySpec or device_study.DeviceStudySpec."""
-    kind = raw.get("kind", "teleop")
-    if kind == "sam-wbc":
-        from .sam.study import parse_wbc_study
-
-        return parse_wbc_study(raw)
-    if kind == "sam-teleop":
-        from .sam.teleop_study import parse_teleop_study
-
-        return parse_teleop_study(raw)
-    if kind == "cartesian-teleop":
-        from .device_study import parse_device_study
-
-        return parse_device_study(raw)
-    if kind != "teleop":
-        raise StudyError(f"field 'kind': {kind!r} is not a study kind; allowed: {', '.join(STUDY_KINDS)}")
-    return parse_study(raw)
-
-
-def load_study(path: str | Path):
-    """Read and validate a study TOML of any kind; every failure is a StudyError naming the file."""
-    path = Path(path)
-    raw = read_toml(path, "study file", StudyError)
-    try:
-        return parse_any_study(raw)
-    except StudyError as err:
-        raise StudyError(f"{path}: {err}") from None
-
-
-BUILTIN_DIR = Path(__file__).parent / "studies"
-
-
-def builtin_studies() -> dict[str, Path]:
-    return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
-
-
-def resolve_study(name_or_path: str) -> StudySpec:
-    """A built-in study name or a TOML path."""
-    builtins = builtin_studies()
-    if name_or_path in builtins:
-        return load_study(builtins[name_or_path])
-    if Path(name_or_path).suffix == ".toml" or Path(name_or_path).exists():
-        return load_study(name_or_path)
-    raise StudyError(f"unknown study '{name_or_path}': not a TOML file and not a built-in ({', '.join(builtins)})")

@@ -56,24 +56,26 @@ def _check_slave(case: DeviceCaseSpec, sim: SE3SimSpec):
     se3_study.check_explicit_bounds(case, K_D, sim.dt)
 
 
-def parse_device_study(raw: dict) -> DeviceStudySpec:
-    cases, sim = se3_study.parse_cases(raw, DeviceCaseSpec, SE3SimSpec, _check_slave)
+def parse_device_study(raw: dict, file_names: bool = True) -> DeviceStudySpec:
+    cases, sim = se3_study.parse_cases(raw, DeviceCaseSpec, SE3SimSpec, _check_slave, file_names)
     return DeviceStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
+
+
+def case_params(i, case: DeviceCaseSpec, forward, backward):
+    """The SE3TeleopParams of one case (its channel given)."""
+    from . import cartesian, lie, se3_teleop
+
+    s = case.slave
+    position = np.asarray(s.position, float)
+    slave = se3_teleop.DeviceSlaveParams(cartesian.CartesianDeviceParams(np.diag(s.inertia), np.diag(s.damping)),
+                                         lie.SE3(np.eye(3), position))
+    pd = se3_study.slave_pd(s.k_v, s.k_w, _symmetric("slave.K_D", s.K_D, True), case)
+    return se3_study.case_params(case, pd, slave, forward, backward, position)
 
 
 def build(study: DeviceStudySpec):
     """{(pc, filter): (indices, params, in_axes, config)}: every check done, nothing compiled."""
-    from . import cartesian, lie, se3_teleop
-
-    def per_case(i, case, forward, backward):
-        s = case.slave
-        position = np.asarray(s.position, float)
-        slave = se3_teleop.DeviceSlaveParams(cartesian.CartesianDeviceParams(np.diag(s.inertia), np.diag(s.damping)),
-                                             lie.SE3(np.eye(3), position))
-        pd = se3_study.slave_pd(s.k_v, s.k_w, _symmetric("slave.K_D", s.K_D, True), case)
-        return se3_study.case_params(case, pd, slave, forward, backward, position)
-
-    return se3_study.groups(study, per_case)
+    return se3_study.groups(study, case_params)
 
 
 def comparison_table(rows: list[dict]) -> str:

@@ -258,25 +258,30 @@ def _binned_mean(ax, fig, x, y, z, bins, label, vmin, vmax):
     fig.colorbar(mesh, ax=ax, label=f"mean {label}")
 
 
-def sweep_figures(df, axes: list[str], facet: str = "compensator") -> dict[str, bytes]:
-    """Sweep plots: drift RMS and peak slave force against the config's two axes (binned-mean
-    heatmaps for two numeric axes, one row per value of ``facet`` when it was swept; a scatter
-    coloured by category otherwise), and the passivity-margin histogram."""
+def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") -> dict[str, bytes]:
+    """Sweep plots: per entry of ``maps`` ({file name: ((column, label), ...)}, the kind's
+    ``SweepReport.maps``; default the Euclidean drift RMS and peak slave force) those metrics against
+    the config's two axes (binned-mean heatmaps for two numeric axes, one row per value of ``facet``
+    when it was swept; a scatter coloured by category otherwise), and the passivity-margin histogram."""
     plt = _plt()
     figs = {}
-    metrics = [("drift_rms", "drift RMS"), ("peak_slave_force", "peak slave force")]
-    if axes:
+    if maps is None:
+        maps = {"drift_force_map.png": (("drift_rms", "drift RMS"), ("peak_slave_force", "peak slave force"))}
+    for figure_name, metrics in (maps.items() if axes else []):
+        metrics = [(col, label) for col, label in metrics if col in df]
         a0, a1 = axes[0], (axes[1] if len(axes) > 1 else None)
+        width = 6.5 * len(metrics)
         if a1 is not None and _is_numeric(df[a0]) and _is_numeric(df[a1]):
             groups = list(df.groupby(facet)) if facet in df and df[facet].nunique() > 1 and facet not in axes else [("all", df)]
             x_all, y_all = df[a0].to_numpy(float), df[a1].to_numpy(float)
             bins = [np.linspace(x_all.min(), x_all.max() + 1e-12, 21), np.linspace(y_all.min(), y_all.max() + 1e-12, 21)]
-            fig, panels = plt.subplots(len(groups), 2, figsize=(13, 4.5 * len(groups)), squeeze=False)
+            fig, panels = plt.subplots(len(groups), len(metrics), figsize=(width, 4.5 * len(groups)), squeeze=False)
             for row, (key, sub) in zip(panels, groups):
                 for ax, (col, label) in zip(row, metrics):
                     finite = df[col][np.isfinite(df[col])]
+                    low, high = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 1.0)
                     _binned_mean(ax, fig, sub[a0].to_numpy(float), sub[a1].to_numpy(float), sub[col].to_numpy(float),
-                                 bins, label, float(finite.min()), float(finite.max()))
+                                 bins, label, low, high)
                     ax.set_xlabel(a0)
                     ax.set_ylabel(a1)
                     ax.set_title(f"{label}" + (f" ({facet} = {key})" if key != "all" else ""))
@@ -285,17 +290,18 @@ def sweep_figures(df, axes: list[str], facet: str = "compensator") -> dict[str, 
             groups = a1 if numeric == a0 else a0
             if numeric is None:
                 numeric, groups = a0, None
-            fig, panels = plt.subplots(1, 2, figsize=(13, 5))
-            for ax, (col, label) in zip(panels, metrics):
+            fig, panels = plt.subplots(1, len(metrics), figsize=(width, 5), squeeze=False)
+            for ax, (col, label) in zip(panels[0], metrics):
                 for key, sub in (df.groupby(groups) if groups is not None else [("all", df)]):
                     ax.scatter(sub[numeric], sub[col], s=4, alpha=0.5, label=str(key))
-                ax.set_yscale("log")
+                if (df[col] > 0).all():
+                    ax.set_yscale("log")
                 ax.set_xlabel(numeric)
                 ax.set_ylabel(label)
                 ax.set_title(label)
                 ax.legend(fontsize=7, markerscale=3)
         fig.tight_layout()
-        figs["drift_force_map.png"] = _png(fig)
+        figs[figure_name] = _png(fig)
     fig, ax = plt.subplots(figsize=(7, 4))
     margin = df["min_passivity_margin"].to_numpy(float)
     ax.hist(np.clip(margin, -1e-6, None), bins=60)

@@ -1,7 +1,8 @@
 """Sweep configurations and scenario sampling for Monte Carlo studies.
 
-A sweep file starts from a study's ``[sim]`` and ``[defaults]`` (``base = "ch3-1dof-wall"`` or a
-path; both may be overridden) and declares per case parameter (dotted names of ``CaseSpec``):
+A sweep file starts from a study of any kind, its ``[sim]`` and its first case as ``[defaults]``
+(``base = "ch3-1dof-wall"``, ``base = "ch5-sam-teleop"`` or a path; both may be overridden), and
+declares per case parameter (the dotted case fields of the base's kind, ``kinds``):
 
 ```toml
 [params]
@@ -20,7 +21,8 @@ rounded to the step grid at sampling time, so the results table holds the value 
 (``rtt_ms`` to even steps, since it is split equally between the two directions).
 
 Every distribution's support (low/high, grid points, choices) is validated against the field's
-allowed range with the study validator before anything is compiled.
+allowed range with the kind's study validator before anything is compiled; a field that changes the
+compiled structure (the SE(3) kinds' ``pc``, ``master_filter.enabled``) is refused, naming it.
 """
 from __future__ import annotations
 
@@ -35,16 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from . import scenario
+from .config import StudyError, _deep_merge, _dotted, _format, _reject_nonfinite
+from .kinds import BUILTIN_DIR, DEFAULT_KIND, KINDS, get_kind, load_study, resolve_study
 from .storage import read_toml
-from .config import (
-    BUILTIN_DIR, CaseSpec, SimSpec, StudyError, StudySpec, _deep_merge, _dotted, _format, _reject_nonfinite,
-    load_study, parse_study, resolve_study,
-)
-
-CASE_FIELDS = sorted(k for k, _ in scenario._flatten(CaseSpec().model_dump()) if k != "name")
-CATEGORICAL = {"compensator": scenario.COMPENSATORS, "channel.forward.loss_model": scenario.LOSS_MODELS,
-               "channel.backward.loss_model": scenario.LOSS_MODELS}
 
 
 MAX_SCENARIOS = 2**31 - 1
@@ -112,11 +107,12 @@ class SweepSpec(_Strict):
     name: str
     description: str = ""
     base: str | None = None
+    kind: str = DEFAULT_KIND  # the base study's kind (``kinds``)
     scenarios: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)]  # scenario ids are folded into the keys as uint32
     seed: Annotated[int, Field(ge=0)] = 0
     chunk_size: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)] = 1024
     axes: list[str] = []
-    sim: SimSpec
+    sim: Any  # the kind's sim model, validated by parse_sweep
     defaults: dict = {}
     params: dict[str, Any] = {}
     quick: QuickSpec = QuickSpec()
@@ -126,10 +122,16 @@ class SweepSpec(_Strict):
         return {k: (Distribution.model_validate(v) if isinstance(v, dict) else v) for k, v in self.params.items()}
 
     def config_hash(self) -> str:
-        return hashlib.sha256(json.dumps(self.model_dump(), sort_keys=True).encode()).hexdigest()[:16]
+        config = self.model_dump()
+        if config["kind"] == DEFAULT_KIND:  # as before kinds were plug-ins: Euclidean sweeps keep their hashes
+            del config["kind"]
+        return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:16]
 
-    def base_case(self) -> CaseSpec:
-        return CaseSpec.model_validate(_deep_merge(self.defaults, {"name": "base"}))
+    def study_kind(self):
+        return get_kind(self.kind)
+
+    def base_case(self):
+        return self.study_kind().case_model.model_validate(_deep_merge(self.defaults, {"name": "base"}))
 
 
 SWEEP_KEYS = set(SweepSpec.model_fields)
@@ -142,14 +144,26 @@ def parse_sweep(raw: dict, base_dir: Path | None = None, quick: bool = False) ->
     if unknown:
         raise StudyError(f"unknown top-level key(s) {unknown}; allowed: {sorted(SWEEP_KEYS)}")
     raw = dict(raw)
-    sim, defaults = {}, {}
+    sim, defaults, kind = {}, {}, raw.get("kind", DEFAULT_KIND)
     if raw.get("base"):
         base_name = raw["base"]
         path = Path(base_name) if base_dir is None or Path(base_name).is_absolute() else base_dir / base_name
         base = load_study(path) if path.suffix == ".toml" and path.exists() else resolve_study(base_name)
+        base_kind = getattr(base, "kind", DEFAULT_KIND)
+        if "kind" in raw and raw["kind"] != base_kind:
+            raise StudyError(f"field 'kind': {raw['kind']!r}, but the base study '{base_name}' is a {base_kind!r} study")
+        kind = base_kind
         sim = base.sim.model_dump()
         defaults = base.cases[0].model_dump(exclude={"name"})
-    raw["sim"] = _deep_merge(sim, raw.get("sim", {}))
+    study_kind = get_kind(kind)
+    if study_kind.sweep is None:
+        raise StudyError(f"field 'base': '{kind}' studies cannot be swept yet; kinds with sweeps: "
+                         f"{', '.join(k for k, v in KINDS.items() if v.sweep is not None)}")
+    raw["kind"] = kind
+    try:
+        raw["sim"] = study_kind.sim_model.model_validate(_deep_merge(sim, raw.get("sim", {})))
+    except ValidationError as err:
+        raise StudyError("invalid sweep:\n  " + "\n  ".join(_format(err, "sim: "))) from None
     raw["defaults"] = _deep_merge(defaults, raw.get("defaults", {}))
     for key in ("scenarios",):
         if key not in raw:
@@ -182,10 +196,14 @@ def load_sweep(path_or_name: str, quick: bool = False) -> SweepSpec:
 
 
 def _validate_params(sweep: SweepSpec):
+    kind = sweep.study_kind()
+    support = kind.sweep
     dists = {}
     for name, spec in sweep.params.items():
-        if name not in CASE_FIELDS:
-            raise StudyError(f"params: unknown parameter '{name}'; allowed: {', '.join(CASE_FIELDS)}")
+        kind.check_field(name, "params")
+        if name in support.static_fields:
+            raise StudyError(f"params.{name}: cannot be swept: {support.static_fields[name]} (one compilation a "
+                             f"sweep); run one sweep per value, setting it in [defaults]")
         try:
             dists[name] = Distribution.model_validate(spec) if isinstance(spec, dict) else spec
         except ValidationError as err:
@@ -193,32 +211,28 @@ def _validate_params(sweep: SweepSpec):
     for name, d in dists.items():
         if isinstance(d, Distribution) and d.same_as is not None and d.same_as not in dists:
             raise StudyError(f"params.{name}: same_as '{d.same_as}' is not a swept parameter")
-        if isinstance(d, Distribution) and name in CATEGORICAL and d.dist not in (None, "choice"):
+        if isinstance(d, Distribution) and name in support.categorical and d.dist not in (None, "choice"):
             raise StudyError(f"params.{name}: a categorical parameter takes 'choice' or 'grid', not '{d.dist}'")
-    if "K" in dists and "compensator" not in dists and sweep.base_case().compensator != "gain":
-        raise StudyError(f"params.K is swept but the compensator is fixed at '{sweep.base_case().compensator}', "
-                         "which ignores K: set defaults.compensator = \"gain\" or sweep 'compensator'")
+    base = sweep.base_case()
+    for name, (other, value) in support.requires.items():
+        if name in dists and other not in dists and getattr(base, other) != value:
+            raise StudyError(f"params.{name} is swept but the {other} is fixed at '{getattr(base, other)}', "
+                             f"which ignores {name}: set defaults.{other} = \"{value}\" or sweep '{other}'")
     for axis in sweep.axes:
         if axis not in dists:
             raise StudyError(f"field 'axes': '{axis}' is not a swept parameter ({', '.join(dists)})")
-    # Every support point, set alone on the base case (K with the gain compensator), must be valid.
-    endpoint_cases = [{}]
+    # Every support point, set alone on the base case (with the setting it requires), must be valid.
+    cases = [_deep_merge(sweep.defaults, {"name": "defaults"})]
     for name, d in dists.items():
         values = d.support() if isinstance(d, Distribution) and d.same_as is None else ([] if isinstance(d, Distribution) else [d])
         for v in values:
             over = _dotted(name, v)
-            if name == "K":
-                over["compensator"] = "gain"
-            endpoint_cases.append({"__label": f"params.{name} = {v!r}", **over})
-    defaults = sweep.defaults
-    cases = []
-    for c in endpoint_cases:
-        label = c.pop("__label", "defaults")
-        merged = _deep_merge(defaults, c)
-        merged["name"] = label
-        cases.append(merged)
-    # rtt_ms and delays are checked against the buffer through the study validator
-    parse_study({"name": sweep.name, "sim": sweep.sim.model_dump(), "cases": cases}, file_names=False)
+            if name in support.requires:
+                other, value = support.requires[name]
+                over = _deep_merge(over, _dotted(other, value))
+            cases.append(_deep_merge(_deep_merge(sweep.defaults, over), {"name": f"params.{name} = {v!r}"}))
+    # delays are checked against the buffer (sim.max_delay_ms) through the kind's study validator
+    kind.parse({"name": sweep.name, "kind": sweep.kind, "sim": sweep.sim.model_dump(), "cases": cases}, file_names=False)
 
 
 # ----------------------------------------------------------------------------- sampling
@@ -298,6 +312,8 @@ def sample(sweep: SweepSpec, ids: np.ndarray):
 
 def _coerce(values):
     arr = np.asarray(values)
+    if arr.dtype == object and arr.size and all(isinstance(v, (bool, np.bool_)) for v in arr.flat):
+        return arr.astype(bool)  # a choice of true/false stays boolean (not 1.0/0.0)
     if arr.dtype == object:
         try:
             return arr.astype(float)
@@ -306,41 +322,10 @@ def _coerce(values):
     return arr
 
 
-def sweep_columns(sweep: SweepSpec, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Columns for ``scenario.batch_params``: the base case broadcast, the swept values set."""
-    n = sweep.sim.dof
-    batch = len(next(iter(values.values()))) if values else 1
-    base = scenario.case_columns([sweep.base_case()], n)
-    cols = {k: np.repeat(v, batch, axis=0) for k, v in base.items()}
-    for name, vals in values.items():
-        values_ = vals
-        if name in CATEGORICAL:
-            cols[name] = np.array([CATEGORICAL[name].index(v) for v in values_])
-        elif name == "K":
-            cols[name] = np.asarray(values_, float)
-        else:
-            v = np.asarray(values_, float)
-            shape = cols[name].shape
-            cols[name] = v if v.ndim == len(shape) else np.broadcast_to(v.reshape(v.shape + (1,) * (len(shape) - v.ndim)), shape).copy()
-    return cols
-
-
-def sweep_study(sweep: SweepSpec) -> StudySpec:
-    """A one-case study with the sweep's sim and defaults (for loop_config and the buffer size)."""
-    raw_cases = [sweep.base_case().model_dump()]
-    study = parse_study({"name": sweep.name, "sim": sweep.sim.model_dump(), "cases": raw_cases})
+def sweep_study(sweep: SweepSpec):
+    """The kind's one-case study of the sweep's sim and defaults (its static structure, the buffer size)."""
+    study = sweep.study_kind().parse({"name": sweep.name, "kind": sweep.kind, "sim": sweep.sim.model_dump(),
+                                      "cases": [sweep.base_case().model_dump()]})
     if study.sim.max_delay_ms is None:
         raise StudyError("sim.max_delay_ms: a sweep must fix the channel buffer (the largest one-way delay)")
     return study
-
-
-def sweep_loop_config(sweep: SweepSpec, **overrides):
-    """The LoopConfig of a sweep's rollouts. The base case may have a deterministic channel while the
-    swept parameters are not: the per-packet draws stay on whenever loss or jitter is swept."""
-    from .scenario import loop_config
-
-    cfg = loop_config(sweep_study(sweep), **overrides)
-    random_keys = ("loss", "jitter", "p_good_to_bad", "p_bad_to_good")
-    if any(key in name for name in sweep.params for key in random_keys):
-        cfg = cfg._replace(random_channel=True)
-    return cfg

@@ -18,10 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import channel, devices, teleop
-from .config import CaseSpec, SimSpec, StudyError, StudySpec, as_gain_matrix, channel_is_random
-
-COMPENSATORS = ("none", "accumulator", "gain")
-LOSS_MODELS = ("bernoulli", "gilbert_elliott")
+from .config import (COMPENSATORS, LOSS_MODELS, CaseSpec, SimSpec, StudyError, StudySpec, as_gain_matrix,
+                     channel_is_random)
 
 
 # ----------------------------------------------------------------------------- columns

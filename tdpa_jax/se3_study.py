@@ -142,9 +142,10 @@ def check_explicit_bounds(case: SE3CaseSpec, slave_K_D: np.ndarray, dt: float):
                              f"< 1 for the explicit loop; raise the inertia or lower the dampings")
 
 
-def parse_cases(raw: dict, case_model, sim_model, check_slave):
-    """defaults x cases x grid -> (cases, sim) with every check that needs no model, naming the case."""
-    cases, sim = config.expand_cases(raw, case_model, sim_model)
+def parse_cases(raw: dict, case_model, sim_model, check_slave, file_names: bool = True):
+    """defaults x cases x grid -> (cases, sim) with every check that needs no model, naming the case
+    (``file_names``: see ``config.expand_cases``)."""
+    cases, sim = config.expand_cases(raw, case_model, sim_model, file_names)
     for case in cases:
         try:
             check_case(case)
@@ -174,12 +175,13 @@ def channel_case(case) -> config.CaseSpec:
     return config.CaseSpec(rtt_ms=case.rtt_ms, seed=case.seed, channel=ch)
 
 
-def channels(channel_cases: list, sim):
-    """(forward, backward) ChannelParams with a leading case axis, through the teleop studies' conversion."""
+def channels(channel_cases: list, sim, keys=None):
+    """(forward, backward) ChannelParams with a leading case axis, through the teleop studies' conversion;
+    ``keys``: raw (forward, backward) channel keys (a sweep's draws), default: from the cases' seeds."""
     from . import scenario
 
     cols = scenario.case_columns(channel_cases, 1)
-    keys = scenario.channel_keys(cols["seed"])
+    keys = scenario.channel_keys(cols["seed"]) if keys is None else keys
     return (scenario.channel_params(cols, "forward", keys[0], sim),
             scenario.channel_params(cols, "backward", keys[1], sim))
 
@@ -215,8 +217,6 @@ def groups(study, per_case_params):
     """Cases sharing one compilation: {(pc, filter): (indices, stacked params, in_axes, SE3TeleopConfig)}."""
     import jax
 
-    from .se3_teleop import SE3TeleopConfig
-
     channel_cases = [channel_case(case) for case in study.cases]
     fwd, bwd = channels(channel_cases, study.sim)
     out = {}
@@ -230,11 +230,17 @@ def groups(study, per_case_params):
     for (pc, filtered), (indices, cases) in out.items():
         params, in_axes = stack_cases(cases)
         random = any(config.channel_is_random(channel_cases[i]) for i in indices)
-        cfg = SE3TeleopConfig(steps=study.sim.steps, dt=study.sim.dt, max_delay_steps=max_delay_steps(study),
-                              record_every=study.sim.record_every, coupled=pc == "coupled", master_filter=filtered,
-                              random_channel=random)
-        result[(pc, filtered)] = (indices, params, in_axes, cfg)
+        result[(pc, filtered)] = (indices, params, in_axes, loop_config(study, pc, filtered, random))
     return result
+
+
+def loop_config(study, pc: str, filtered: bool, random_channel: bool, **overrides):
+    """The SE3TeleopConfig of a batch: the static structure (PO-PC construction, filter, per-packet draws)."""
+    from .se3_teleop import SE3TeleopConfig
+
+    return SE3TeleopConfig(steps=study.sim.steps, dt=study.sim.dt, max_delay_steps=max_delay_steps(study),
+                           record_every=study.sim.record_every, coupled=pc == "coupled", master_filter=filtered,
+                           random_channel=random_channel)._replace(**overrides)
 
 
 SUMMARY_KEYS = ["pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drift_max", "peak_force_master",

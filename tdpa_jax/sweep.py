@@ -29,14 +29,17 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import scenario, sizes, teleop
+from . import scenario
 from .config import StudyError, check_out_dir
 from .storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
                       remove_stale_temp_files, strict_json)
-from .sampling import SweepSpec, sample, sweep_columns, sweep_loop_config
+from .sampling import SweepSpec, sample, sweep_study
 from .verdicts import VERDICTS, verdicts
 
-METRICS = list(teleop.Summary._fields) + [v for v in VERDICTS if v != "finite"]
+
+def metric_names(sweep: SweepSpec) -> list[str]:
+    """The metric columns of a sweep's results table: its kind's Summary fields and the verdicts."""
+    return list(sweep.study_kind().sweep.metrics) + [v for v in VERDICTS if v != "finite"]
 
 
 def resolved_precision(precision: str | None) -> str:
@@ -114,16 +117,13 @@ class ChunkRunner:
     def __init__(self, sweep: SweepSpec, chunk_size: int | None = None, devices=None, precision: str | None = None):
         self.sweep = sweep
         self.dtype = np.dtype(precision) if precision else None  # default: jax's default float
-        self.config = sweep_loop_config(sweep, record_every=0)
+        self.program = sweep.study_kind().sweep.program(sweep, sweep_study(sweep))  # the kind's chunks
+        self.steps = self.program.steps
         self.devices = list(devices if devices is not None else jax.local_devices())
         size = min(chunk_size or sweep.chunk_size, sweep.scenarios)  # never pad beyond the scenarios there are
         self.padded = -(-size // len(self.devices)) * len(self.devices)  # a multiple of the device count
-        cfg = self.config
-        itemsize = self.dtype.itemsize if self.dtype is not None else None
-        trace = len(sweep.base_case().channel.forward.delay_trace_ms) * max(1, round(
-            sweep.base_case().channel.forward.trace_dt / sweep.sim.dt)) + 1
-        sizes.check_batch(self.padded // len(self.devices), cfg.steps, cfg.max_delay_steps + 1,
-                          cfg.dof + cfg.energy_dim + 1, 0, 0, trace, "chunk_size", itemsize=itemsize)
+        self.program.check_size(self.padded // len(self.devices), self.dtype.itemsize if self.dtype is not None else None)
+        self.metrics = metric_names(sweep)
         self.mesh = Mesh(np.array(self.devices), ("batch",))
         self.sharding = NamedSharding(self.mesh, PartitionSpec("batch"))
         self.compiled = None
@@ -134,18 +134,14 @@ class ChunkRunner:
         same program a single device runs on a chunk of that size. (Letting the SPMD partitioner
         split one global program instead changed fusion decisions, and some metrics, in the last
         bit between device counts.)"""
-        config = self.config
-
-        def local(params):
-            return teleop.batched_rollout(config, params, axes)[0]
-
         spec = PartitionSpec("batch")
-        return jax.jit(jax.shard_map(local, mesh=self.mesh, in_specs=(spec,), out_specs=spec, check_vma=False))
+        return jax.jit(jax.shard_map(self.program.rollout(axes), mesh=self.mesh, in_specs=(spec,), out_specs=spec,
+                                     check_vma=False))
 
     def params(self, ids: np.ndarray):
         """(numpy Params of every leaf batched, the sampled values) for scenario ids."""
         values, keys = sample(self.sweep, ids)
-        return scenario.batch_params(sweep_columns(self.sweep, values), self.sweep.sim, keys), values
+        return self.program.params(values, keys), values
 
     def submit(self, ids: np.ndarray):
         """Build and dispatch a chunk (len(ids) <= the chunk size); returns a pending result.
@@ -165,8 +161,7 @@ class ChunkRunner:
             self.compile_s = time.perf_counter() - t0  # draws and rollout, excluded from throughput
         return ids, values, self.compiled(params)
 
-    @staticmethod
-    def collect(pending) -> dict[str, np.ndarray]:
+    def collect(self, pending) -> dict[str, np.ndarray]:
         """Wait for a submitted chunk; its table of ids, sampled parameters and metrics."""
         ids, values, summary = pending
         real = len(ids)
@@ -176,7 +171,7 @@ class ChunkRunner:
             table[name] = vals[:real]
         s = {k: np.asarray(v)[:real] for k, v in summary._asdict().items()}
         s.update({k: np.asarray(v)[:real] for k, v in verdicts(summary).items()})  # finite: every value too
-        table.update(s)
+        table.update({name: s[name] for name in self.metrics})
         return table
 
     def run(self, ids: np.ndarray) -> dict[str, np.ndarray]:
@@ -243,8 +238,10 @@ def chunks_to_run(sweep: SweepSpec, out_dir: Path, chunks: list[int], run_hash: 
     return todo
 
 
-def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=None, precision: str | None = None) -> dict:
+def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=None, precision: str | None = None,
+              runner: "ChunkRunner | None" = None) -> dict:
     """Run (or resume) the sweep into out_dir; returns summary.json's content (process 0).
+    ``runner``: a ChunkRunner of this sweep and precision, to reuse its compiled program.
 
     Resume integrity: the directory is locked for the run (a second process on it refuses, naming
     the holder); temp files of a killed run are removed; each chunk records the results hash and its
@@ -252,7 +249,10 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
     foreign one (another run's, or another range) is refused."""
     out_dir = Path(out_dir)
     check_out_dir(out_dir)
-    runner = ChunkRunner(sweep, devices=devices, precision=precision)  # size checks; compiles nothing yet
+    if runner is None:
+        runner = ChunkRunner(sweep, devices=devices, precision=precision)  # size checks; compiles nothing yet
+    elif runner.sweep.config_hash() != sweep.config_hash() or runner.dtype != (np.dtype(precision) if precision else None):
+        raise StudyError("run_sweep: the runner was built for another sweep configuration or precision")
     try:
         with directory_lock(out_dir, f"{LOCK_PREFIX}-process{jax.process_index()}"):
             return _run_locked(sweep, out_dir, runner, progress, precision)
@@ -285,7 +285,7 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
         atomic_write(_chunk_path(out_dir, c), writer=lambda tmp: pq.write_table(_to_arrow(table, record), tmp))
         ran += len(table["scenario"])
         bar.update(len(table["scenario"]))
-        rate = ran * runner.config.steps / max(time.perf_counter() - t_start - runner.compile_s, 1e-9)
+        rate = ran * runner.steps / max(time.perf_counter() - t_start - runner.compile_s, 1e-9)
         bar.set_postfix(instance_steps_per_s=f"{rate:.3g}")
 
     # Pipelined: chunk c+1 is built and dispatched before chunk c is collected and written.
@@ -305,7 +305,7 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
     if missing:  # other hosts are still running
         return {"incomplete_chunks": missing}
     return finalize(sweep, out_dir, {"run_s": elapsed, "compile_s": runner.compile_s, "scenarios_run": ran,
-                                     "steps": runner.config.steps,
+                                     "steps": runner.steps,
                                      "devices": [str(d) for d in runner.devices]})
 
 
@@ -318,6 +318,8 @@ def read_results(out_dir: Path, sweep: SweepSpec):
 
 
 def aggregate(df, sweep: SweepSpec) -> dict:
+    """summary.json: the verdict fractions, the kind's quantiles and worst scenarios (``SweepReport``)."""
+    report = sweep.study_kind().sweep.report
     qs = [0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0]
     quant = lambda col: {f"q{int(q * 100):02d}": float(df[col].quantile(q)) for q in qs}
     worst = lambda col, ascending: [
@@ -326,17 +328,16 @@ def aggregate(df, sweep: SweepSpec) -> dict:
     ]
     return {
         "sweep": sweep.name,
+        "kind": sweep.kind,
         "scenarios": int(len(df)),
         "fraction_passive": float(df["passive"].mean()),
         "fraction_finite": float(df["finite"].mean()),
+        "fraction_stable": float(df["stable"].mean()),
+        "fraction_slave_termination_active": float(df["slave_termination_active"].mean()),
+        **{name: fraction(df) for name, fraction in report.fractions.items()},
         "min_passivity_margin": float(df["min_passivity_margin"].min()),
-        "quantiles": {col: quant(col) for col in ("drift_final", "drift_max", "drift_rms", "peak_slave_force",
-                                                  "peak_master_force", "tracking_rms")},
-        "worst": {
-            "min_passivity_margin": worst("min_passivity_margin", True),
-            "drift_rms": worst("drift_rms", False),
-            "peak_slave_force": worst("peak_slave_force", False),
-        },
+        "quantiles": {col: quant(col) for col in report.quantiles},
+        "worst": {col: worst(col, ascending) for col, ascending in report.worst},
     }
 
 
@@ -352,6 +353,6 @@ def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
         timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
     summary["timing"] = timing
     atomic_write(out_dir / "summary.json", strict_json(summary))
-    for name, png in plots.sweep_figures(df, sweep.axes).items():
+    for name, png in plots.sweep_figures(df, sweep.axes, sweep.study_kind().sweep.report.maps).items():
         atomic_write(out_dir / name, png)
     return summary

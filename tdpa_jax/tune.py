@@ -99,8 +99,9 @@ def _sweep(raw: dict, which: str, name: str, base_dir):
         sweep = parse_sweep({"name": f"{name}-{which}", **raw}, base_dir)
     except StudyError as err:
         raise StudyError(f"[{which}]: {err}") from None
-    if sweep.sim.dof not in (1, 3):
-        raise StudyError(f"[{which}]: field 'sim.dof' must be 1 or 3")
+    if sweep.kind != "teleop":  # the SE(3) kinds are tuned from Python (tune_se3) for now
+        raise StudyError(f"[{which}]: field 'base': `tdpa-jax tune` tunes 'teleop' studies (1-DoF and 3-DoF); "
+                         f"'{sweep.kind}' studies are tuned from Python with tdpa_jax.tune_se3 (README)")
     return sweep
 
 
@@ -285,7 +286,7 @@ class Problem:
         import jax
         import jax.numpy as jnp
 
-        from .sampling import sweep_loop_config
+        from .kinds.teleop import sweep_loop_config
 
         self.spec, self.dof = spec, train.sim.dof
         self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, len(spec.tune))

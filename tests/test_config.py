@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 from conftest import run_cli
 
-from tdpa_jax import config
+from tdpa_jax import config, kinds
 
 BASE = """
 name = "tiny"
@@ -68,7 +68,7 @@ def test_bad_sim_and_top_level():
     with pytest.raises(config.StudyError, match="k_R"):
         config.rotational_gain(2.5)
     with pytest.raises(config.StudyError, match="unknown study"):
-        config.resolve_study("no-such-study")
+        kinds.resolve_study("no-such-study")
 
 
 def test_valid_grid_expands():

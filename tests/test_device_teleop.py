@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tdpa_jax import config, device_study
+from tdpa_jax import config, device_study, kinds
 
 ROOT = Path(__file__).resolve().parents[1]
 RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "ch3-6dof-hug.toml").read_text())
@@ -22,7 +22,7 @@ def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("hug")
     raw = copy.deepcopy(RAW)
     raw["sim"]["record_every"] = 10  # the metrics are on the fly at 1 kHz; fewer samples to plot
-    study = config.parse_any_study(raw)
+    study = kinds.parse_any_study(raw)
     result, summary, records = device_study.run_device_study(study, out, progress=lambda *_: None, return_arrays=True)
     rows = {r["name"]: r for r in result["cases"]}
     return rows, summary, records, out
@@ -105,7 +105,7 @@ def test_bad_input_is_named_before_compiling(changes, message):
     raw = copy.deepcopy(RAW)
     raw["defaults"].update(changes)
     with pytest.raises(config.StudyError, match=message):
-        device_study.build(config.parse_any_study(raw))
+        device_study.build(kinds.parse_any_study(raw))
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +117,7 @@ def every_step():
     ff = copy.deepcopy([c for c in raw["cases"] if c["name"] == "coupled-se3-compensator"][0])
     ff.update(name="coupled-se3-compensator-feedforward", twist_feedforward=1.0)
     raw["cases"].append(ff)
-    study = config.parse_any_study(raw)
+    study = kinds.parse_any_study(raw)
     result, summary, records = device_study.run_device_study(study, None, progress=lambda *_: None, return_arrays=True)
     return study, result, summary, records
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from tdpa_jax import config
+from tdpa_jax import config, kinds
 from tdpa_jax.sam import study as wbc_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,7 +23,7 @@ def parsed(**changes):
         for key in path:
             node = node[int(key)] if key.isdigit() else node.setdefault(key, {})
         node[last] = value
-    return config.parse_any_study(raw)
+    return kinds.parse_any_study(raw)
 
 
 def test_ch4_wbc_study_runs_from_the_cli(tmp_path):

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tdpa_jax import config, lie
+from tdpa_jax import config, kinds, lie
 from tdpa_jax.sam import plant, teleop, teleop_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,7 +32,7 @@ def study_with(**sim):
         {"name": "jitter-loss", "rtt_ms": 300.0, "compensator": "se3", "loss": 0.2, "seed": 3,
          "channel": {"forward": {"jitter_ms": 30.0}, "backward": {"jitter_ms": 30.0}}},
         {"name": "wall", "compensator": "se3", "wall": {"point": [0.0, 0.0, -0.08], "stiffness": 5000.0, "damping": 50.0}}]
-    return config.parse_any_study(raw)
+    return kinds.parse_any_study(raw)
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +67,7 @@ def test_bad_teleop_input_is_named_before_compiling(changes, message):
     raw = copy.deepcopy(RAW)
     raw["defaults"].update(changes)
     with pytest.raises(config.StudyError, match=message):
-        teleop_study.build(config.parse_any_study(raw))
+        teleop_study.build(kinds.parse_any_study(raw))
 
 
 def test_every_case_is_passive_and_finite(runs):
@@ -152,7 +152,7 @@ def drift_jvp():
     raw["defaults"].update(rtt_ms=100.0, operator={"reference": {
         "times": [0.0, 0.5], "translations": [[0, 0, 0], [0.1, 0.05, -0.05]], "rotations": [[0, 0, 0], [0.0, 0.1, 0.1]]}})
     raw["cases"] = [{"name": "gradient", "compensator": "se3"}]
-    study = config.parse_any_study(raw)
+    study = kinds.parse_any_study(raw)
     batches, model = teleop_study.build(study)
     (_, params, in_axes, cfg), = batches.values()
     params = jax.tree.map(lambda x, axis: x[0] if axis == 0 else x, params, in_axes)  # the one case, unbatched

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from tdpa_jax import config, scenario, teleop, verdicts
+from tdpa_jax import kinds, scenario, teleop, verdicts
 
 
 def _short(name, duration):
-    return config.with_duration(config.resolve_study(name), duration)
+    return kinds.with_duration(kinds.resolve_study(name), duration)
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from tdpa_jax import config, scenario, teleop
+from tdpa_jax import config, kinds, scenario, teleop
 
 rng = np.random.default_rng(7)
 
@@ -131,7 +131,7 @@ def test_coupled_equals_concatenated_in_1dof_loop():
 def test_deterministic_channel_path_is_the_random_path_without_draws():
     """With no loss and no jitter the rollout skips the per-packet draws (LoopConfig.random_channel): the
     results are bit for bit those of the random path; any loss or jitter, in a case or swept, keeps the draws."""
-    study = config.resolve_study("ch3-1dof-wall")
+    study = kinds.resolve_study("ch3-1dof-wall")
     study = study.model_copy(update={"sim": study.sim.model_copy(update={"duration": 1.0, "record_every": 50})})
     params, axes = scenario.study_params(study)
     cfg = scenario.loop_config(study)
@@ -143,7 +143,8 @@ def test_deterministic_channel_path_is_the_random_path_without_draws():
     lossy = study.model_copy(update={"cases": [study.cases[0].model_copy(update={"channel": config.ChannelsSpec(
         forward=config.ChannelSpec(loss=0.1))})] + study.cases[1:]})
     assert scenario.loop_config(lossy).random_channel
-    from tdpa_jax.sampling import load_sweep, sweep_loop_config
+    from tdpa_jax.kinds.teleop import sweep_loop_config
+    from tdpa_jax.sampling import load_sweep
 
     assert sweep_loop_config(load_sweep("mc-1dof-stability")).random_channel  # the base is lossless, the sweep is not
 

@@ -108,7 +108,7 @@ def test_history_stays_in_range(uninterrupted):
 
 
 def test_gradients_are_finite_at_zero_delay_and_at_rest():
-    from tdpa_jax.sampling import sweep_loop_config
+    from tdpa_jax.kinds.teleop import sweep_loop_config
     from tdpa_jax.sweep import ChunkRunner
 
     raw = small(train_s=0.2, scenarios=1)

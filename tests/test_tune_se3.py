@@ -2,7 +2,7 @@
 the loop's gradients against finite differences in test_sam_teleop.py)."""
 import pytest
 
-from tdpa_jax import config, tune_se3
+from tdpa_jax import kinds, tune_se3
 
 
 def test_start_values_outside_the_convergent_range_are_rejected_before_compiling():
@@ -15,7 +15,7 @@ def test_start_values_outside_the_convergent_range_are_rejected_before_compiling
 
 def test_only_se3_study_kinds_are_tunable_here():
     with pytest.raises(ValueError, match="cartesian-teleop"):
-        tune_se3.study_problem(config.resolve_study("ch3-1dof-wall"))
+        tune_se3.study_problem(kinds.resolve_study("ch3-1dof-wall"))
 
 
 def test_constrained_gains_round_trip_and_stay_inside_3_49():

@@ -35,44 +35,66 @@ class TeleopStudySpec(_Strict):
     cases: list[TeleopCaseSpec]
 
 
-def parse_teleop_study(raw: dict) -> TeleopStudySpec:
+def parse_teleop_study(raw: dict, file_names: bool = True) -> TeleopStudySpec:
     def check_slave(case, sim):
         wbc_study.check_gains(case.slave)
         se3_study.check_explicit_bounds(case, _symmetric("slave.K_D", case.slave.K_D, True), sim.dt)
 
-    cases, sim = se3_study.parse_cases(raw, TeleopCaseSpec, TeleopSimSpec, check_slave)
+    cases, sim = se3_study.parse_cases(raw, TeleopCaseSpec, TeleopSimSpec, check_slave, file_names)
     return TeleopStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
 
 
-def build(study: TeleopStudySpec):
-    """({(pc, filter): (indices, params, in_axes, config)}, model): every check done, nothing compiled."""
+def case_builder(study: TeleopStudySpec):
+    """(per_case(i, case, forward, backward) -> SE3TeleopParams, model). The model-dependent parts of a
+    case (initial pose and its tool position, the damping bound, which call MuJoCo's C API) are computed
+    once per distinct (q0, K_D): a sweep chunk of 10^4 scenarios usually has one."""
     from . import plant, teleop
 
     model = wbc_study.model_of(study)
     B_pinv = np.linalg.pinv(wbc_study.allocation(study))
+    nominal = plant.nominal_params(model)
+    at_q0 = {}
+
+    def model_parts(case):
+        key = (repr(case.slave.q0), repr(case.slave.K_D))
+        if key not in at_q0:
+            q0 = wbc_study.initial_q(model, case.slave)
+            K_D = _symmetric("slave.K_D", case.slave.K_D, True)
+            ratio = wbc_study.damping_step_ratio(model, q0, K_D, study.sim.dt)
+            if ratio >= 2.0:
+                raise StudyError(f"case '{case.name}': field 'slave.K_D': dt * max eig(Lambda_x^-1 K_D) = {ratio:.3g} >= 2 at q0")
+            at_q0[key] = (q0, K_D, plant.c_api_tool_pose(model, q0)[1])
+        return at_q0[key]
 
     def per_case(i, case, forward, backward):
-        q0 = wbc_study.initial_q(model, case.slave)
-        K_D = _symmetric("slave.K_D", case.slave.K_D, True)
-        ratio = wbc_study.damping_step_ratio(model, q0, K_D, study.sim.dt)
-        if ratio >= 2.0:
-            raise StudyError(f"case '{case.name}': field 'slave.K_D': dt * max eig(Lambda_x^-1 K_D) = {ratio:.3g} >= 2 at q0")
+        q0, K_D, tool_position = model_parts(case)
         slave = teleop.SamSlaveParams(
             wbc=wbc_study.wbc_gains(case.slave),
-            plant=plant.nominal_params(model)._replace(mass_scale=np.full(model.nbody, case.slave.mass_scale)),
+            plant=nominal._replace(mass_scale=np.full(model.nbody, case.slave.mass_scale)),
             q0=q0, thrust_pinv=B_pinv, u_max=study.sim.octarotor.u_max)
         pd = se3_study.slave_pd(case.slave.k_v, case.slave.k_w, K_D, case)
-        return se3_study.case_params(case, pd, slave, forward, backward, plant.c_api_tool_pose(model, q0)[1])
+        return se3_study.case_params(case, pd, slave, forward, backward, tool_position)
 
+    return per_case, model
+
+
+def build(study: TeleopStudySpec):
+    """({(pc, filter): (indices, params, in_axes, config)}, model): every check done, nothing compiled."""
+    per_case, model = case_builder(study)
     return se3_study.groups(study, per_case), model
+
+
+def make_slave(model):
+    """The SAM slave of ``se3_teleop`` on ``model`` (put on the device once)."""
+    from . import plant, teleop
+
+    return teleop.make_slave(*plant.put(model))
 
 
 def build_with_slave(study: TeleopStudySpec):
     """(groups as ``build``, make_slave, a description): what ``se3_study.run`` and ``tune_se3`` need."""
-    from . import plant, teleop
-
     batches, model = build(study)
-    return batches, teleop.make_slave(*plant.put(model)), "SAM teleoperation on SE(3), MJX"
+    return batches, make_slave(model), "SAM teleoperation on SE(3), MJX"
 
 
 def run_teleop_study(study: TeleopStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):

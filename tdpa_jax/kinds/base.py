@@ -1,0 +1,95 @@
+"""The study-kind interface: what a kind declares so that every engine (run, sweep, check) serves it.
+
+A kind is one module in ``tdpa_jax/kinds/`` that builds a ``StudyKind`` and is listed in
+``kinds.registry``. The engines know kinds only through this interface:
+
+- ``parse(raw, file_names) -> spec``: a TOML table -> a validated study spec (StudyError naming the field);
+- ``run(spec, out_dir, figures, progress) -> result``: the study runner (summary.json, tables, figures);
+- ``case_model`` / ``sim_model``: the pydantic models of one case and of ``[sim]``; the sweepable case
+  fields are the case model's dotted leaves (``case_fields``);
+- ``sweep``: a ``SweepSupport`` (how a chunk of sampled scenarios becomes one compiled, batched
+  rollout and its table), or None where the kind has no sweeps;
+- ``mjx``: the kind compiles MJX programs (the CLI switches XLA fusion off on CPU-only machines).
+
+Nothing here imports jax: the CLI reads a study's kind and sets its flags before jax is imported.
+"""
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, NamedTuple
+
+from ..config import StudyError
+
+
+def dotted_leaves(d: dict, prefix: str = ""):
+    """(dotted name, value) of every leaf of a nested dict (``{"a": {"b": 1}}`` -> ``("a.b", 1)``)."""
+    for key, val in d.items():
+        if isinstance(val, dict):
+            yield from dotted_leaves(val, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", val
+
+
+class SweepReport(NamedTuple):
+    """What a sweep's summary.json and figures show for a kind (column names of its results table)."""
+
+    quantiles: tuple[str, ...]  # summary.json quantiles
+    worst: tuple[tuple[str, bool], ...]  # (column, ascending): the five worst scenarios by id
+    maps: Mapping[str, tuple[tuple[str, str], ...]]  # figure name -> ((column, label), ...) over the two axes
+    fractions: Mapping[str, Callable[[Any], float]] = {}  # summary.json key -> f(results DataFrame)
+
+
+class ChunkProgram(NamedTuple):
+    """A sweep's chunks for one kind: how sampled values become parameters and a batched rollout."""
+
+    params: Callable  # (values: dotted name -> array, raw channel keys (forward, backward)) -> numpy Params, every leaf batched
+    rollout: Callable  # in_axes -> (params -> Summary), the vmapped rollout of one batch
+    steps: int  # time steps a scenario
+    check_size: Callable  # (per-device batch, itemsize or None) -> None, or StudyError naming chunk_size
+
+
+@dataclass(frozen=True)
+class SweepSupport:
+    """How a kind runs in ``tdpa-jax sweep`` / ``check``.
+
+    ``program(sweep, study)``: the ChunkProgram of a sweep (``study`` is the kind's validated one-case
+    study of the sweep's sim and defaults; built once a sweep, so it may cache per-model work);
+    ``metrics``: the Summary fields kept in the results table, in order (the verdicts are added; a test
+    holds them to the loop's Summary);
+    ``check_metrics``: ``check``'s default metrics; ``static_fields``: case fields that change the
+    compiled structure, {name: why} (a sweep rejects them); ``requires``: {swept field: (field,
+    value)} where a swept field acts only when another has a value (K needs compensator = "gain")."""
+
+    program: Callable
+    metrics: tuple[str, ...]
+    check_metrics: tuple[str, ...]
+    report: SweepReport
+    static_fields: Mapping[str, str] = field(default_factory=dict)
+    requires: Mapping[str, tuple[str, str]] = field(default_factory=dict)
+    categorical: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class StudyKind:
+    name: str
+    summary: str
+    parse: Callable  # (raw dict, file_names: bool) -> spec
+    run: Callable  # (spec, out_dir | None, figures, progress) -> result dict
+    case_model: type
+    sim_model: type
+    sweep: SweepSupport | None = None
+    mjx: bool = False
+
+    def case_fields(self) -> list[str]:
+        """The dotted case fields a sweep may set (not the name, nor the seed: a sweep draws the keys)."""
+        return sorted(k for k, _ in dotted_leaves(self.case_model().model_dump()) if k not in ("name", "seed"))
+
+    def check_field(self, name: str, where: str):
+        """StudyError naming ``name`` and the kind's closest fields when it is not one of its case fields."""
+        fields = self.case_fields()
+        if name in fields:
+            return
+        close = difflib.get_close_matches(name, fields, n=5, cutoff=0.5)
+        hint = f"closest: {', '.join(close)}; " if close else ""
+        raise StudyError(f"{where}: unknown parameter '{name}' for a '{self.name}' study ({hint}all fields: {', '.join(fields)})")

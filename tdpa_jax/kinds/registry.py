@@ -1,0 +1,65 @@
+"""The registry of study kinds and the study loaders that dispatch through it.
+
+Adding a kind: write its module (a ``StudyKind`` named ``KIND``, see ``kinds.base``) and list it in
+``KINDS`` below; every engine (``tdpa-jax run``, ``sweep``, ``check``) then serves it.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..config import StudyError
+from ..storage import read_toml
+from . import cartesian_teleop, sam_teleop, sam_wbc, teleop
+from .base import StudyKind
+
+KINDS: dict[str, StudyKind] = {k.KIND.name: k.KIND for k in (teleop, cartesian_teleop, sam_teleop, sam_wbc)}
+DEFAULT_KIND = "teleop"
+BUILTIN_DIR = Path(__file__).resolve().parent.parent / "studies"
+
+
+def get_kind(name) -> StudyKind:
+    """The kind called ``name``, or StudyError listing the kinds."""
+    if name not in KINDS:
+        raise StudyError(f"field 'kind': {name!r} is not a study kind; allowed: {', '.join(KINDS)}")
+    return KINDS[name]
+
+
+def kind_of(study) -> StudyKind:
+    """The kind of a parsed study spec (the Euclidean StudySpec has no ``kind`` field)."""
+    return get_kind(getattr(study, "kind", DEFAULT_KIND))
+
+
+def parse_any_study(raw: dict, file_names: bool = True):
+    """A study of any kind (top-level ``kind``, default "teleop"), validated by its kind."""
+    return get_kind(raw.get("kind", DEFAULT_KIND)).parse(raw, file_names)
+
+
+def load_study(path: str | Path):
+    """Read and validate a study TOML of any kind; every failure is a StudyError naming the file."""
+    path = Path(path)
+    raw = read_toml(path, "study file", StudyError)
+    try:
+        return parse_any_study(raw)
+    except StudyError as err:
+        raise StudyError(f"{path}: {err}") from None
+
+
+def builtin_studies() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
+
+
+def resolve_study(name_or_path: str):
+    """A built-in study name or a TOML path."""
+    builtins = builtin_studies()
+    if name_or_path in builtins:
+        return load_study(builtins[name_or_path])
+    if Path(name_or_path).suffix == ".toml" or Path(name_or_path).exists():
+        return load_study(name_or_path)
+    raise StudyError(f"unknown study '{name_or_path}': not a TOML file and not a built-in ({', '.join(builtins)})")
+
+
+def with_duration(study, duration: float):
+    """The same study (any kind) with sim.duration replaced, validated again (delays, ranges)."""
+    raw = study.model_dump()
+    raw["sim"]["duration"] = duration
+    return parse_any_study({key: raw[key] for key in ("name", "description", "kind", "sim", "cases") if key in raw})

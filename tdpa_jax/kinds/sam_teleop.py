@@ -1,0 +1,29 @@
+"""The SAM teleoperation kind (``kind = "sam-teleop"``): the SAM under its whole-body controller as the
+slave of the SE(3) P-F loop, chapter 5 (ch5-sam-teleop). Spec and runner: ``sam.teleop_study``."""
+from __future__ import annotations
+
+from ..sam import teleop_study
+from . import se3_common
+from .base import StudyKind, SweepReport
+
+REPORT = SweepReport(
+    quantiles=se3_common.REPORT.quantiles + ("slave_feasible_fraction",),
+    worst=se3_common.REPORT.worst + (("slave_feasible_fraction", True),),
+    maps={**se3_common.REPORT.maps,
+          "thrust_feasibility_map.png": (("slave_feasible_fraction", "thrust-feasible fraction of the steps"),)},
+    # a scenario is thrust-feasible when the allocation's thrusts were inside [0, u_max] at every step
+    fractions={"fraction_thrust_feasible": lambda df: float((df["slave_feasible_fraction"] >= 1.0).mean())},
+)
+
+
+def _run(study, out_dir, figures=True, progress=print):
+    return teleop_study.run_teleop_study(study, out_dir, figures=figures, progress=progress)
+
+
+KIND = StudyKind(
+    name="sam-teleop",
+    summary="SE(3) teleoperation of the SAM (MJX) under its whole-body controller (chapter 5)",
+    parse=teleop_study.parse_teleop_study, run=_run, case_model=teleop_study.TeleopCaseSpec,
+    sim_model=teleop_study.TeleopSimSpec, mjx=True,
+    sweep=se3_common.sweep_support(teleop_study.case_builder, teleop_study.make_slave, report=REPORT),
+)
