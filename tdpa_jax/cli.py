@@ -244,6 +244,8 @@ def _sweep_or_check(args) -> int:
         from .sweep import run_sweep
 
         summary = run_sweep(sweep, args.out, progress=not args.no_progress, precision=args.precision)
+        if jax.process_index() != 0:
+            print(f"process {jax.process_index()} of {jax.process_count()}: its chunks are written; process 0 merges them")
         if summary and "fraction_passive" in summary:
             t = summary["timing"]
             print(f"{summary['scenarios']} scenarios: {100 * summary['fraction_passive']:.2f} % passive, "

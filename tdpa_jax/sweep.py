@@ -16,7 +16,8 @@ with the same table bit for bit.
 
 Multi-host: call ``jax.distributed.initialize()`` in every process (``tdpa-jax sweep --distributed``
 does), all processes share DIR (a shared filesystem); process p runs the chunks c with
-c % process_count == p on its local devices, and process 0 merges once every chunk exists.
+c % process_count == p on its local devices; all processes meet at a barrier when their chunks are
+written, and process 0 merges them.
 """
 from __future__ import annotations
 
@@ -299,6 +300,10 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
         write(*in_flight)
     bar.close()
     elapsed = time.perf_counter() - t_start - runner.compile_s
+    if jax.process_count() > 1:  # every process has written its chunks before process 0 merges them
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("tdpa_jax.sweep: chunks written")
     if jax.process_index() != 0:
         return {}
     missing = [c for c in range(-(-n // size)) if chunk_status(_chunk_path(out_dir, c), run_hash, *_chunk_range(sweep, c)) != "ok"]

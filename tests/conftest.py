@@ -9,6 +9,12 @@ import sys
 USER_XLA_FLAGS = os.environ.get("XLA_FLAGS")
 os.environ["XLA_FLAGS"] = ((USER_XLA_FLAGS or "") + " --xla_disable_hlo_passes=fusion").strip()
 
+# The CLI subprocesses share one fresh persistent compilation cache for the session (tdpa_jax.cli):
+# a second compilation of the same program is skipped, and nothing is written to the user's cache.
+import tempfile  # noqa: E402
+
+os.environ.setdefault("TDPA_JAX_COMPILATION_CACHE", tempfile.mkdtemp(prefix="tdpa-jax-test-xla-"))
+
 import jax  # noqa: E402
 
 # Tests run in float64 (DESIGN section 4); the library itself never touches jax.config.

@@ -4,11 +4,9 @@ applies to every scenario), converted by the kind's ``case_params`` and stacked;
 whole chunk goes through the Euclidean column conversion at once."""
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 
-from ..config import LOSS_MODELS, _deep_merge, _dotted, channel_is_random
+from ..config import LOSS_MODELS, channel_is_random
 from .base import ChunkProgram, SweepReport, SweepSupport
 
 STATIC_FIELDS = {
@@ -38,15 +36,22 @@ REPORT = SweepReport(
                                   ("peak_force_slave", "peak slave force [N]"))})
 
 
+def _with(tree: dict, dotted_name: str, value) -> dict:
+    """``tree`` with the leaf at ``dotted_name`` replaced; only the dicts on its path are copied (the rest
+    is shared: validation reads it, nothing writes it, and a deep copy a scenario cost 10 ms)."""
+    head, _, rest = dotted_name.partition(".")
+    return {**tree, head: _with(tree.get(head, {}), rest, value) if rest else value}
+
+
 def scenario_cases(case_model, defaults: dict, values: dict[str, np.ndarray], batch: int) -> list:
     """The validated case of every scenario: the sweep's defaults with its sampled values set."""
+    columns = {name: np.asarray(vals).tolist() for name, vals in values.items()}  # numpy -> python, once
     cases = []
     for i in range(batch):
-        merged = copy.deepcopy(defaults)
-        for name, vals in values.items():
-            merged = _deep_merge(merged, _dotted(name, np.asarray(vals[i]).tolist()))
-        merged["name"] = f"scenario{i}"
-        cases.append(case_model.model_validate(merged))
+        merged = defaults
+        for name, vals in columns.items():
+            merged = _with(merged, name, vals[i])
+        cases.append(case_model.model_validate(_with(merged, "name", f"scenario{i}")))
     return cases
 
 

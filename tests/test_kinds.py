@@ -1,0 +1,240 @@
+"""Study kinds as plug-ins, and the engines on every kind: the registry and the layering; a sweep's
+sampled values are the values in the rollout's parameters for each kind; a SAM sweep killed after a
+chunk resumes to the uninterrupted table; ``check`` passes the committed SAM and 6-DoF baselines and
+catches a planted regression; bad sweeps of the SE(3) kinds name the field before compiling."""
+import ast
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import run_cli
+
+from tdpa_jax import check, kinds, sampling, se3_teleop, sweep, teleop
+from tdpa_jax.config import StudyError
+
+ROOT = Path(__file__).resolve().parents[1]
+SAM_CHECK = ROOT / "studies" / "ci-check-sam.toml"
+DEVICE_CHECK = ROOT / "studies" / "ci-check-6dof.toml"
+
+
+def _imports(path: Path) -> set[str]:
+    """The tdpa_jax modules a source file imports (relative imports resolved to their last name)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            names.add(node.module or "")
+            names.update(f"{node.module}.{a.name}" if node.module else a.name for a in node.names)
+        elif isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+    return names
+
+
+def test_every_kind_is_registered_and_config_knows_none():
+    assert set(kinds.KINDS) == {"teleop", "cartesian-teleop", "sam-teleop", "sam-wbc"}
+    for name in ("ch3-1dof-wall", "ch3-6dof-hug", "ch4-wbc", "ch5-sam-teleop"):
+        study = kinds.resolve_study(name)
+        assert kinds.kind_of(study).name == getattr(study, "kind", "teleop")
+    imported = _imports(ROOT / "tdpa_jax" / "config.py")
+    upward = [m for m in imported if any(k in m for k in ("kinds", "study", "sam", "sweep", "sampling", "teleop"))]
+    assert not upward, f"config.py imports the layers above it: {upward}"
+    for kind_module in (ROOT / "tdpa_jax" / "kinds").glob("*.py"):  # the engines sit above the kinds
+        engines = [m for m in _imports(kind_module) if m.split(".")[-1] in ("sweep", "check", "cli", "tune")]
+        assert not engines, f"{kind_module.name} imports engines: {engines}"
+
+
+def test_each_kind_declares_its_loops_summary():
+    assert kinds.get_kind("teleop").sweep.metrics == teleop.Summary._fields
+    assert kinds.get_kind("sam-teleop").sweep.metrics == se3_teleop.Summary._fields
+    device = kinds.get_kind("cartesian-teleop").sweep.metrics
+    assert set(se3_teleop.Summary._fields) - set(device) == {"slave_feasible_fraction"}
+
+
+def _runner(path: Path):
+    return sweep.ChunkRunner(sampling.load_sweep(str(path)))
+
+
+@pytest.mark.parametrize("path", [DEVICE_CHECK, SAM_CHECK], ids=["cartesian-teleop", "sam-teleop"])
+def test_sampled_values_are_the_values_in_the_rollout_parameters(path):
+    runner = _runner(path)
+    ids = np.arange(6)
+    params, values = runner.params(ids)
+    dt = runner.sweep.sim.dt
+    se3 = values.get("compensator", np.full(len(ids), "se3")) == "se3"
+    np.testing.assert_array_equal(np.asarray(params.k_rot), np.where(se3, values["k_R"], 0.0))
+    np.testing.assert_allclose(np.asarray(params.K_trans), np.where(se3, values["K_T"], 0.0)[:, None, None] * np.eye(3))
+    np.testing.assert_array_equal(np.asarray(params.forward.delay_steps), np.round(values["rtt_ms"] / 2e3 / dt))
+    np.testing.assert_array_equal(np.asarray(params.backward.delay_steps), np.round(values["rtt_ms"] / 2e3 / dt))
+    np.testing.assert_array_equal(np.asarray(params.forward.jitter_steps), np.round(values["channel.forward.jitter_ms"] / 1e3 / dt))
+    np.testing.assert_array_equal(np.asarray(params.forward.loss_good), values["channel.forward.loss"])
+    np.testing.assert_array_equal(np.asarray(params.backward.loss_good), values["channel.backward.loss"])
+    if "channel.forward.loss_model" in values:
+        gilbert = values["channel.forward.loss_model"] == "gilbert_elliott"
+        np.testing.assert_array_equal(np.asarray(params.forward.p_good_to_bad),
+                                      np.where(gilbert, values["channel.forward.p_good_to_bad"], 0.0))
+        np.testing.assert_array_equal(np.asarray(params.forward.loss_bad), np.where(gilbert, 1.0, values["channel.forward.loss"]))
+    if "slave.k_v" in values:
+        np.testing.assert_array_equal(np.asarray(params.slave_pd.k_v), values["slave.k_v"])
+    if "slave.mass_scale" in values:
+        np.testing.assert_array_equal(np.asarray(params.slave.plant.mass_scale), values["slave.mass_scale"][:, None]
+                                      * np.ones_like(np.asarray(params.slave.plant.mass_scale)))
+    again, _ = runner.params(ids[3:5])  # a scenario's parameters depend on (seed, id) alone
+    np.testing.assert_array_equal(np.asarray(again.forward.key), np.asarray(params.forward.key)[3:5])
+
+
+def _edit_sam(tmp_path, old: str, new: str) -> Path:
+    text = SAM_CHECK.read_text()
+    assert old in text
+    path = tmp_path / "edited.toml"
+    path.write_text(text.replace(old, new))
+    return path
+
+
+@pytest.mark.parametrize("old,new,needle", [
+    ('"slave.mass_scale" =', '"slave.mass_scal" =', "unknown parameter 'slave.mass_scal' for a 'sam-teleop' study (closest: slave.mass_scale"),
+    ('k_R = { dist = "log_uniform", low = 1e-2, high = 1.0 }', 'k_R = { dist = "log_uniform", low = 1e-2, high = 2.5 }', "k_R"),
+    ('"slave.mass_scale" = { dist = "uniform", low = 0.8, high = 1.2 }', 'pc = { grid = ["coupled", "concatenated"] }', "params.pc: cannot be swept"),
+    ('"slave.mass_scale" = { dist = "uniform", low = 0.8, high = 1.2 }', '"master_filter.enabled" = { dist = "choice", values = [true, false] }', "master_filter.enabled"),
+    ('"slave.mass_scale" = { dist = "uniform", low = 0.8, high = 1.2 }', '"slave.mass_scale" = { dist = "uniform", low = -0.5, high = 1.2 }', "mass_scale"),
+    ('high = 80.0', 'high = 200.0', "max_delay_ms"),
+    ('compensator = "se3"', 'compensator = "none"', "ignores k_R"),
+])
+def test_bad_sam_sweeps_name_the_field(tmp_path, old, new, needle):
+    with pytest.raises(StudyError) as err:
+        sampling.load_sweep(str(_edit_sam(tmp_path, old, new)))
+    assert needle in str(err.value)
+
+
+def test_bad_kind_and_unswept_kind_exit_2_naming_the_field(tmp_path):
+    (tmp_path / "study.toml").write_text('name = "x"\nkind = "quadrotor"\n')
+    (tmp_path / "s.toml").write_text('name = "s"\nbase = "study.toml"\nscenarios = 4\n')
+    res = run_cli("sweep", "s.toml", "--out", "o", cwd=tmp_path)
+    assert res.returncode == 2 and "field 'kind': 'quadrotor' is not a study kind" in res.stderr
+    (tmp_path / "w.toml").write_text('name = "w"\nbase = "ch4-wbc"\nscenarios = 4\n')
+    res = run_cli("check", "w.toml", "--baseline", "b.json", cwd=tmp_path)
+    assert res.returncode == 2 and "'sam-wbc' studies cannot be swept" in res.stderr
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.fixture(scope="module")
+def sam_runner():
+    """One compiled chunk program of the SAM check set, shared by the sweep and check tests below."""
+    return _runner(SAM_CHECK)
+
+
+class _Killed(Exception):
+    pass
+
+
+def test_sam_sweep_killed_after_a_chunk_resumes_to_the_same_table(sam_runner, tmp_path):
+    spec = sam_runner.sweep
+    reference = sweep.run_sweep(spec, tmp_path / "ref", progress=False, runner=sam_runner)
+    assert reference["kind"] == "sam-teleop" and reference["scenarios"] == 4
+    assert "fraction_thrust_feasible" in reference and (tmp_path / "ref" / "thrust_feasibility_map.png").exists()
+    collect = sam_runner.collect
+    calls = []
+
+    def dies_on_the_second_chunk(pending):
+        calls.append(1)
+        if len(calls) == 2:
+            raise _Killed
+        return collect(pending)
+
+    sam_runner.collect = dies_on_the_second_chunk
+    try:
+        with pytest.raises(_Killed):
+            sweep.run_sweep(spec, tmp_path / "killed", progress=False, runner=sam_runner)
+    finally:
+        sam_runner.collect = collect
+    assert [p.name for p in (tmp_path / "killed" / "chunks").glob("*.parquet")] == ["chunk-00000.parquet"]
+    assert not (tmp_path / "killed" / "results.parquet").exists()
+    sweep.run_sweep(spec, tmp_path / "killed", progress=False, runner=sam_runner)
+    ref = pd.read_parquet(tmp_path / "ref" / "results.parquet")
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "killed" / "results.parquet"), ref)
+    assert ref["peak_force_slave"].min() > 0 and ref["pos_drift_max"].min() > 0  # the set exercises the loop
+    assert ref["passive"].all() and ref["finite"].all()
+
+
+def test_sam_check_passes_the_committed_baseline_and_catches_a_planted_regression(sam_runner, tmp_path):
+    baseline = ROOT / "studies" / "ci-baseline-sam.json"
+    lines = []
+    assert check.run_check(sam_runner.sweep, baseline, out=lines.append, runner=sam_runner) == 0, "\n".join(lines)
+    planted = json.loads(baseline.read_text())
+    planted["metrics"]["peak_force_slave"][2] *= 0.9  # "now" has an 11 % higher slave force in scenario 2
+    (tmp_path / "planted.json").write_text(json.dumps(planted))
+    lines = []
+    assert check.run_check(sam_runner.sweep, tmp_path / "planted.json", out=lines.append, runner=sam_runner) == 1
+    row = next(line for line in "\n".join(lines).splitlines() if line.startswith("peak_force_slave"))
+    assert "REGRESSION" in row and " 2 " in row
+
+
+def test_device_check_passes_the_committed_baseline():
+    res = run_cli("check", DEVICE_CHECK, "--baseline", ROOT / "studies" / "ci-baseline-6dof.json", cwd=ROOT)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "all metrics within tolerance" in res.stdout and "pos_drift_final" in res.stdout
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+TWO_PROCESS_SWEEP = """
+name = "two-process"
+base = "ch3-1dof-wall"
+scenarios = 40
+seed = 5
+chunk_size = 8
+[sim]
+duration = 0.5
+max_delay_ms = 320
+[params]
+rtt_ms = { dist = "uniform", low = 0.0, high = 600.0 }
+"channel.forward.loss" = { dist = "uniform", low = 0.0, high = 0.3 }
+compensator = { dist = "choice", values = ["none", "accumulator", "gain"] }
+"""
+
+
+@pytest.mark.parametrize("kind", ["teleop", "cartesian-teleop"])
+def test_two_processes_through_the_cli_write_the_one_process_table(tmp_path, kind):
+    """Two local processes (coordinator on 127.0.0.1), each running its share of the chunks into one
+    directory: the merged table equals a one-process run's bit for bit. The Euclidean sweep is launched
+    with the environment variables of the README, the device sweep with the CLI's options."""
+    if kind == "teleop":
+        (tmp_path / "s.toml").write_text(TWO_PROCESS_SWEEP)
+        config = tmp_path / "s.toml"
+    else:
+        config = DEVICE_CHECK
+    address = f"127.0.0.1:{_free_port()}"
+    procs = []
+    for i in range(2):
+        if kind == "teleop":
+            env = {"JAX_COORDINATOR_ADDRESS": address, "JAX_NUM_PROCESSES": "2", "JAX_PROCESS_ID": str(i)}
+            args = ("sweep", config, "--out", "two", "--distributed", "--no-progress")
+        else:
+            env = {}
+            args = ("sweep", config, "--out", "two", "--distributed", "--coordinator-address", address,
+                    "--num-processes", "2", "--process-id", str(i), "--no-progress")
+        procs.append(run_cli(*args, cwd=tmp_path, env_extra=env, popen=True))
+    outputs = [p.communicate(timeout=900) for p in procs]
+    for p, (out, err) in zip(procs, outputs):
+        assert p.returncode == 0, out + err
+    assert "process 1 of 2" in outputs[1][0] and "results in" in outputs[0][0]
+    res = run_cli("sweep", config, "--out", "one", "--no-progress", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    two, one = (pd.read_parquet(tmp_path / d / "results.parquet") for d in ("two", "one"))
+    pd.testing.assert_frame_equal(two, one)
+
+
+def test_distributed_options_are_checked_before_anything_runs(tmp_path):
+    (tmp_path / "s.toml").write_text(TWO_PROCESS_SWEEP)
+    res = run_cli("sweep", "s.toml", "--out", "o", "--distributed", "--num-processes", "2", "--process-id", "2",
+                  "--coordinator-address", "127.0.0.1:1", cwd=tmp_path)
+    assert res.returncode == 2 and "allowed range 0 <= process id < number of processes" in res.stderr
+    res = run_cli("sweep", "s.toml", "--out", "o", "--distributed", "--num-processes", "2", cwd=tmp_path)
+    assert res.returncode == 2 and "--coordinator-address, --process-id: needed" in res.stderr
+    assert not (tmp_path / "o").exists()
