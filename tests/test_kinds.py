@@ -238,3 +238,35 @@ def test_distributed_options_are_checked_before_anything_runs(tmp_path):
     res = run_cli("sweep", "s.toml", "--out", "o", "--distributed", "--num-processes", "2", cwd=tmp_path)
     assert res.returncode == 2 and "--coordinator-address, --process-id: needed" in res.stderr
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("path,extra", [
+    (DEVICE_CHECK, {"twist_feedforward": '{ dist = "uniform", low = 0.0, high = 1.0 }',
+                    '"operator.k_v"': '{ dist = "uniform", low = 100.0, high = 400.0 }',
+                    '"wall.stiffness"': '{ grid = [1000.0, 5000.0] }', "loss": '{ dist = "uniform", low = 0.0, high = 0.2 }'}),
+    (SAM_CHECK, {'"slave.k_v"': '{ dist = "uniform", low = 300.0, high = 600.0 }', '"slave.K_m"': "0.1",
+                 '"channel.backward.loss_model"': '{ dist = "choice", values = ["bernoulli", "gilbert_elliott"] }',
+                 "compensator": '{ dist = "choice", values = ["none", "se3"] }'}),
+], ids=["cartesian-teleop", "sam-teleop"])
+def test_vectorised_chunk_parameters_equal_the_case_by_case_ones(tmp_path, monkeypatch, path, extra):
+    """The fast path (base parameters broadcast, swept leaves set as columns) builds exactly what
+    validating every scenario's case and converting it one by one builds."""
+    import jax
+
+    from tdpa_jax.kinds import se3_common
+
+    text = path.read_text().replace("[params]\n", "[params]\n" + "".join(f"{k} = {v}\n" for k, v in extra.items()))
+    (tmp_path / "s.toml").write_text(text)
+    spec = sampling.load_sweep(str(tmp_path / "s.toml"))
+    study = sampling.sweep_study(spec)
+    fast, slow = (spec.study_kind().sweep.program(spec, study, vectorise=v) for v in (True, False))
+    values, keys = sampling.sample(spec, np.arange(7))
+    b = slow.params(values, keys)
+
+    def no_cases(*args):
+        raise AssertionError("the vectorised path built the scenarios' cases")
+
+    monkeypatch.setattr(se3_common, "scenario_cases", no_cases)
+    a = fast.params(values, keys)
+    for (where, x), y in zip(jax.tree_util.tree_leaves_with_path(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=jax.tree_util.keystr(where))

@@ -24,5 +24,6 @@ KIND = StudyKind(
     parse=device_study.parse_device_study, run=_run, case_model=device_study.DeviceCaseSpec, sim_model=SE3SimSpec,
     # the device slave has no actuator check: its thrust-feasibility column would always read 1
     sweep=se3_common.sweep_support(lambda study: (device_study.case_params, None), _make_slave,
+                                   {"slave.k_v": ("slave_pd", "k_v"), "slave.k_w": ("slave_pd", "k_w")},
                                    metrics=tuple(m for m in se3_common.SUMMARY_METRICS if m != "slave_feasible_fraction")),
 )

@@ -16,6 +16,15 @@ REPORT = SweepReport(
 )
 
 
+# the whole-body controller's Cartesian stiffness is also the slave PD's (teleop_study.case_builder)
+SLAVE_LEAF_FIELDS = {
+    "slave.k_v": (("slave_pd", "k_v"), ("slave", "wbc", "k_v")),
+    "slave.k_w": (("slave_pd", "k_w"), ("slave", "wbc", "k_w")),
+    "slave.K_m": ("slave", "wbc", "K_m"), "slave.K_d10": ("slave", "wbc", "K_d10"),
+    "slave.mass_scale": ("slave", "plant", "mass_scale"),
+}
+
+
 def _run(study, out_dir, figures=True, progress=print):
     return teleop_study.run_teleop_study(study, out_dir, figures=figures, progress=progress)
 
@@ -25,5 +34,5 @@ KIND = StudyKind(
     summary="SE(3) teleoperation of the SAM (MJX) under its whole-body controller (chapter 5)",
     parse=teleop_study.parse_teleop_study, run=_run, case_model=teleop_study.TeleopCaseSpec,
     sim_model=teleop_study.TeleopSimSpec, mjx=True,
-    sweep=se3_common.sweep_support(teleop_study.case_builder, teleop_study.make_slave, report=REPORT),
+    sweep=se3_common.sweep_support(teleop_study.case_builder, teleop_study.make_slave, SLAVE_LEAF_FIELDS, report=REPORT),
 )

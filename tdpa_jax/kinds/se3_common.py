@@ -55,6 +55,80 @@ def scenario_cases(case_model, defaults: dict, values: dict[str, np.ndarray], ba
     return cases
 
 
+def _replace(tree, path: tuple[str, ...], value):
+    """A NamedTuple tree with the leaf at ``path`` (attribute names) replaced."""
+    head, *rest = path
+    return tree._replace(**{head: _replace(getattr(tree, head), tuple(rest), value) if rest else value})
+
+
+def _scalars(column) -> np.ndarray | None:
+    """A sampled column as floats, or None where it holds lists or matrices (those take the slow path)."""
+    column = np.asarray(column)
+    return column.astype(float) if column.ndim == 1 and column.dtype.kind in "fiub" else None
+
+
+# Case fields whose effect on the parameters is one leaf, set for a whole chunk at once: field ->
+# parameter path (the kinds add their slave's). ``compensator``, ``k_R``, ``K_T`` and the channel are
+# handled together in ``vectorised_params``; any other swept field takes the per-scenario path.
+LEAF_FIELDS = {
+    "twist_feedforward": ("slave_pd", "twist_feedforward"),
+    "operator.k_v": ("operator", "k_v"), "operator.k_w": ("operator", "k_w"),
+    "wall.stiffness": ("wall", "stiffness"), "wall.damping": ("wall", "damping"),
+}
+
+
+def _channel_field(name: str) -> bool:
+    return name in ("rtt_ms", "loss") or (name.startswith("channel.") and not name.endswith(("delay_trace_ms", "trace_dt")))
+
+
+def vectorised_params(base_params, base_case, sim, values: dict, keys, leaf_fields: dict):
+    """The chunk's parameters without a per-scenario case: the base case's parameters broadcast, the
+    swept leaves set as columns. None when a swept field is not one of these (``leaf_fields``, the
+    gains, the channel) or holds non-scalar values; the per-scenario path then builds them, and a test
+    holds both paths to the same parameters."""
+    import jax
+
+    from .. import scenario, se3_study
+
+    batch = len(keys[0])
+    columns = {}
+    for name, column in values.items():
+        categorical = name == "compensator" or name.endswith("loss_model")
+        col = np.asarray(column) if categorical else _scalars(column)
+        if col is None or not (name in leaf_fields or name in ("compensator", "k_R", "K_T") or _channel_field(name)):
+            return None
+        columns[name] = col
+    params = jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], batch, axis=0), base_params)
+    for name, path in leaf_fields.items():
+        if name in columns:
+            for one_path in (path if isinstance(path[0], tuple) else (path,)):
+                leaf = np.asarray(getattr_path(params, one_path))
+                params = _replace(params, one_path, np.broadcast_to(
+                    columns[name].reshape((batch,) + (1,) * (leaf.ndim - 1)), leaf.shape).astype(leaf.dtype))
+    if {"compensator", "k_R", "K_T"} & set(columns):
+        if "K_T" not in columns and np.ndim(base_case.K_T) > 0:
+            return None  # a per-axis base K_T with a swept compensator: the per-scenario path
+        se3 = columns.get("compensator", np.full(batch, base_case.compensator)) == "se3"
+        k_R = columns.get("k_R", np.full(batch, float(base_case.k_R)))
+        K_T = columns.get("K_T", np.full(batch, float(np.asarray(base_case.K_T, float).ravel()[0])))
+        params = params._replace(k_rot=np.where(se3, k_R, 0.0),
+                                 K_trans=np.where(se3, K_T, 0.0)[:, None, None] * np.eye(3))
+    # the channel of every scenario through the Euclidean column conversion (as se3_study.channels)
+    cols = {k: np.repeat(v, batch, axis=0) for k, v in scenario.case_columns([se3_study.channel_case(base_case)], 1).items()}
+    for name, col in sorted(columns.items(), key=lambda item: item[0] == "loss"):  # the shorthand overrides, as in channel_case
+        targets = ([f"channel.{d}.loss" for d in ("forward", "backward")] if name == "loss" else [name])
+        for target in targets if _channel_field(name) else []:
+            cols[target] = (np.array([LOSS_MODELS.index(v) for v in col]) if target.endswith("loss_model") else col)
+    return params._replace(forward=scenario.channel_params(cols, "forward", keys[0], sim),
+                           backward=scenario.channel_params(cols, "backward", keys[1], sim))
+
+
+def getattr_path(tree, path: tuple[str, ...]):
+    for name in path:
+        tree = getattr(tree, name)
+    return tree
+
+
 def stack(trees: list):
     """Per-scenario parameter trees -> one tree with every leaf batched (numpy)."""
     import jax
@@ -62,9 +136,10 @@ def stack(trees: list):
     return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
 
 
-def program(sweep, study, case_builder, make_slave) -> ChunkProgram:
+def program(sweep, study, case_builder, make_slave, leaf_fields=LEAF_FIELDS, vectorise=True) -> ChunkProgram:
     """The ChunkProgram of an SE(3) kind: ``case_builder(study) -> (per_case(i, case, forward, backward),
-    model)``; ``make_slave(model)`` the slave of ``se3_teleop.batched_rollout``."""
+    model)``; ``make_slave(model)`` the slave of ``se3_teleop.batched_rollout``; ``leaf_fields`` the
+    kind's one-leaf fields (``vectorised_params``; ``vectorise=False`` always builds case by case)."""
     from .. import se3_study, se3_teleop, sizes
     from .teleop import swept_random_channel
 
@@ -75,8 +150,14 @@ def program(sweep, study, case_builder, make_slave) -> ChunkProgram:
     make_case_slave = make_slave(model)  # params -> the slave model inside the trace
     trace = len(base.channel.forward.delay_trace_ms) * max(1, round(base.channel.forward.trace_dt / study.sim.dt)) + 1
 
+    base_channels = se3_study.channels([se3_study.channel_case(base)], study.sim)
+    base_params = per_case(0, base, *(type(c)(*(np.asarray(leaf)[0] for leaf in c)) for c in base_channels))
+
     def params(values, keys):
         batch = len(keys[0])
+        fast = vectorised_params(base_params, base, study.sim, values, keys, leaf_fields) if vectorise else None
+        if fast is not None:
+            return fast
         cases = scenario_cases(type(base), sweep.defaults, values, batch)
         forward, backward = se3_study.channels([se3_study.channel_case(c) for c in cases], study.sim, keys)
         pick = lambda tree, i: type(tree)(*(np.asarray(leaf)[i] for leaf in tree))
@@ -93,8 +174,9 @@ def program(sweep, study, case_builder, make_slave) -> ChunkProgram:
     return ChunkProgram(params, rollout, cfg.steps, check_size)
 
 
-def sweep_support(case_builder, make_slave, metrics=SUMMARY_METRICS, report=REPORT) -> SweepSupport:
+def sweep_support(case_builder, make_slave, slave_leaf_fields: dict, metrics=SUMMARY_METRICS, report=REPORT) -> SweepSupport:
+    leaf_fields = {**LEAF_FIELDS, **slave_leaf_fields}
     return SweepSupport(
-        program=lambda sweep, study: program(sweep, study, case_builder, make_slave),
+        program=lambda sweep, study, vectorise=True: program(sweep, study, case_builder, make_slave, leaf_fields, vectorise),
         metrics=metrics, check_metrics=CHECK_METRICS, report=report,
         static_fields=STATIC_FIELDS, requires=REQUIRES, categorical=CATEGORICAL)
