@@ -74,6 +74,7 @@ def _parser() -> argparse.ArgumentParser:
     tu.add_argument("--out", type=Path, required=True)
     tu.add_argument("--precision", choices=["float64", "float32"], default="float64",
                     help="the rollouts' float type (float32 with x64 off: draws and gradients in float32 too)")
+    tu.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
     tu.add_argument("--no-progress", action="store_true")
     return p
 
@@ -188,7 +189,9 @@ def _tune(args) -> int:
     from .tune import load_tune, run_tune
 
     try:
-        spec, train, holdout = load_tune(args.config)
+        spec, train, holdout = load_tune(args.config, quick=args.quick)
+        if train.study_kind().mjx:
+            _unfused_cpu_compilation()  # nothing has been computed yet
         result = run_tune(spec, train, holdout, args.out, progress=not args.no_progress)
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)

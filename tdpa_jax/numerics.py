@@ -65,3 +65,14 @@ def vdot(a, b):
 def matvec(A, x):
     """A x for small A (..., m, n) and x (..., n)."""
     return jnp.sum(A * x[..., None, :], axis=-1)
+
+
+def smooth_peak(acc, n: float, p: float, eps: float = 1e-30):
+    """P_p = (acc / n + eps)^(1/p) of an accumulated sum of |x_k|^p over n steps: a smooth peak measure
+    for tuning objectives (eps > 0 keeps its gradient finite where acc = 0)."""
+    return (acc / n + eps) ** (1.0 / p)
+
+
+def root(x):
+    """sqrt(x + 1e-24): a norm from its square, with a finite gradient at 0 (unlike sqrt(.)^2 chains)."""
+    return jnp.sqrt(x + 1e-24)

@@ -186,6 +186,28 @@ def before_after_figure(traces: dict, title: str) -> bytes:
     return _png(fig)
 
 
+def se3_before_after_figure(traces: dict, title: str) -> bytes:
+    """SE(3) tuning: slave and master x positions, position and rotation drift, slave force norm of one
+    scenario, for each labelled run (``se3_teleop.Output`` fields as numpy)."""
+    plt = _plt()
+    fig, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
+    for label, tr in traces.items():
+        t = tr["t"]
+        line, = axes[0].plot(t, tr["p_slave"][:, 0], label=f"slave x ({label})")
+        axes[0].plot(t, tr["p_master"][:, 0], ":", color=line.get_color(), lw=0.8, label=f"master x ({label})")
+        axes[1].plot(t, 1e3 * tr["pos_drift"], label=label)
+        axes[2].plot(t, 1e3 * tr["rot_drift"], label=label)
+        axes[3].plot(t, np.linalg.norm(tr["wrench_slave"][:, 3:], axis=-1), lw=0.8, label=label)
+    for ax, label in zip(axes, ["(a) position [m]", "(b) |p_E| [mm]", "(c) angle(R_E) [mrad]", "(d) |f_s| [N]"]):
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return _png(fig)
+
+
 def delay_figure(rows: list[dict]) -> bytes:
     """Final position drift and peak slave force against RTT, one line per (compensator, loss)."""
     plt = _plt()

@@ -172,6 +172,11 @@ def parse_sweep(raw: dict, base_dir: Path | None = None, quick: bool = False) ->
         sweep = SweepSpec.model_validate(raw)
     except ValidationError as err:
         raise StudyError("invalid sweep:\n  " + "\n  ".join(_format(err, ""))) from None
+    try:
+        sweep.base_case()
+    except ValidationError as err:
+        raise StudyError(f"invalid sweep defaults for a '{sweep.kind}' study:\n  "
+                         + "\n  ".join(_format(err, "defaults: "))) from None
     if quick:
         q = sweep.quick
         sim = sweep.sim.model_copy(update={"duration": q.duration} if q.duration else {})

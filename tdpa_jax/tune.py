@@ -5,15 +5,22 @@ A tuning config (TOML) names the task and its scenarios as two sweeps (the keys 
 ``[holdout]`` (other delays and losses) for validation; ``[tune]`` the parameters and their start
 values; ``[objective]`` the weights; ``[optimizer]`` the optax optimiser by name and its schedule.
 
-Tunable (1-DoF/3-DoF P-F loop of ``teleop``), each reparametrised so that every iterate is valid:
-  K        the gain-K compensator (3.32), comp_gain = K I; K = 2 sigmoid(theta) in (0, 2) (3.49)
-  slave_kp slave PD stiffness, softplus(theta) > 0
-  slave_kd slave PD damping, softplus(theta) > 0
-Every training scenario uses the tuned values (the sampled compensator type is replaced by gain-K).
+Any study kind with tunable gains (``kinds.base.TuneSupport``) is tuned the same way; the kind of
+``[train].base`` decides. Each gain is reparametrised so that every iterate is valid:
+  teleop (1-DoF/3-DoF, ``kinds.teleop``):
+    K          the gain-K compensator (3.32), comp_gain = K I; K = 2 sigmoid(theta) in (0, 2) (3.49)
+    slave_kp   slave PD stiffness, softplus(theta) > 0;  slave_kd  slave PD damping, softplus > 0
+  cartesian-teleop, sam-teleop (``kinds.se3_common``):
+    k_R, K_T   the SE(3) compensator (3.39)-(3.40) (K_T I_3), 2 sigmoid(theta) in (0, 2) (3.49)
+    slave.k_v, slave.k_w   the slave's Cartesian PD (4.16) stiffnesses (for the SAM also the
+               whole-body controller's), softplus;  SAM: slave.K_m, slave.K_d10 the null-space task (4.19)
+Every training scenario uses the tuned values (a sampled compensator type "none" is overridden).
 
 Objective per scenario, averaged over the batch (weights from ``[objective]``):
   w_rms drift_rms + w_final |drift_final| + w_peak (P_p(F_s) + P_p(F_m)) + w_rate P_p(dF_s/dt)
-  + w_passivity max(-min margin, 0),   P_p(x) = (mean_k |x_k|^p)^(1/p), a smooth peak (p = ``peak_power``).
+  + w_passivity max(-min margin, 0),   P_p(x) = (mean_k |x_k|^p)^(1/p), a smooth peak (p = ``peak_power``);
+  the SE(3) kinds' drift is |p_E| [m], plus rot_drift_rms and rot_drift_final [per rad] of angle(R_E).
+``[quick]`` (``tdpa-jax tune --quick``): fewer scenarios, shorter windows, fewer iterations.
 Training differentiates the rollout with the exact PC law by default, by forward mode for up to three
 gains (one tangent per gain, a forward's memory) or by reverse mode through ``scanning.checkpointed_scan``
 (memory ~ sqrt(T) carries), ``optimizer.gradient`` (``gradient_fn``). Its gradient is the exact derivative between
@@ -41,8 +48,9 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, ValidationError
 
-from .config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir, read_toml
-from .storage import atomic_write, package_versions, strict_json
+from .config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir
+from .kinds.teleop import apply_gains, objective  # noqa: F401  (the 1-DoF/3-DoF objective, as before kinds)
+from .storage import atomic_write, package_versions, read_toml, strict_json
 
 BUILTIN_DIR = Path(__file__).parent / "studies" / "tune"
 THETA_LIMIT = 30.0  # |theta| clip: K stays in [2 sigmoid(-30), 2 sigmoid(30)], strictly inside (0, 2)
@@ -51,8 +59,10 @@ CONVERGENT_GAINS = ("K", "k_R", "K_T")  # compensator gains, 2 sigmoid(theta) in
 
 
 class ObjectiveSpec(_Strict):
-    drift_rms: NonNeg = 100.0  # per m
+    drift_rms: NonNeg = 100.0  # per m (per rad for the rotary 1-DoF task); SE(3) kinds: the position drift |p_E|
     drift_final: NonNeg = 100.0
+    rot_drift_rms: NonNeg = 0.0  # per rad of rotation drift angle(R_E): SE(3) kinds only
+    rot_drift_final: NonNeg = 0.0
     force_peak: NonNeg = 0.01  # per N, slave + master smooth peaks
     force_rate: NonNeg = 0.0  # per N/s
     passivity: NonNeg = 1000.0  # per J of negative margin
@@ -76,6 +86,16 @@ class OptimizerSpec(_Strict):
     gradient: Literal["auto", "forward", "reverse"] = "auto"  # auto: forward up to FORWARD_MODE_MAX_GAINS gains
 
 
+class QuickTuneSpec(_Strict):
+    """``tdpa-jax tune --quick``: a small variant (fewer scenarios, shorter windows, fewer iterations)."""
+
+    train_scenarios: Annotated[int, Field(ge=1)] | None = None
+    holdout_scenarios: Annotated[int, Field(ge=1)] | None = None
+    train_duration: Pos | None = None
+    holdout_duration: Pos | None = None
+    steps: Annotated[int, Field(ge=1)] | None = None
+
+
 class TuneSpec(_Strict):
     name: str
     description: str = ""
@@ -84,12 +104,19 @@ class TuneSpec(_Strict):
     tune: dict[str, float]
     objective: ObjectiveSpec = ObjectiveSpec()
     optimizer: OptimizerSpec = OptimizerSpec()
+    quick: QuickTuneSpec = QuickTuneSpec()
 
     def config_hash(self) -> str:
-        return hashlib.sha256(json.dumps(self.model_dump(), sort_keys=True).encode()).hexdigest()[:16]
+        config = self.model_dump()
+        for key in ("rot_drift_rms", "rot_drift_final"):  # unset: the hash of a config written before they existed
+            if config["objective"][key] == 0.0:
+                del config["objective"][key]
+        if config["quick"] == QuickTuneSpec().model_dump():
+            del config["quick"]
+        return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:16]
 
 
-PARAMETERS = {"K": "(0, 2)", "slave_kp": "> 0", "slave_kd": "> 0"}
+RANGES = {"convergent": "in (0, 2) (3.49)", "positive": "> 0"}
 
 
 def _sweep(raw: dict, which: str, name: str, base_dir):
@@ -99,10 +126,18 @@ def _sweep(raw: dict, which: str, name: str, base_dir):
         sweep = parse_sweep({"name": f"{name}-{which}", **raw}, base_dir)
     except StudyError as err:
         raise StudyError(f"[{which}]: {err}") from None
-    if sweep.kind != "teleop":  # the SE(3) kinds are tuned from Python (tune_se3) for now
-        raise StudyError(f"[{which}]: field 'base': `tdpa-jax tune` tunes 'teleop' studies (1-DoF and 3-DoF); "
-                         f"'{sweep.kind}' studies are tuned from Python with tdpa_jax.tune_se3 (README)")
+    if sweep.study_kind().tune is None:
+        raise StudyError(f"[{which}]: field 'base': '{sweep.kind}' studies have no tunable gains")
     return sweep
+
+
+def _quick_raw(raw: dict, which: str, scenarios, duration) -> dict:
+    raw = dict(raw)
+    if scenarios:
+        raw["scenarios"] = scenarios
+    if duration:
+        raw["sim"] = {**raw.get("sim", {}), "duration": duration}
+    return raw
 
 
 def _is_optimiser(fn) -> bool:
@@ -117,28 +152,48 @@ def _is_optimiser(fn) -> bool:
         return False
 
 
-def parse_tune(raw: dict, base_dir: Path | None = None):
-    """(TuneSpec, train SweepSpec, holdout SweepSpec); every check before anything compiles."""
+def parse_tune(raw: dict, base_dir: Path | None = None, quick: bool = False):
+    """(TuneSpec, train SweepSpec, holdout SweepSpec); every check before anything compiles.
+    ``quick``: the config's ``[quick]`` variant."""
     try:
         spec = TuneSpec.model_validate(raw)
     except ValidationError as err:
         raise StudyError("invalid tuning config:\n  " + "\n  ".join(_format(err, ""))) from None
+    if quick:
+        q = spec.quick
+        spec = spec.model_copy(update={
+            "train": _quick_raw(spec.train, "train", q.train_scenarios, q.train_duration),
+            "holdout": _quick_raw(spec.holdout, "holdout", q.holdout_scenarios, q.holdout_duration),
+            "optimizer": spec.optimizer.model_copy(update={"steps": q.steps} if q.steps else {})})
+    train = _sweep(spec.train, "train", spec.name, base_dir)
+    holdout = _sweep(spec.holdout, "holdout", spec.name, base_dir)
+    if holdout.kind != train.kind:
+        raise StudyError(f"field 'holdout.base': a '{holdout.kind}' study, train's is a '{train.kind}' study")
+    support = train.study_kind().tune
     if not spec.tune:
-        raise StudyError(f"field 'tune': name at least one parameter ({', '.join(PARAMETERS)})")
+        raise StudyError(f"field 'tune': name at least one parameter ({', '.join(support.tunables)})")
     for key, value in spec.tune.items():
-        if key not in PARAMETERS:
-            raise StudyError(f"field 'tune.{key}': not a tunable parameter; allowed: {', '.join(PARAMETERS)}")
-        if not np.isfinite(value) or value <= 0 or (key == "K" and value >= 2):
-            raise StudyError(f"field 'tune.{key}': start value {value} must be {PARAMETERS[key]}")
+        if key not in support.tunables:
+            raise StudyError(f"field 'tune.{key}': not a tunable parameter of '{train.kind}' studies; allowed: "
+                             f"{', '.join(support.tunables)}")
+        convergent = support.tunables[key] == "convergent"
+        if not np.isfinite(value) or value <= 0 or (convergent and value >= 2):
+            raise StudyError(f"field 'tune.{key}': start value {value} must be {RANGES[support.tunables[key]]}")
+    if not support.rotation:
+        for key in ("rot_drift_rms", "rot_drift_final"):
+            if getattr(spec.objective, key):
+                raise StudyError(f"field 'objective.{key}': weighs the rotation drift of the SE(3) kinds; a "
+                                 f"'{train.kind}' study has none (allowed: 0)")
+    if spec.optimizer.temperature and not support.relaxation:
+        raise StudyError(f"field 'optimizer.temperature': '{train.kind}' studies have no smooth PC relaxation "
+                         "(allowed: 0, the exact law)")
     import optax
 
     if not _is_optimiser(getattr(optax, spec.optimizer.name, None)):
         raise StudyError(f"field 'optimizer.name': {spec.optimizer.name!r} is not an optax optimiser taking a "
                          "learning_rate (e.g. adam, adamw, sgd, lion, rmsprop)")
-    train = _sweep(spec.train, "train", spec.name, base_dir)
-    holdout = _sweep(spec.holdout, "holdout", spec.name, base_dir)
     for key in ("dt", "dof", "pc"):  # the durations may differ: train on short windows
-        if getattr(train.sim, key) != getattr(holdout.sim, key):
+        if getattr(train.sim, key, None) != getattr(holdout.sim, key, None):
             raise StudyError(f"field 'holdout.sim.{key}': must equal train's ({getattr(train.sim, key)})")
     return spec, train, holdout
 
@@ -147,12 +202,12 @@ def builtin_tunes() -> dict[str, Path]:
     return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
 
 
-def load_tune(path_or_name: str):
+def load_tune(path_or_name: str, quick: bool = False):
     builtins = builtin_tunes()
     path = builtins.get(path_or_name, Path(path_or_name))
     raw = read_toml(path, f"tuning config (built-ins: {', '.join(builtins)})", StudyError)
     try:
-        return parse_tune(raw, path.parent)
+        return parse_tune(raw, path.parent, quick)
     except StudyError as err:
         raise StudyError(f"{path}: {err}") from None
 
@@ -167,7 +222,8 @@ def to_unconstrained(values: dict[str, float]) -> dict[str, float]:
 
 
 def constrain(theta: dict):
-    """Gain values from theta: K, k_R, K_T = 2 sigmoid (in (0, 2), (3.49)), controller gains softplus (> 0)."""
+    """Gain values from theta: K, k_R, K_T = 2 sigmoid (in (0, 2), (3.49)), controller gains softplus (> 0).
+    (Every kind's "convergent" tunables are these three names, ``kinds.base.TuneSupport``.)"""
     import jax
     import jax.numpy as jnp
 
@@ -176,34 +232,6 @@ def constrain(theta: dict):
         t = jnp.clip(t, -THETA_LIMIT, THETA_LIMIT)
         out[key] = 2.0 * jax.nn.sigmoid(t) if key in CONVERGENT_GAINS else jax.nn.softplus(t)
     return out
-
-
-def apply_gains(params, gains: dict, dof: int):
-    """Params with the tuned gains set on every scenario (batched leaves keep their batch axis)."""
-    import jax.numpy as jnp
-
-    if "K" in gains:
-        eye = jnp.eye(dof, dtype=params.comp_gain.dtype)
-        params = params._replace(comp_gain=jnp.broadcast_to(gains["K"] * eye, params.comp_gain.shape))
-    pd = params.slave_pd
-    if "slave_kp" in gains:
-        pd = pd._replace(stiffness=jnp.broadcast_to(gains["slave_kp"], pd.stiffness.shape).astype(pd.stiffness.dtype))
-    if "slave_kd" in gains:
-        pd = pd._replace(damping=jnp.broadcast_to(gains["slave_kd"], pd.damping.shape).astype(pd.damping.dtype))
-    return params._replace(slave_pd=pd)
-
-
-def smooth_peak(acc, n: float, p: float, eps: float = 1e-30):
-    """P_p = (acc / n + eps)^(1/p) of an accumulated sum of |x_k|^p over n steps: a smooth peak measure
-    (eps > 0 keeps its gradient finite where acc = 0)."""
-    return (acc / n + eps) ** (1.0 / p)
-
-
-def root(x):
-    """sqrt(x + 1e-24): a norm from its square, with a finite gradient at 0 (unlike sqrt(.)^2 chains)."""
-    import jax.numpy as jnp
-
-    return jnp.sqrt(x + 1e-24)
 
 
 def resolved_gradient_mode(mode: str, n_gains: int) -> str:
@@ -244,65 +272,34 @@ def gradient_fn(fn, mode: str, n_gains: int):
     return value_and_grad
 
 
-def objective(config, params, weights: ObjectiveSpec, segment=None):
-    """(J, terms) of one scenario; differentiable (checkpointed scan), exact law when config.pc_temperature == 0."""
-    import jax.numpy as jnp
-
-    from . import teleop
-    from .scanning import checkpointed_scan
-
-    p, dt = weights.peak_power, params.dt
-    zero = jnp.zeros((), params.x0.dtype)
-
-    def body(carry):
-        state, acc_slave, acc_master, acc_rate, previous = carry
-        state, out = teleop.step(config, state, params)
-        power = lambda x: jnp.sum((x * x) ** (p / 2))  # noqa: E731  |x|^p summed over DoFs, smooth at 0
-        rate = (out.force_slave - previous) / dt
-        return (state, acc_slave + power(out.force_slave), acc_master + power(out.force_master),
-                acc_rate + power(rate), out.force_slave), None
-
-    start = (teleop.init(config, params), zero, zero, zero, jnp.zeros_like(params.x0))
-    state, acc_slave, acc_master, acc_rate, _ = checkpointed_scan(body, start, config.steps, segment)
-    s = teleop.summarize(state, config.steps)
-    n = float(config.steps)
-    terms = {
-        "drift_rms": root(state.metrics.drift_sq_sum / n),
-        "drift_final": root(jnp.sum(state.drift ** 2)),
-        "force_peak": smooth_peak(acc_slave, n, p) + smooth_peak(acc_master, n, p),
-        "force_rate": smooth_peak(acc_rate, n, p),
-        "passivity": jnp.maximum(-s.min_passivity_margin, 0.0),
-    }
-    J = sum(getattr(weights, k) * v for k, v in terms.items())
-    terms.update(peak_slave_force=s.peak_slave_force, peak_master_force=s.peak_master_force,
-                 min_passivity_margin=s.min_passivity_margin)
-    return J, terms
-
-
 class Problem:
-    """The compiled pieces of one tuning config: the training loss and gradient, and exact-law evaluations."""
+    """The compiled pieces of one tuning config, for any kind with ``TuneSupport``: the training loss and
+    gradient, and exact-law evaluations on the training and held-out scenarios."""
 
     def __init__(self, spec: TuneSpec, train, holdout):
         import jax
         import jax.numpy as jnp
 
-        from .kinds.teleop import sweep_loop_config
+        from .sampling import sweep_study
 
-        self.spec, self.dof = spec, train.sim.dof
+        kind = train.study_kind()
+        self.spec, self.kind, support = spec, kind, kind.tune
         self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, len(spec.tune))
-        self.train_params = self._params(train)
-        self.holdout_params = self._params(holdout)
-        cfg = sweep_loop_config(train, record_every=0)
-        self.training_config = cfg._replace(pc_temperature=float(spec.optimizer.temperature))
-        self.exact_config = cfg
-        self.holdout_config = sweep_loop_config(holdout, record_every=0)
+        programs = [kind.sweep.program(sweep, sweep_study(sweep)) for sweep in (train, holdout)]
+        self.train_params, self.holdout_params = (self._params(sw, pr) for sw, pr in zip((train, holdout), programs))
+        exact, held_out = programs[0].loop, programs[1].loop
+        training = exact._replace(config=exact.config._replace(pc_temperature=float(spec.optimizer.temperature))) \
+            if support.relaxation else exact
+        self.training_config, self.exact_config, self.holdout_config = training.config, exact.config, held_out.config
+        self.holdout_loop, self.dof = held_out, getattr(exact.config, "dof", None)
+        self.support = support
         weights, segment = spec.objective, spec.optimizer.segment
 
-        def one(theta, prm, config):
-            return objective(config, apply_gains(prm, constrain(theta), self.dof), weights, segment)
+        def one_on(loop):
+            return lambda theta, prm: support.objective(loop, prm, constrain(theta), weights, segment)
 
-        def batch_loss(theta, params, config):
-            J, terms = jax.vmap(one, in_axes=(None, 0, None))(theta, params, config)
+        def batch_loss(theta, params, loop):
+            J, terms = jax.vmap(one_on(loop), in_axes=(None, 0))(theta, params)
             return jnp.mean(J), terms
 
         robust = spec.optimizer.robust_clip
@@ -310,27 +307,26 @@ class Problem:
         def value_and_grad(theta):
             """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
             scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
-            gradient = gradient_fn(one, self.gradient_mode, len(spec.tune))
-            per_scenario = jax.vmap(gradient, in_axes=(None, 0, None))
-            (J, terms), grads = per_scenario(theta, self.train_params, self.training_config)
+            gradient = gradient_fn(one_on(training), self.gradient_mode, len(spec.tune))
+            (J, terms), grads = jax.vmap(gradient, in_axes=(None, 0))(theta, self.train_params)
             if robust:
                 grads = {k: jnp.clip(g, -robust * jnp.median(jnp.abs(g)), robust * jnp.median(jnp.abs(g)))
                          for k, g in grads.items()}
             return (jnp.mean(J), terms), {k: jnp.mean(g) for k, g in grads.items()}
 
         self.value_and_grad = jax.jit(value_and_grad)
-        self.evaluate_train = jax.jit(lambda th: batch_loss(th, self.train_params, self.exact_config))
-        self.evaluate_holdout = jax.jit(lambda th: batch_loss(th, self.holdout_params, self.holdout_config))
+        self.evaluate_train = jax.jit(lambda th: batch_loss(th, self.train_params, exact))
+        self.evaluate_holdout = jax.jit(lambda th: batch_loss(th, self.holdout_params, held_out))
 
     @staticmethod
-    def _params(sweep):
+    def _params(sweep, program):
         import jax
 
         from . import scenario
-        from .sweep import ChunkRunner
+        from .sampling import sample
 
-        host, _ = ChunkRunner(sweep, chunk_size=sweep.scenarios).params(np.arange(sweep.scenarios))
-        return jax.tree.map(lambda x: scenario._as_jnp(np.asarray(x)), host)
+        values, keys = sample(sweep, np.arange(sweep.scenarios))
+        return jax.tree.map(lambda x: scenario._as_jnp(np.asarray(x)), program.params(values, keys))
 
 
 def optimizer(spec: OptimizerSpec):
@@ -506,15 +502,11 @@ def _history_csv(history: list[dict]) -> bytes:
 
 
 def _before_after(spec, problem: Problem, theta_start, theta) -> bytes:
-    """Positions and forces of held-out scenario 0 with the initial and the tuned gains (exact law)."""
+    """Held-out scenario 0 with the initial and the tuned gains (exact law), the kind's figure."""
     import jax
 
-    from . import plots, teleop
-
-    cfg = problem.holdout_config._replace(record_every=10)
+    loop = problem.holdout_loop._replace(config=problem.holdout_config._replace(record_every=10))
     first = jax.tree.map(lambda x: x[0], problem.holdout_params)
-    traces = {}
-    for label, th in (("initial", theta_start), ("tuned", theta)):
-        params = apply_gains(first, constrain(th), problem.dof)
-        traces[label] = jax.tree.map(np.asarray, jax.jit(teleop.rollout, static_argnums=0)(cfg, params)[2])
-    return plots.before_after_figure(traces, f"{spec.name}: held-out scenario 0")
+    traces = {label: problem.support.trajectory(loop, first, constrain(th))
+              for label, th in (("initial", theta_start), ("tuned", theta))}
+    return problem.support.figure(traces, f"{spec.name}: held-out scenario 0")

@@ -10,10 +10,12 @@ counterpart, as a library call (the notebook ``studies/gain_tuning.ipynb`` walks
 
 Parameters: k_R = 2 sigmoid(theta_R) and K_T = 2 sigmoid(theta_T) I_3, so every iterate lies inside
 (3.49)'s convergent range (0, 2) (``tune.constrain``); every case of the batch gets the tuned values.
-Objective per case, averaged over the batch (``SE3Weights``):
-  w_pos (rms |p_E| + |p_E(T)|) + w_rot (rms angle(R_E) + angle(R_E(T)))
-  + w_force (P_p(|f_s|) + P_p(|f_m|)) + w_passivity max(-min margin, 0),
+Objective per case, averaged over the batch (``SE3Weights``, ``kinds.se3_common.loop_objective``):
+  w_rms rms |p_E| + w_final |p_E(T)| + w_rot_rms rms angle(R_E) + w_rot_final angle(R_E(T))
+  + w_peak (P_p(|f_s|) + P_p(|f_m|)) + w_rate P_p(|df_s/dt|) + w_passivity max(-min margin, 0),
 with P_p(x) = (mean_k x_k^p)^(1/p) a smooth peak of the force parts of the slave and master wrenches.
+``tdpa-jax tune`` tunes the same objective from a config (``tune``, built-ins tune-6dof-hug and
+tune-sam-teleop), with the slave's gains too.
 The gradient is by forward mode (two tangents; ``tune.gradient_fn``), or by reverse mode through
 ``scanning.checkpointed_scan`` with ``gradient="reverse"``; the PC law is the exact one (the SE(3) loop has
 no relaxation), so a gradient is the exact derivative between PC switching events. Evaluate the tuned
@@ -28,17 +30,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import drift, lie, se3_teleop
-from .scanning import checkpointed_scan
-from .tune import OptimizerSpec, constrain, gradient_fn, optimizer as make_optimizer, root, smooth_peak, to_unconstrained
+from . import se3_teleop
+from .kinds import se3_common
+from .tune import OptimizerSpec, constrain, gradient_fn, optimizer as make_optimizer, to_unconstrained
 
 GAINS = ("k_R", "K_T")
 
 
 class SE3Weights(NamedTuple):
-    pos: float = 100.0  # per m of drift (rms + final)
-    rot: float = 10.0  # per rad of drift (rms + final)
-    force: float = 0.01  # per N of smooth peak force, slave + master
+    """The objective's weights (``kinds.se3_common.loop_objective``; the fields of ``tune.ObjectiveSpec``)."""
+
+    drift_rms: float = 100.0  # per m of position drift
+    drift_final: float = 100.0
+    rot_drift_rms: float = 10.0  # per rad of rotation drift
+    rot_drift_final: float = 10.0
+    force_peak: float = 0.01  # per N of smooth peak force, slave + master
+    force_rate: float = 0.0  # per N/s of smooth peak slave force rate
     passivity: float = 1000.0  # per J of negative passivity margin
     peak_power: float = 8.0
 
@@ -59,45 +66,13 @@ def study_problem(study):
 
 def with_gains(params: se3_teleop.SE3TeleopParams, gains: dict):
     """Params of one case with k_R and/or K_T (scalar, K_T I_3) replaced."""
-    if "k_R" in gains:
-        params = params._replace(k_rot=jnp.asarray(gains["k_R"], params.k_rot.dtype))
-    if "K_T" in gains:
-        params = params._replace(K_trans=gains["K_T"] * jnp.eye(3, dtype=params.K_trans.dtype))
-    return params
+    return se3_common.with_gains(params, gains, {})
 
 
 def objective(slave, config: se3_teleop.SE3TeleopConfig, params: se3_teleop.SE3TeleopParams,
               weights: SE3Weights = SE3Weights(), segment: int | None = None):
-    """(J, terms) of one case: drift (rms and final, position and rotation), smooth force peaks, passivity."""
-    p = weights.peak_power
-    dtype = params.K_trans.dtype
-    zero = jnp.zeros((), dtype)
-
-    def smooth_norm_p(w):  # |f|^p with a finite gradient at f = 0
-        return (jnp.sum(w[3:] ** 2) + 1e-30) ** (p / 2)
-
-    def body(carry):
-        state, acc_pos, acc_rot, acc_fs, acc_fm = carry
-        state, out = se3_teleop.step(slave, config, params, state)
-        g_E = out.drift_now  # g_E (3.36) after this step, as the loop computed it
-        rot = lie.so3_log(g_E.R)
-        return (state, acc_pos + jnp.sum(g_E.p ** 2), acc_rot + jnp.sum(rot ** 2),
-                acc_fs + smooth_norm_p(out.wrench_slave), acc_fm + smooth_norm_p(out.wrench_master)), None
-
-    start = (se3_teleop.init(slave, config, params), zero, zero, zero, zero)
-    state, acc_pos, acc_rot, acc_fs, acc_fm = checkpointed_scan(body, start, config.steps, segment)
-    n = float(config.steps)
-    g_E = drift.se3_drift(state.g_delayed, state.g_ref)
-    terms = {
-        "pos_drift_rms": root(acc_pos / n), "pos_drift_final": root(jnp.sum(g_E.p ** 2)),
-        "rot_drift_rms": root(acc_rot / n), "rot_drift_final": root(jnp.sum(lie.so3_log(g_E.R) ** 2)),
-        "force_peak": smooth_peak(acc_fs, n, p, eps=0.0) + smooth_peak(acc_fm, n, p, eps=0.0),  # acc > 0 already
-        "passivity": jnp.maximum(-state.metrics.min_passivity_margin, 0.0),
-    }
-    J = (weights.pos * (terms["pos_drift_rms"] + terms["pos_drift_final"])
-         + weights.rot * (terms["rot_drift_rms"] + terms["rot_drift_final"])
-         + weights.force * terms["force_peak"] + weights.passivity * terms["passivity"])
-    return J, terms
+    """(J, terms) of one case (``kinds.se3_common.loop_objective``)."""
+    return se3_common.loop_objective(slave, config, params, weights, segment)
 
 
 def batch_loss_fn(make_slave, config, in_axes, batch: int, weights: SE3Weights = SE3Weights(), segment=None):

@@ -270,3 +270,47 @@ def test_vectorised_chunk_parameters_equal_the_case_by_case_ones(tmp_path, monke
     a = fast.params(values, keys)
     for (where, x), y in zip(jax.tree_util.tree_leaves_with_path(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=jax.tree_util.keystr(where))
+
+
+def test_tune_6dof_hug_quick_lowers_its_training_objective_and_reports_the_holdout(tmp_path):
+    res = run_cli("tune", "tune-6dof-hug", "--quick", "--out", "t", "--no-progress", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "t" / "summary.json").read_text())
+    ev = summary["evaluation"]
+    assert ev["tuned_train"]["objective"] < ev["initial_train"]["objective"]  # exact law, the training windows
+    assert summary["initial_gains"] == {"k_R": 0.02, "K_T": 0.02}
+    assert all(0.0 < g < 2.0 for g in summary["tuned_gains"].values())  # (3.49) at every iterate, so at the last
+    for label in ("initial_holdout", "tuned_holdout"):
+        assert np.isfinite(ev[label]["objective"]) and ev[label]["min_passivity_margin"] >= -1e-9
+    assert "held-out objective" in res.stdout
+    assert {p.name for p in (tmp_path / "t").iterdir()} >= {"summary.json", "history.csv", "tuning.png",
+                                                              "before_after.png", "checkpoint.npz"}
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (("K_T = 0.02\n\n[objective]", "K_T = 0.02\nK = 0.1\n\n[objective]"), "field 'tune.K': not a tunable parameter of 'cartesian-teleop'"),
+    (("k_R = 0.02\n", "k_R = 2.5\n"), "field 'tune.k_R': start value 2.5 must be in (0, 2)"),
+    (("K_T = 0.02\n\n", 'K_T = 0.02\n"slave.k_v" = -1.0\n\n'), "field 'tune.slave.k_v': start value -1.0 must be > 0"),
+    (('name = "adam"', 'name = "adam"\ntemperature = 0.1'), "no smooth PC relaxation"),
+    (('base = "ch3-6dof-hug"\nscenarios = 32\nseed = 1', 'base = "ch3-1dof-wall"\nscenarios = 32\nseed = 1'), "defaults: field 'compensator'"),
+])
+def test_bad_se3_tune_configs_name_the_field(tmp_path, edit, needle):
+    from tdpa_jax import tune
+
+    text = (ROOT / "tdpa_jax" / "studies" / "tune" / "tune-6dof-hug.toml").read_text()
+    assert edit[0] in text
+    (tmp_path / "t.toml").write_text(text.replace(*edit))
+    with pytest.raises(StudyError) as err:
+        tune.load_tune(str(tmp_path / "t.toml"))
+    assert needle in str(err.value)
+
+
+def test_tune_train_and_holdout_of_different_kinds_are_refused(tmp_path):
+    from tdpa_jax import tune
+
+    text = (ROOT / "tdpa_jax" / "studies" / "tune" / "tune-6dof-hug.toml").read_text()
+    train, holdout = text.split("[holdout]")
+    holdout = holdout.replace('base = "ch3-6dof-hug"', 'base = "ch3-1dof-wall"').replace('"se3"', '"gain"')
+    (tmp_path / "t.toml").write_text(train + "[holdout]" + holdout)
+    with pytest.raises(StudyError, match="field 'holdout.base': a 'teleop' study, train's is a 'cartesian-teleop' study"):
+        tune.load_tune(str(tmp_path / "t.toml"))

@@ -40,6 +40,14 @@ class SweepReport(NamedTuple):
     fractions: Mapping[str, Callable[[Any], float]] = {}  # summary.json key -> f(results DataFrame)
 
 
+class Loop(NamedTuple):
+    """A kind's compiled loop as the tuner sees it: its static config and, for the SE(3) loop, the
+    slave model of one scenario's params (``make_slave(params)``, inside the trace); None otherwise."""
+
+    config: Any
+    make_slave: Callable | None = None
+
+
 class ChunkProgram(NamedTuple):
     """A sweep's chunks for one kind: how sampled values become parameters and a batched rollout."""
 
@@ -47,6 +55,25 @@ class ChunkProgram(NamedTuple):
     rollout: Callable  # in_axes -> (params -> Summary), the vmapped rollout of one batch
     steps: int  # time steps a scenario
     check_size: Callable  # (per-device batch, itemsize or None) -> None, or StudyError naming chunk_size
+    loop: Loop  # what the tuner differentiates
+
+
+class TuneSupport(NamedTuple):
+    """How ``tdpa-jax tune`` tunes a kind's gains (``tune``).
+
+    ``tunables``: name -> "convergent" (a compensator gain, 2 sigmoid(theta) in (0, 2), (3.49)) or
+    "positive" (softplus(theta)); ``objective(loop, params, gains, weights, segment) -> (J, terms)``:
+    one scenario with the gains set, differentiable (a checkpointed scan), ``weights`` the config's
+    ``[objective]``; ``trajectory(loop, params, gains)``: one scenario's recorded rollout with the exact
+    law; ``figure({label: trajectory}, title) -> PNG``; ``relaxation``: the loop has a smooth PC relaxation
+    (``optimizer.temperature``); ``rotation``: the objective has rotational drift terms."""
+
+    tunables: Mapping[str, str]
+    objective: Callable
+    trajectory: Callable
+    figure: Callable
+    relaxation: bool = False
+    rotation: bool = False
 
 
 @dataclass(frozen=True)
@@ -79,6 +106,7 @@ class StudyKind:
     case_model: type
     sim_model: type
     sweep: SweepSupport | None = None
+    tune: TuneSupport | None = None
     mjx: bool = False
 
     def case_fields(self) -> list[str]:

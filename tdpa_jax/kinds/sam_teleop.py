@@ -35,4 +35,6 @@ KIND = StudyKind(
     parse=teleop_study.parse_teleop_study, run=_run, case_model=teleop_study.TeleopCaseSpec,
     sim_model=teleop_study.TeleopSimSpec, mjx=True,
     sweep=se3_common.sweep_support(teleop_study.case_builder, teleop_study.make_slave, SLAVE_LEAF_FIELDS, report=REPORT),
+    tune=se3_common.tune_support({**se3_common.LEAF_FIELDS, **SLAVE_LEAF_FIELDS},
+                                 ("slave.k_v", "slave.k_w", "slave.K_m", "slave.K_d10")),
 )

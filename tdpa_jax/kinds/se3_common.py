@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import LOSS_MODELS, channel_is_random
-from .base import ChunkProgram, SweepReport, SweepSupport
+from .base import ChunkProgram, Loop, SweepReport, SweepSupport, TuneSupport
 
 STATIC_FIELDS = {
     "pc": "the PO-PC construction (coupled or concatenated) is compiled into the loop",
@@ -171,7 +171,96 @@ def program(sweep, study, case_builder, make_slave, leaf_fields=LEAF_FIELDS, vec
         sizes.check_batch(batch, cfg.steps, cfg.max_delay_steps + 1, 6 + (1 if cfg.coupled else 6) + 1, 0, 0, trace,
                           "chunk_size", itemsize=itemsize)
 
-    return ChunkProgram(params, rollout, cfg.steps, check_size)
+    return ChunkProgram(params, rollout, cfg.steps, check_size, Loop(cfg, make_case_slave))
+
+
+# ----------------------------------------------------------------------------- tuning
+def with_gains(params, gains: dict, leaf_fields: dict):
+    """One scenario's params with tuned gains set: k_R, K_T (scalar, K_T I_3) of (3.39)-(3.40), and
+    slave gains by their case-field names (``leaf_fields``: field -> parameter path(s))."""
+    import jax.numpy as jnp
+
+    for name, value in gains.items():
+        if name == "k_R":
+            params = params._replace(k_rot=jnp.asarray(value, params.k_rot.dtype))
+        elif name == "K_T":
+            params = params._replace(K_trans=value * jnp.eye(3, dtype=params.K_trans.dtype))
+        else:
+            paths = leaf_fields[name]
+            for path in (paths if isinstance(paths[0], tuple) else (paths,)):
+                leaf = getattr_path(params, path)
+                params = _replace(params, path, jnp.broadcast_to(value, jnp.shape(leaf)).astype(jnp.result_type(leaf)))
+    return params
+
+
+def loop_objective(slave, config, params, weights, segment: int | None = None):
+    """(J, terms) of one scenario of the SE(3) loop: drift rms and final (position [m] and rotation
+    angle [rad] of g_E (3.36)), smooth peaks of the slave and master forces and of the slave force rate,
+    passivity: J = w_rms rms|p_E| + w_final |p_E(T)| + w_rot_rms rms|phi_E| + w_rot_final |phi_E(T)|
+    + w_peak (P_p(|f_s|) + P_p(|f_m|)) + w_rate P_p(|df_s/dt|) + w_passivity max(-min margin, 0)."""
+    import jax.numpy as jnp
+
+    from .. import drift, lie, se3_teleop
+    from ..numerics import root, smooth_peak
+    from ..scanning import checkpointed_scan
+
+    p = weights.peak_power
+    zero = jnp.zeros((), params.K_trans.dtype)
+
+    def smooth_norm_p(f):  # |f|^p with a finite gradient at f = 0
+        return (jnp.sum(f ** 2) + 1e-30) ** (p / 2)
+
+    def body(carry):
+        state, acc_pos, acc_rot, acc_fs, acc_fm, acc_rate, previous = carry
+        state, out = se3_teleop.step(slave, config, params, state)
+        g_E = out.drift_now  # g_E (3.36) after this step, as the loop computed it
+        force = out.wrench_slave[3:]
+        return (state, acc_pos + jnp.sum(g_E.p ** 2), acc_rot + jnp.sum(lie.so3_log(g_E.R) ** 2),
+                acc_fs + smooth_norm_p(force), acc_fm + smooth_norm_p(out.wrench_master[3:]),
+                acc_rate + smooth_norm_p((force - previous) / config.dt), force), None
+
+    start = (se3_teleop.init(slave, config, params), zero, zero, zero, zero, zero, jnp.zeros(3, zero.dtype))
+    state, acc_pos, acc_rot, acc_fs, acc_fm, acc_rate, _ = checkpointed_scan(body, start, config.steps, segment)
+    n = float(config.steps)
+    g_E = drift.se3_drift(state.g_delayed, state.g_ref)
+    terms = {
+        "drift_rms": root(acc_pos / n), "drift_final": root(jnp.sum(g_E.p ** 2)),
+        "rot_drift_rms": root(acc_rot / n), "rot_drift_final": root(jnp.sum(lie.so3_log(g_E.R) ** 2)),
+        "force_peak": smooth_peak(acc_fs, n, p, eps=0.0) + smooth_peak(acc_fm, n, p, eps=0.0),  # acc > 0 already
+        "force_rate": smooth_peak(acc_rate, n, p, eps=0.0),
+        "passivity": jnp.maximum(-state.metrics.min_passivity_margin, 0.0),
+    }
+    J = sum(getattr(weights, k) * v for k, v in terms.items())
+    terms.update(peak_force_slave=state.metrics.peak_force_slave, peak_force_master=state.metrics.peak_force_master,
+                 min_passivity_margin=state.metrics.min_passivity_margin)
+    return J, terms
+
+
+def _recorded_rollout(loop, params):
+    from .. import se3_teleop
+
+    return se3_teleop.rollout(loop.make_slave(params), loop.config, params)[2]
+
+
+def tune_support(leaf_fields: dict, slave_tunables: tuple[str, ...]) -> TuneSupport:
+    """k_R and K_T (convergent, (3.49)) and the slave's gains ``slave_tunables`` (positive), by field name."""
+    def objective(loop, params, gains, weights, segment=None):
+        params = with_gains(params, gains, leaf_fields)
+        return loop_objective(loop.make_slave(params), loop.config, params, weights, segment)
+
+    def trajectory(loop, params, gains):
+        import jax
+
+        out = jax.jit(_recorded_rollout, static_argnums=0)(loop, with_gains(params, gains, leaf_fields))
+        return {k: np.asarray(v) for k, v in out._asdict().items() if k not in ("drift_prev", "drift_now")}
+
+    def figure(traces, title):
+        from .. import plots
+
+        return plots.se3_before_after_figure(traces, title)
+
+    return TuneSupport(tunables={"k_R": "convergent", "K_T": "convergent", **{k: "positive" for k in slave_tunables}},
+                       objective=objective, trajectory=trajectory, figure=figure, rotation=True)
 
 
 def sweep_support(case_builder, make_slave, slave_leaf_fields: dict, metrics=SUMMARY_METRICS, report=REPORT) -> SweepSupport:

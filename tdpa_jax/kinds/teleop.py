@@ -8,7 +8,7 @@ import numpy as np
 
 from .. import config
 from ..config import COMPENSATORS, LOSS_MODELS, CaseSpec, SimSpec
-from .base import ChunkProgram, StudyKind, SweepReport, SweepSupport
+from .base import ChunkProgram, Loop, StudyKind, SweepReport, SweepSupport, TuneSupport
 CATEGORICAL = {"compensator": COMPENSATORS, "channel.forward.loss_model": LOSS_MODELS,
                "channel.backward.loss_model": LOSS_MODELS}
 RANDOM_CHANNEL_KEYS = ("loss", "jitter", "p_good_to_bad", "p_bad_to_good")
@@ -76,7 +76,85 @@ def _program(sweep, study) -> ChunkProgram:
     def params(values, keys):
         return scenario.batch_params(sweep_columns(sweep, values), sweep.sim, keys)
 
-    return ChunkProgram(params, rollout, cfg.steps, check_size)
+    return ChunkProgram(params, rollout, cfg.steps, check_size, Loop(cfg))
+
+
+# ----------------------------------------------------------------------------- tuning
+TUNABLES = {"K": "convergent", "slave_kp": "positive", "slave_kd": "positive"}
+
+
+def apply_gains(params, gains: dict, dof: int):
+    """Params with the tuned gains set on every scenario (batched leaves keep their batch axis):
+    K as comp_gain = K I (the gain-K law (3.32), whatever compensator was sampled), the slave PD."""
+    import jax.numpy as jnp
+
+    if "K" in gains:
+        eye = jnp.eye(dof, dtype=params.comp_gain.dtype)
+        params = params._replace(comp_gain=jnp.broadcast_to(gains["K"] * eye, params.comp_gain.shape))
+    pd = params.slave_pd
+    if "slave_kp" in gains:
+        pd = pd._replace(stiffness=jnp.broadcast_to(gains["slave_kp"], pd.stiffness.shape).astype(pd.stiffness.dtype))
+    if "slave_kd" in gains:
+        pd = pd._replace(damping=jnp.broadcast_to(gains["slave_kd"], pd.damping.shape).astype(pd.damping.dtype))
+    return params._replace(slave_pd=pd)
+
+
+def objective(config, params, weights, segment=None):
+    """(J, terms) of one scenario; differentiable (checkpointed scan), exact law when config.pc_temperature == 0.
+
+    J = w_rms drift_rms + w_final |drift_final| + w_peak (P_p(F_s) + P_p(F_m)) + w_rate P_p(dF_s/dt)
+    + w_passivity max(-min margin, 0) with P_p a smooth peak (``numerics.smooth_peak``, p = peak_power)."""
+    import jax.numpy as jnp
+
+    from .. import teleop
+    from ..numerics import root, smooth_peak
+    from ..scanning import checkpointed_scan
+
+    p, dt = weights.peak_power, params.dt
+    zero = jnp.zeros((), params.x0.dtype)
+
+    def body(carry):
+        state, acc_slave, acc_master, acc_rate, previous = carry
+        state, out = teleop.step(config, state, params)
+        power = lambda x: jnp.sum((x * x) ** (p / 2))  # noqa: E731  |x|^p summed over DoFs, smooth at 0
+        rate = (out.force_slave - previous) / dt
+        return (state, acc_slave + power(out.force_slave), acc_master + power(out.force_master),
+                acc_rate + power(rate), out.force_slave), None
+
+    start = (teleop.init(config, params), zero, zero, zero, jnp.zeros_like(params.x0))
+    state, acc_slave, acc_master, acc_rate, _ = checkpointed_scan(body, start, config.steps, segment)
+    s = teleop.summarize(state, config.steps)
+    n = float(config.steps)
+    terms = {
+        "drift_rms": root(state.metrics.drift_sq_sum / n),
+        "drift_final": root(jnp.sum(state.drift ** 2)),
+        "force_peak": smooth_peak(acc_slave, n, p) + smooth_peak(acc_master, n, p),
+        "force_rate": smooth_peak(acc_rate, n, p),
+        "passivity": jnp.maximum(-s.min_passivity_margin, 0.0),
+    }
+    J = sum(getattr(weights, k) * v for k, v in terms.items())
+    terms.update(peak_slave_force=s.peak_slave_force, peak_master_force=s.peak_master_force,
+                 min_passivity_margin=s.min_passivity_margin)
+    return J, terms
+
+
+def _tune_objective(loop, params, gains, weights, segment=None):
+    return objective(loop.config, apply_gains(params, gains, loop.config.dof), weights, segment)
+
+
+def _trajectory(loop, params, gains):
+    import jax
+
+    from .. import teleop
+
+    params = apply_gains(params, gains, loop.config.dof)
+    return jax.tree.map(np.asarray, jax.jit(teleop.rollout, static_argnums=0)(loop.config, params)[2])
+
+
+def _figure(traces, title):
+    from .. import plots
+
+    return plots.before_after_figure(traces, title)
 
 
 SUMMARY_METRICS = (
@@ -101,4 +179,5 @@ KIND = StudyKind(
         requires={"K": ("compensator", "gain")},
         categorical=CATEGORICAL,
     ),
+    tune=TuneSupport(tunables=TUNABLES, objective=_tune_objective, trajectory=_trajectory, figure=_figure, relaxation=True),
 )
