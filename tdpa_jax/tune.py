@@ -84,6 +84,9 @@ class OptimizerSpec(_Strict):
     # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain (1.4-1.7x a forward
     # for one gain, 1.7-2.2x for three, a forward's memory); reverse mode 4-8x whatever the count of gains
     gradient: Literal["auto", "forward", "reverse"] = "auto"  # auto: forward up to FORWARD_MODE_MAX_GAINS gains
+    # independent runs, run k on training scenarios drawn with train.seed + k (the held-out set is shared): the
+    # spread of the tuned gains over them says how much the result depends on which scenarios were drawn
+    training_seeds: Annotated[int, Field(ge=1, le=64)] = 1
 
 
 class QuickTuneSpec(_Strict):
@@ -107,13 +110,7 @@ class TuneSpec(_Strict):
     quick: QuickTuneSpec = QuickTuneSpec()
 
     def config_hash(self) -> str:
-        config = self.model_dump()
-        for key in ("rot_drift_rms", "rot_drift_final"):  # unset: the hash of a config written before they existed
-            if config["objective"][key] == 0.0:
-                del config["objective"][key]
-        if config["quick"] == QuickTuneSpec().model_dump():
-            del config["quick"]
-        return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:16]
+        return hashlib.sha256(json.dumps(self.model_dump(), sort_keys=True).encode()).hexdigest()[:16]
 
 
 RANGES = {"convergent": "in (0, 2) (3.49)", "positive": "> 0"}
@@ -417,13 +414,71 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
              stop_after: int | None = None) -> dict:
     """Run (or resume) the tuning into out_dir; returns summary.json's content.
 
+    With ``optimizer.training_seeds`` = N > 1, N independent runs go to DIR/seed-K (each resumable, each
+    with the outputs of a single run) and DIR/summary.json reports every run, the spread of the tuned
+    gains and of their held-out objective, and as ``tuned_gains`` the per-gain median over the runs,
+    evaluated with the exact law on the held-out scenarios (and on run 0's training scenarios).
     ``stop_after`` ends the run after that many iterations of this call (as if killed right after a
     checkpoint): for tests of resumption."""
+    out_dir = Path(out_dir)
+    check_out_dir(out_dir)
+    seeds = spec.optimizer.training_seeds
+    if seeds == 1:
+        return _run_one(spec, train, holdout, out_dir, progress, problem, stop_after)[0]
+    runs = []
+    for k in range(seeds):
+        result, run_problem = _run_one(spec, train.model_copy(update={"seed": train.seed + k}), holdout,
+                                       out_dir / f"seed-{k}", progress, problem if k == 0 else None, stop_after)
+        if "stopped_at" in result:
+            return {"stopped_at": result["stopped_at"], "seed": k}
+        runs.append((result, run_problem if k == 0 else None))
+    return _combine_seeds(spec, train, runs, out_dir)
+
+
+def _spread(values) -> dict:
+    values = np.asarray(values, float)
+    return {"min": float(values.min()), "median": float(np.median(values)), "max": float(values.max()),
+            "mean": float(values.mean()), "std": float(values.std())}
+
+
+def _combine_seeds(spec: TuneSpec, train, runs: list, out_dir: Path) -> dict:
+    """DIR/summary.json of a several-seed tuning: every run, the spread, the median gains evaluated."""
+    results, problem = [r for r, _ in runs], runs[0][1]
+    median = {k: float(np.median([r["tuned_gains"][k] for r in results])) for k in spec.tune}
+    theta_start = {k: np.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
+    theta_median = {k: np.asarray(v) for k, v in to_unconstrained(median).items()}
+    rows = {}
+    for label, th in (("initial", theta_start), ("tuned", theta_median)):
+        for which, fn in (("train", problem.evaluate_train), ("holdout", problem.evaluate_holdout)):
+            J, terms = fn(th)
+            rows[f"{label}_{which}"] = {"objective": float(J), **_scalar_terms(terms)}
+    holdout_objectives = [r["evaluation"]["tuned_holdout"]["objective"] for r in results]
+    summary = {
+        **{k: results[0][k] for k in ("name", "description", "config_hash", "precision", "initial_gains", "iterations",
+                                      "gradient_mode", "versions")},
+        "training_seeds": [train.seed + k for k in range(len(results))],
+        "tuned_gains": median,
+        "evaluation": rows,  # the median gains; train: run 0's training scenarios
+        "tuned_beats_initial_on_holdout": rows["tuned_holdout"]["objective"] < rows["initial_holdout"]["objective"],
+        "runs": [{"seed": train.seed + k, "tuned_gains": r["tuned_gains"], "training_loss_last": r["training_loss_last"],
+                  "holdout_objective": r["evaluation"]["tuned_holdout"]["objective"],
+                  "holdout_improves": r["tuned_beats_initial_on_holdout"]} for k, r in enumerate(results)],
+        "spread": {**{k: _spread([r["tuned_gains"][k] for r in results]) for k in spec.tune},
+                   "tuned_holdout_objective": _spread(holdout_objectives)},
+    }
+    files = {"summary.json": strict_json(summary) + b"\n",
+             "before_after.png": _before_after(spec, problem, theta_start, theta_median)}
+    for name, data in files.items():
+        atomic_write(out_dir / name, data)
+    return summary
+
+
+def _run_one(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool, problem: "Problem | None",
+             stop_after: int | None):
+    """One optimisation into out_dir: (summary.json's content or {"stopped_at": n}, its Problem)."""
     import jax.numpy as jnp
     from tqdm import tqdm
 
-    out_dir = Path(out_dir)
-    check_out_dir(out_dir)
     problem = problem or Problem(spec, train, holdout)
     opt = optimizer(spec.optimizer)
     theta_start = {k: jnp.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
@@ -434,7 +489,7 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
         start, theta, opt_state, history = _load_checkpoint(ckpt, run_hash(spec), theta, opt_state,
                                                             spec.optimizer.steps)
     n = spec.optimizer.steps
-    bar = tqdm(total=n, initial=start, desc=f"tune {spec.name} ({problem.gradient_mode} mode)", unit="it",
+    bar = tqdm(total=n, initial=start, desc=f"tune {spec.name} seed {train.seed} ({problem.gradient_mode} mode)", unit="it",
                disable=not progress)
     for it in range(start, n):
         (loss, _), grads = problem.value_and_grad(theta)
@@ -455,9 +510,9 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
             _save_checkpoint(ckpt, run_hash(spec), done, theta, opt_state, history)
         if stop_after is not None and done - start >= stop_after and done < n:
             bar.close()
-            return {"stopped_at": done}
+            return {"stopped_at": done}, problem
     bar.close()
-    return finalize(spec, problem, theta_start, theta, history, out_dir)
+    return finalize(spec, problem, theta_start, theta, history, out_dir), problem
 
 
 def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_dir: Path) -> dict:

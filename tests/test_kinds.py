@@ -153,6 +153,7 @@ def test_sam_sweep_killed_after_a_chunk_resumes_to_the_same_table(sam_runner, tm
     ref = pd.read_parquet(tmp_path / "ref" / "results.parquet")
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "killed" / "results.parquet"), ref)
     assert ref["peak_force_slave"].min() > 0 and ref["pos_drift_max"].min() > 0  # the set exercises the loop
+    assert reference["fraction_thrust_feasible"] == float((ref["slave_feasible_fraction"] == 1.0).mean())
     assert ref["passive"].all() and ref["finite"].all()
 
 
@@ -314,3 +315,33 @@ def test_tune_train_and_holdout_of_different_kinds_are_refused(tmp_path):
     (tmp_path / "t.toml").write_text(train + "[holdout]" + holdout)
     with pytest.raises(StudyError, match="field 'holdout.base': a 'teleop' study, train's is a 'cartesian-teleop' study"):
         tune.load_tune(str(tmp_path / "t.toml"))
+
+
+def test_se3_force_rate_term_is_the_smooth_peak_of_the_recorded_force_rate():
+    """The SE(3) tuning objective's terms against the same quantities computed from the recorded
+    trajectory of the exact rollout (every step recorded)."""
+    import jax
+
+    from tdpa_jax import se3_teleop
+    from tdpa_jax.kinds import se3_common
+    from tdpa_jax.tune import ObjectiveSpec
+
+    spec = sampling.load_sweep(str(DEVICE_CHECK))
+    spec = spec.model_copy(update={"sim": spec.sim.model_copy(update={"duration": 0.6})})
+    program = spec.study_kind().sweep.program(spec, sampling.sweep_study(spec))
+    values, keys = sampling.sample(spec, np.arange(1))
+    params = jax.tree.map(lambda x: np.asarray(x)[0], program.params(values, keys))
+    config = program.loop.config._replace(record_every=1)
+    weights = ObjectiveSpec(rot_drift_rms=10.0, rot_drift_final=10.0, force_rate=1e-3)
+    slave = program.loop.make_slave(params)
+    _, terms = jax.jit(lambda p: se3_common.loop_objective(slave, config, p, weights))(params)
+    traj = jax.jit(lambda p: se3_teleop.rollout(slave, config, p)[2])(params)
+    force = np.asarray(traj.wrench_slave)[:, 3:]
+    rate = np.diff(np.vstack([np.zeros(3), force]), axis=0) / config.dt
+    p = weights.peak_power
+    expected_rate = np.mean(np.sum(rate ** 2, axis=-1) ** (p / 2)) ** (1 / p)
+    assert expected_rate > 1.0  # the window has contact and motion
+    np.testing.assert_allclose(float(terms["force_rate"]), expected_rate, rtol=1e-6)
+    np.testing.assert_allclose(float(terms["drift_rms"]), np.sqrt(np.mean(np.asarray(traj.pos_drift) ** 2)), rtol=1e-6)
+    np.testing.assert_allclose(float(terms["rot_drift_rms"]), np.sqrt(np.mean(np.asarray(traj.rot_drift) ** 2)), rtol=1e-6)
+    np.testing.assert_allclose(float(terms["drift_final"]), float(np.asarray(traj.pos_drift)[-1]), rtol=1e-6)

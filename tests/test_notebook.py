@@ -13,6 +13,8 @@ SMALL = """TRAIN_SCENARIOS = 4
 HOLDOUT_SCENARIOS = 4
 ITERATIONS_1DOF = 3
 SLAVE = "device"
+SE3_TRAIN_SCENARIOS = 2
+SE3_HOLDOUT_SCENARIOS = 2
 SE3_TRAIN_SECONDS = 3.0
 SE3_EVAL_SECONDS = 6.0
 ITERATIONS_SE3 = 2
@@ -32,10 +34,12 @@ def test_gain_tuning_notebook_runs_in_a_small_configuration(tmp_path):
     assert not errors
     one = json.loads((tmp_path / "out" / "1dof" / "summary.json").read_text())
     assert one["iterations"] == 3 and 0.0 < one["tuned_gains"]["K"] < 2.0
-    se3 = json.loads((tmp_path / "out" / "se3_summary.json").read_text())
-    assert len(se3["history"]) == 3  # the start and two updates
-    for h in se3["history"]:
-        assert 0.0 < h["k_R"] < 2.0 and 0.0 < h["K_T"] < 2.0  # (3.49) by construction
+    se3 = json.loads((tmp_path / "out" / "se3" / "summary.json").read_text())
+    assert se3["name"] == "tune-6dof-hug" and se3["iterations"] == 2
+    history = (tmp_path / "out" / "se3" / "history.csv").read_text().splitlines()
+    assert len(history) == 3  # the header and two iterations
+    for g in se3["tuned_gains"].values():
+        assert 0.0 < g < 2.0  # (3.49) by construction
     assert se3["tuned_gains"] != se3["initial_gains"]  # the gradient moved them
     for row in se3["evaluation"].values():
-        assert row["min_passivity_margin"] >= -1e-9  # the exact law on the full horizon
+        assert row["min_passivity_margin"] >= -1e-9  # the exact law, training windows and held-out

@@ -179,3 +179,26 @@ def test_float32_gradients_are_finite_and_follow_float64():
     rel = np.abs(grads["f32"] - grads["f64"]) / np.maximum(np.abs(grads["f64"]), 1e-12)
     assert np.median(rel) < 0.25, rel
     assert np.mean(np.sign(grads["f32"]) == np.sign(grads["f64"])) >= 0.75, (grads["f32"], grads["f64"])
+
+
+def test_several_training_seeds_report_every_run_and_the_spread(tmp_path):
+    """optimizer.training_seeds = 2: two independent runs on differently drawn training scenarios, each in
+    its own folder; summary.json has both, the median gain and its spread, evaluated on the held-out set."""
+    raw = small(train_s=0.5, holdout_s=1.0, scenarios=4, steps=3)
+    raw["optimizer"]["training_seeds"] = 2
+    spec, train, holdout = tune.parse_tune(raw, ROOT)
+    summary = tune.run_tune(spec, train, holdout, tmp_path, progress=False)
+    runs = summary["runs"]
+    assert [r["seed"] for r in runs] == [train.seed, train.seed + 1] == summary["training_seeds"]
+    for k, run in enumerate(runs):
+        one = json.loads((tmp_path / f"seed-{k}" / "summary.json").read_text())
+        assert one["tuned_gains"] == run["tuned_gains"]
+        assert one["evaluation"]["tuned_holdout"]["objective"] == run["holdout_objective"]
+    gains = [r["tuned_gains"]["K"] for r in runs]
+    assert gains[0] != gains[1]  # other training scenarios, another result
+    spread = summary["spread"]["K"]
+    assert spread["min"] == min(gains) and spread["max"] == max(gains)
+    assert summary["tuned_gains"]["K"] == pytest.approx(np.median(gains))
+    assert 0.0 < summary["tuned_gains"]["K"] < 2.0
+    assert np.isfinite(summary["evaluation"]["tuned_holdout"]["objective"])
+    assert json.loads((tmp_path / "summary.json").read_text())["spread"]["K"] == spread
