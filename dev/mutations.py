@@ -43,13 +43,12 @@ MUTATIONS = [
     ("kinds: SAM stiffness only in the PD", "tdpa_jax/kinds/sam_teleop.py", '"slave.k_v": (("slave_pd", "k_v"), ("slave", "wbc", "k_v")),', '"slave.k_v": ("slave_pd", "k_v"),', ["tests/test_kinds.py::test_vectorised_chunk_parameters_equal_the_case_by_case_ones"]),
     ("kinds: K_T ignores the compensator", "tdpa_jax/kinds/se3_common.py", "K_trans=np.where(se3, K_T, 0.0)[:, None, None] * np.eye(3))", "K_trans=K_T[:, None, None] * np.eye(3))", ["tests/test_kinds.py::test_vectorised_chunk_parameters_equal_the_case_by_case_ones"]),
     ("kinds: static field swept", "tdpa_jax/sampling.py", "        if name in support.static_fields:", "        if False:", ["tests/test_kinds.py::test_bad_sam_sweeps_name_the_field"]),
-    ("kinds: endpoint without its requirement", "tdpa_jax/sampling.py", "                over = _deep_merge(over, _dotted(other, value))", "                pass", ["tests/test_kinds.py::test_bad_sam_sweeps_name_the_field"]),
+    ("kinds: endpoint without its requirement", "tdpa_jax/sampling.py", "                over = _deep_merge(over, _dotted(other, value))", "                pass", ["tests/test_kinds.py::test_a_gain_swept_with_the_compensator_is_validated_with_the_compensator_on"]),
     ("kinds: no barrier before the merge", "tdpa_jax/sweep.py", '        multihost_utils.sync_global_devices("tdpa_jax.sweep: chunks written")', "        pass", ["tests/test_kinds.py::test_two_processes_through_the_cli_write_the_one_process_table"]),
     ("kinds: process id off by one", "tdpa_jax/cli.py", "not 0 <= args.process_id < args.num_processes:", "not 0 <= args.process_id <= args.num_processes:", ["tests/test_kinds.py::test_distributed_options_are_checked_before_anything_runs"]),
     ("kinds: SE(3) rate term dropped", "tdpa_jax/kinds/se3_common.py", "                acc_rate + smooth_norm_p((force - previous) / config.dt), force), None", "                acc_rate, force), None", ["tests/test_kinds.py::test_se3_force_rate_term_is_the_smooth_peak_of_the_recorded_force_rate"]),
-    ("kinds: tuned k_R not applied", "tdpa_jax/kinds/se3_common.py", "            params = params._replace(k_rot=jnp.asarray(value, params.k_rot.dtype))", "            pass", ["tests/test_kinds.py::test_tune_6dof_hug_quick_lowers_its_training_objective_and_reports_the_holdout"]),
+    ("kinds: tuned k_R not applied", "tdpa_jax/kinds/se3_common.py", "            params = params._replace(k_rot=jnp.asarray(value, params.k_rot.dtype))", "            pass", ["tests/test_kinds.py::test_tuned_gains_land_in_every_parameter_they_stand_for"]),
     ("kinds: thrust fraction > 1", "tdpa_jax/kinds/sam_teleop.py", '(df["slave_feasible_fraction"] >= 1.0).mean()', '(df["slave_feasible_fraction"] > 1.0).mean()', ["tests/test_kinds.py::test_sam_sweep_killed_after_a_chunk_resumes_to_the_same_table"]),
-]
 ]
 only = sys.argv[1:]
 results = []

@@ -146,15 +146,21 @@ def spectrum_figure(freqs, spectra, names: list[str], title: str) -> bytes:
     return _png(fig)
 
 
-def tuning_figure(history: list[dict], names: list[str]) -> bytes:
-    """(a) training loss per iteration, (b) each tuned gain per iteration (log scale)."""
+def tuning_figure(history, names: list[str]) -> bytes:
+    """(a) training loss per iteration, (b) each tuned gain per iteration (log scale); ``history`` one run's
+    rows, or {label: rows} of several runs (the training seeds)."""
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    it = [h["iteration"] for h in history]
-    axes[0].semilogy(it, [h["loss"] for h in history])
+    runs = history if isinstance(history, dict) else {"": history}
+    for label, rows in runs.items():
+        it = [h["iteration"] for h in rows]
+        line, = axes[0].semilogy(it, [h["loss"] for h in rows], label=label or None)
+        for j, name in enumerate(names):
+            axes[1].semilogy(it, [h[name] for h in rows], ["-", "--", ":", "-."][j % 4], color=line.get_color()
+                             if len(runs) > 1 else None, label=f"{name} {label}".strip())
     axes[0].set_ylabel("(a) training objective")
-    for name in names:
-        axes[1].semilogy(it, [h[name] for h in history], label=name)
+    if len(runs) > 1:
+        axes[0].legend(fontsize=8)
     axes[1].set_ylabel("(b) gain")
     axes[1].set_xlabel("iteration")
     for ax in axes:

@@ -466,7 +466,13 @@ def _combine_seeds(spec: TuneSpec, train, runs: list, out_dir: Path) -> dict:
         "spread": {**{k: _spread([r["tuned_gains"][k] for r in results]) for k in spec.tune},
                    "tuned_holdout_objective": _spread(holdout_objectives)},
     }
-    files = {"summary.json": strict_json(summary) + b"\n",
+    from . import plots
+
+    histories = {}
+    for k in range(len(results)):
+        with open(out_dir / f"seed-{k}" / "history.csv") as f:
+            histories[f"seed {train.seed + k}"] = [{key: float(v) for key, v in row.items()} for row in csv.DictReader(f)]
+    files = {"summary.json": strict_json(summary) + b"\n", "tuning.png": plots.tuning_figure(histories, sorted(median)),
              "before_after.png": _before_after(spec, problem, theta_start, theta_median)}
     for name, data in files.items():
         atomic_write(out_dir / name, data)

@@ -345,3 +345,40 @@ def test_se3_force_rate_term_is_the_smooth_peak_of_the_recorded_force_rate():
     np.testing.assert_allclose(float(terms["drift_rms"]), np.sqrt(np.mean(np.asarray(traj.pos_drift) ** 2)), rtol=1e-6)
     np.testing.assert_allclose(float(terms["rot_drift_rms"]), np.sqrt(np.mean(np.asarray(traj.rot_drift) ** 2)), rtol=1e-6)
     np.testing.assert_allclose(float(terms["drift_final"]), float(np.asarray(traj.pos_drift)[-1]), rtol=1e-6)
+
+
+def test_a_gain_swept_with_the_compensator_is_validated_with_the_compensator_on(tmp_path):
+    """k_R's support is checked against (3.49) even where the base case has no compensator (the gain
+    acts in the scenarios that draw compensator = "se3")."""
+    text = SAM_CHECK.read_text().replace('compensator = "se3"', 'compensator = "none"')
+    text = text.replace('k_R = { dist = "log_uniform", low = 1e-2, high = 1.0 }',
+                        'k_R = { dist = "log_uniform", low = 1e-2, high = 2.5 }\n'
+                        'compensator = { dist = "choice", values = ["none", "se3"] }')
+    (tmp_path / "s.toml").write_text(text)
+    with pytest.raises(StudyError, match=r"params.k_R = 2.5.*k_R.*\(0, 2\)"):
+        sampling.load_sweep(str(tmp_path / "s.toml"))
+
+
+@pytest.mark.parametrize("path", [DEVICE_CHECK, SAM_CHECK], ids=["cartesian-teleop", "sam-teleop"])
+def test_tuned_gains_land_in_every_parameter_they_stand_for(path):
+    import jax
+
+    from tdpa_jax.kinds import se3_common
+
+    spec = sampling.load_sweep(str(path))
+    kind = spec.study_kind()
+    program = kind.sweep.program(spec, sampling.sweep_study(spec))
+    params = jax.tree.map(lambda x: np.asarray(x)[0], program.params(*sampling.sample(spec, np.arange(1))))
+    gains = {name: 0.3 + 0.1 * i for i, name in enumerate(kind.tune.tunables)}
+    leaf_fields = {**se3_common.LEAF_FIELDS, **(kinds.cartesian_teleop.SLAVE_LEAF_FIELDS if kind.name == "cartesian-teleop"
+                                                else kinds.sam_teleop.SLAVE_LEAF_FIELDS)}
+    tuned = se3_common.with_gains(params, gains, leaf_fields)
+    assert float(tuned.k_rot) == gains["k_R"]
+    np.testing.assert_array_equal(np.asarray(tuned.K_trans), gains["K_T"] * np.eye(3))
+    np.testing.assert_array_equal(np.asarray(tuned.slave_pd.k_v), gains["slave.k_v"])
+    np.testing.assert_array_equal(np.asarray(tuned.slave_pd.k_w), gains["slave.k_w"])
+    if kind.name == "sam-teleop":  # the whole-body controller's stiffness is the PD's, and the null-space gains
+        np.testing.assert_array_equal(np.asarray(tuned.slave.wbc.k_v), gains["slave.k_v"])
+        np.testing.assert_array_equal(np.asarray(tuned.slave.wbc.k_w), gains["slave.k_w"])
+        np.testing.assert_array_equal(np.asarray(tuned.slave.wbc.K_m), gains["slave.K_m"])
+        np.testing.assert_array_equal(np.asarray(tuned.slave.wbc.K_d10), gains["slave.K_d10"])

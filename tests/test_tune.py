@@ -24,7 +24,7 @@ def small(train_s=1.0, holdout_s=4.0, scenarios=8, steps=12):
     raw["train"]["sim"]["duration"] = train_s
     raw["holdout"].update(scenarios=scenarios)
     raw["holdout"]["sim"]["duration"] = holdout_s
-    raw["optimizer"].update(steps=steps, checkpoint_every=2)
+    raw["optimizer"].update(steps=steps, checkpoint_every=2, training_seeds=1)
     return raw
 
 
@@ -186,6 +186,7 @@ def test_several_training_seeds_report_every_run_and_the_spread(tmp_path):
     its own folder; summary.json has both, the median gain and its spread, evaluated on the held-out set."""
     raw = small(train_s=0.5, holdout_s=1.0, scenarios=4, steps=3)
     raw["optimizer"]["training_seeds"] = 2
+    assert RAW["optimizer"]["training_seeds"] == 3  # the built-in reports the spread over three runs
     spec, train, holdout = tune.parse_tune(raw, ROOT)
     summary = tune.run_tune(spec, train, holdout, tmp_path, progress=False)
     runs = summary["runs"]
