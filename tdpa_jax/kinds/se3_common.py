@@ -105,6 +105,8 @@ def vectorised_params(base_params, base_case, sim, values: dict, keys, leaf_fiel
                 leaf = np.asarray(getattr_path(params, one_path))
                 params = _replace(params, one_path, np.broadcast_to(
                     columns[name].reshape((batch,) + (1,) * (leaf.ndim - 1)), leaf.shape).astype(leaf.dtype))
+    if base_case.loss is not None and any(name.endswith(".loss") for name in columns):
+        return None  # the base's `loss` shorthand overrides a swept channel loss: as channel_case does it
     if {"compensator", "k_R", "K_T"} & set(columns):
         if "K_T" not in columns and np.ndim(base_case.K_T) > 0:
             return None  # a per-axis base K_T with a swept compensator: the per-scenario path
