@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from .storage import read_toml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 NonNeg = Annotated[float, Field(ge=0.0)]
@@ -450,3 +449,39 @@ def check_writable_file(path: Path, field: str):
     existing = next(p for p in path.absolute().parents if p.exists())
     if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
         raise StudyError(f"{field} {path}: {existing} is not a writable folder")
+
+
+# ----------------------------------------------------------------------------- shared by the SE(3) and SAM kinds
+Gain = float | list[float] | list[list[float]]  # scalar, diagonal or matrix; definiteness checked below
+
+
+class ReferenceSpec(_Strict):
+    """Tool-pose offsets from the initial pose through waypoints (min-jerk blends, holds outside)."""
+
+    times: list[NonNeg] = [0.0, 1.0, 4.0, 5.0, 8.0]
+    translations: list[list[float]] = [[0, 0, 0], [0, 0, 0], [0.6, 0.2, -0.4], [0.6, 0.2, -0.4], [0, 0, 0]]
+    rotations: list[list[float]] = [[0, 0, 0], [0, 0, 0], [0, 0.3, 0.3], [0, 0.3, 0.3], [0, 0, 0]]
+
+
+def symmetric_gain(field: str, K, definite: bool) -> np.ndarray:
+    """A 6x6 gain (scalar, diagonal or matrix) that is symmetric and positive (semi-)definite, else StudyError."""
+    try:
+        mat = as_gain_matrix(K, 6)
+    except StudyError as err:
+        raise StudyError(str(err).replace("'K'", f"'{field}'")) from None
+    if not np.allclose(mat, mat.T):
+        raise StudyError(f"field '{field}': the gain matrix must be symmetric")
+    eig = np.linalg.eigvalsh(mat)
+    if (eig.min() <= 0) if definite else (eig.min() < 0):
+        kind = "positive definite" if definite else "positive semi-definite"
+        raise StudyError(f"field '{field}': must be {kind} (eigenvalues {'> 0' if definite else '>= 0'}), got eigenvalues {eig.round(6).tolist()}")
+    return mat
+
+
+def check_reference(ref: ReferenceSpec, where: str = "reference"):
+    if len(ref.times) < 2 or np.any(np.diff(ref.times) <= 0):
+        raise StudyError(f"field '{where}.times': needs at least 2 strictly increasing times, got {ref.times}")
+    for field in ("translations", "rotations"):
+        rows = getattr(ref, field)
+        if len(rows) != len(ref.times) or any(len(r) != 3 for r in rows):
+            raise StudyError(f"field '{where}.{field}': needs one [x, y, z] row per time ({len(ref.times)}), got {rows}")

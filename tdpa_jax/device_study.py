@@ -17,9 +17,8 @@ from typing import Literal
 import numpy as np
 
 from . import se3_study
-from .config import Pos, StudyError, _Strict
+from .config import Gain, Pos, StudyError, _Strict, symmetric_gain
 from .se3_study import SE3CaseSpec, SE3SimSpec, Six, Three
-from .sam.study import Gain, _symmetric
 
 
 class DeviceSlaveSpec(_Strict):
@@ -49,7 +48,7 @@ def _check_slave(case: DeviceCaseSpec, sim: SE3SimSpec):
     s = case.slave
     if min(s.inertia) <= 0 or min(s.damping) < 0:
         raise StudyError("field 'slave.inertia' must be > 0 and 'slave.damping' >= 0 on every axis")
-    K_D = _symmetric("slave.K_D", s.K_D, True)
+    K_D = symmetric_gain("slave.K_D", s.K_D, True)
     ratio = se3_study.explicit_damping_ratio(s.inertia, K_D, sim.dt)
     if ratio >= 1.0:
         raise StudyError(f"field 'slave.K_D': dt * max eig(Lambda^-1 K_D) = {ratio:.3g}, must be < 1 for the explicit PD")
@@ -69,7 +68,7 @@ def case_params(i, case: DeviceCaseSpec, forward, backward):
     position = np.asarray(s.position, float)
     slave = se3_teleop.DeviceSlaveParams(cartesian.CartesianDeviceParams(np.diag(s.inertia), np.diag(s.damping)),
                                          lie.SE3(np.eye(3), position))
-    pd = se3_study.slave_pd(s.k_v, s.k_w, _symmetric("slave.K_D", s.K_D, True), case)
+    pd = se3_study.slave_pd(s.k_v, s.k_w, symmetric_gain("slave.K_D", s.K_D, True), case)
     return se3_study.case_params(case, pd, slave, forward, backward, position)
 
 

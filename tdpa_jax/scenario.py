@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import channel, devices, teleop
+from . import channel, devices, teleop, trajectory
 from .config import (COMPENSATORS, LOSS_MODELS, CaseSpec, SimSpec, StudyError, StudySpec, as_gain_matrix,
                      channel_is_random)
 
@@ -190,3 +190,13 @@ def loop_config(study: StudySpec, **overrides) -> teleop.LoopConfig:
 def study_params(study: StudySpec):
     """(batched Params, in_axes) for every case of the study."""
     return unbatch_shared(batch_params(case_columns(study.cases, study.sim.dof), study.sim))
+
+
+def stack_cases(cases):
+    """Per-case parameter trees -> (batched params, in_axes): leaves equal across cases stay unbatched."""
+    return unbatch_shared(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *cases))
+
+
+def pose_waypoints(ref):
+    """A ``config.ReferenceSpec`` as ``trajectory.PoseWaypoints`` arrays."""
+    return trajectory.PoseWaypoints(np.array(ref.times, float), np.array(ref.translations, float), np.array(ref.rotations, float))

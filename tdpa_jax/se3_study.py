@@ -32,9 +32,9 @@ import numpy as np
 from pydantic import Field
 
 from . import config
-from .config import ChannelsSpec, NonNeg, Pos, Prob, StudyError, _Strict, check_out_dir
+from .config import (ChannelsSpec, Gain, NonNeg, Pos, Prob, ReferenceSpec, StudyError, _Strict, check_out_dir,
+                     check_reference, symmetric_gain)
 from .storage import package_versions
-from .sam.study import Gain, ReferenceSpec, _symmetric, check_reference, stack_cases, waypoints
 
 Six = Annotated[list[float], Field(min_length=6, max_length=6)]
 Three = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -114,8 +114,8 @@ def check_case(case: SE3CaseSpec):
     for field, spec in (("master", case.master), ("master_filter", case.master_filter)):
         if min(spec.inertia) <= 0 or min(spec.damping) < 0:
             raise StudyError(f"field '{field}.inertia' must be > 0 and '{field}.damping' >= 0 on every axis")
-    _symmetric("operator.K_D", case.operator.K_D, definite=False)
-    _symmetric("master_filter.K_D", case.master_filter.K_D, definite=False)
+    symmetric_gain("operator.K_D", case.operator.K_D, definite=False)
+    symmetric_gain("master_filter.K_D", case.master_filter.K_D, definite=False)
     check_reference(case.operator.reference, "operator.reference")
     if not np.isclose(np.linalg.norm(case.wall.normal), 1.0, atol=1e-6):
         raise StudyError("field 'wall.normal' must be a unit vector")
@@ -129,9 +129,9 @@ def explicit_damping_ratio(inertia, damping, dt: float) -> float:
 def check_explicit_bounds(case: SE3CaseSpec, slave_K_D: np.ndarray, dt: float):
     """dt max eig(Lambda^-1 (sum of the dampings it feels)) < 1 for the master, and for the proxy and the
     device when the filter is on (the PD wrenches are explicit in the loop)."""
-    K_op = _symmetric("operator.K_D", case.operator.K_D, False)
+    K_op = symmetric_gain("operator.K_D", case.operator.K_D, False)
     f = case.master_filter
-    K_f = _symmetric("master_filter.K_D", f.K_D, False)
+    K_f = symmetric_gain("master_filter.K_D", f.K_D, False)
     bodies = [("master.inertia", case.master.inertia, case.master.damping, K_op + (K_f if f.enabled else slave_K_D))]
     if f.enabled:
         bodies.append(("master_filter.inertia", f.inertia, f.damping, K_f + slave_K_D))
@@ -189,14 +189,15 @@ def channels(channel_cases: list, sim, keys=None):
 def case_params(case: SE3CaseSpec, slave_pd, slave_params, forward, backward, tool_position):
     """The SE3TeleopParams of one case (slave-specific parts given)."""
     from . import cartesian, se3_teleop
+    from .scenario import pose_waypoints
 
     se3 = case.compensator == "se3"
     f = case.master_filter
     return se3_teleop.SE3TeleopParams(
         master=cartesian.CartesianDeviceParams(np.diag(case.master.inertia), np.diag(case.master.damping)),
         operator=cartesian.PoseOperatorParams(case.operator.k_v, case.operator.k_w,
-                                              _symmetric("operator.K_D", case.operator.K_D, False),
-                                              waypoints(case.operator.reference)),
+                                              symmetric_gain("operator.K_D", case.operator.K_D, False),
+                                              pose_waypoints(case.operator.reference)),
         slave_pd=slave_pd, slave=slave_params,
         k_rot=case.k_R if se3 else 0.0, K_trans=config.gain_matrix(case.K_T, 3) if se3 else np.zeros((3, 3)),
         wall=cartesian.PlaneWallParams(tool_position + np.asarray(case.wall.point), np.asarray(case.wall.normal, float),
@@ -204,7 +205,7 @@ def case_params(case: SE3CaseSpec, slave_pd, slave_params, forward, backward, to
         forward=forward, backward=backward,
         master_filter=se3_teleop.MasterFilterParams(
             cartesian.CartesianDeviceParams(np.diag(f.inertia), np.diag(f.damping)),
-            se3_teleop.SlavePD(f.k_v, f.k_w, _symmetric("master_filter.K_D", f.K_D, False), 1.0)))
+            se3_teleop.SlavePD(f.k_v, f.k_w, symmetric_gain("master_filter.K_D", f.K_D, False), 1.0)))
 
 
 def slave_pd(k_v, k_w, K_D, case: SE3CaseSpec):
@@ -216,6 +217,8 @@ def slave_pd(k_v, k_w, K_D, case: SE3CaseSpec):
 def groups(study, per_case_params):
     """Cases sharing one compilation: {(pc, filter): (indices, stacked params, in_axes, SE3TeleopConfig)}."""
     import jax
+
+    from .scenario import stack_cases
 
     channel_cases = [channel_case(case) for case in study.cases]
     fwd, bwd = channels(channel_cases, study.sim)

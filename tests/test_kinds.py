@@ -39,6 +39,9 @@ def test_every_kind_is_registered_and_config_knows_none():
     imported = _imports(ROOT / "tdpa_jax" / "config.py")
     upward = [m for m in imported if any(k in m for k in ("kinds", "study", "sam", "sweep", "sampling", "teleop"))]
     assert not upward, f"config.py imports the layers above it: {upward}"
+    for shared in ("se3_study.py", "device_study.py"):  # the shared SE(3) layer and the device kind know no SAM
+        sam = [m for m in _imports(ROOT / "tdpa_jax" / shared) if m.startswith(("sam", ".sam")) or ".sam." in m]
+        assert not sam, f"{shared} imports the SAM modules: {sam}"
     for kind_module in (ROOT / "tdpa_jax" / "kinds").glob("*.py"):  # the engines sit above the kinds
         engines = [m for m in _imports(kind_module) if m.split(".")[-1] in ("sweep", "check", "cli", "tune")]
         assert not engines, f"{kind_module.name} imports engines: {engines}"

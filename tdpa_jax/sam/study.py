@@ -19,10 +19,11 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
-from ..config import NonNeg, Pos, StudyError, _Strict, as_gain_matrix, check_out_dir, expand_cases
+from ..config import (Gain, NonNeg, Pos, ReferenceSpec, StudyError, _Strict, check_out_dir, check_reference,
+                      expand_cases, symmetric_gain)
 from ..storage import package_versions
 
-Gain = float | list[float] | list[list[float]]  # scalar, diagonal or matrix; definiteness checked below
+
 
 
 class OctarotorSpec(_Strict):
@@ -44,14 +45,6 @@ class WbcSimSpec(_Strict):
     @property
     def steps(self) -> int:
         return int(round(self.duration / self.dt))
-
-
-class ReferenceSpec(_Strict):
-    """Tool-pose offsets from the initial pose through waypoints (min-jerk blends, holds outside)."""
-
-    times: list[NonNeg] = [0.0, 1.0, 4.0, 5.0, 8.0]
-    translations: list[list[float]] = [[0, 0, 0], [0, 0, 0], [0.6, 0.2, -0.4], [0.6, 0.2, -0.4], [0, 0, 0]]
-    rotations: list[list[float]] = [[0, 0, 0], [0, 0, 0], [0, 0.3, 0.3], [0, 0.3, 0.3], [0, 0, 0]]
 
 
 class WbcGainsSpec(_Strict):
@@ -83,35 +76,12 @@ class WbcStudySpec(_Strict):
     cases: list[WbcCaseSpec]
 
 
-def _symmetric(field: str, K, definite: bool) -> np.ndarray:
-    try:
-        mat = as_gain_matrix(K, 6)
-    except StudyError as err:
-        raise StudyError(str(err).replace("'K'", f"'{field}'")) from None
-    if not np.allclose(mat, mat.T):
-        raise StudyError(f"field '{field}': the gain matrix must be symmetric")
-    eig = np.linalg.eigvalsh(mat)
-    if (eig.min() <= 0) if definite else (eig.min() < 0):
-        kind = "positive definite" if definite else "positive semi-definite"
-        raise StudyError(f"field '{field}': must be {kind} (eigenvalues {'> 0' if definite else '>= 0'}), got eigenvalues {eig.round(6).tolist()}")
-    return mat
-
-
 def check_gains(case: WbcGainsSpec):
-    _symmetric("K_D", case.K_D, definite=True)
-    _symmetric("K_Pb", case.K_Pb, definite=False)
-    _symmetric("K_Db", case.K_Db, definite=False)
+    symmetric_gain("K_D", case.K_D, definite=True)
+    symmetric_gain("K_Pb", case.K_Pb, definite=False)
+    symmetric_gain("K_Db", case.K_Db, definite=False)
     if case.q0 != "home" and len(case.q0) != 13:
         raise StudyError(f"field 'q0': needs 13 joint values (or \"home\"), got {len(case.q0)}")
-
-
-def check_reference(ref: ReferenceSpec, where: str = "reference"):
-    if len(ref.times) < 2 or np.any(np.diff(ref.times) <= 0):
-        raise StudyError(f"field '{where}.times': needs at least 2 strictly increasing times, got {ref.times}")
-    for field in ("translations", "rotations"):
-        rows = getattr(ref, field)
-        if len(rows) != len(ref.times) or any(len(r) != 3 for r in rows):
-            raise StudyError(f"field '{where}.{field}': needs one [x, y, z] row per time ({len(ref.times)}), got {rows}")
 
 
 def parse_wbc_study(raw: dict) -> WbcStudySpec:
@@ -149,13 +119,14 @@ def damping_step_ratio(model, q, K_D, dt) -> float:
 
 def build(study: WbcStudySpec):
     """(model, config, params, in_axes, stability ratios): everything checked, nothing compiled."""
+    from ..scenario import pose_waypoints, stack_cases
     from . import plant, simulate
 
     model = model_of(study)
     B = allocation(study)
     ratios = []
     for case in study.cases:
-        ratio = damping_step_ratio(model, initial_q(model, case), _symmetric("K_D", case.K_D, True), study.sim.dt)
+        ratio = damping_step_ratio(model, initial_q(model, case), symmetric_gain("K_D", case.K_D, True), study.sim.dt)
         if ratio >= 2.0:
             raise StudyError(f"case '{case.name}': field 'K_D': dt * max eig(Lambda_x^-1 K_D) = {ratio:.3g} at q0, "
                              f"must be < 2 for the explicit 1/dt loop to be stable; lower K_D or sim.dt")
@@ -164,7 +135,7 @@ def build(study: WbcStudySpec):
     def per_case(case: WbcCaseSpec):
         nominal = plant.nominal_params(model)
         return simulate.TrackingParams(
-            gains=wbc_gains(case), reference=waypoints(case.reference),
+            gains=wbc_gains(case), reference=pose_waypoints(case.reference),
             plant=nominal._replace(mass_scale=nominal.mass_scale * case.mass_scale),
             q0=initial_q(model, case), qd0=np.zeros(model.nv), thrust_pinv=np.linalg.pinv(B),
             u_max=study.sim.octarotor.u_max, torque_limits=torque_limits(model))
@@ -178,15 +149,9 @@ def wbc_gains(case: WbcGainsSpec):
     from . import wbc
 
     return wbc.WbcGains(
-        k_v=case.k_v, k_w=case.k_w, K_D=_symmetric("K_D", case.K_D, True), K_Pb=_symmetric("K_Pb", case.K_Pb, False),
-        K_Db=_symmetric("K_Db", case.K_Db, False), K_m=case.K_m, K_d10=case.K_d10,
+        k_v=case.k_v, k_w=case.k_w, K_D=symmetric_gain("K_D", case.K_D, True), K_Pb=symmetric_gain("K_Pb", case.K_Pb, False),
+        K_Db=symmetric_gain("K_Db", case.K_Db, False), K_m=case.K_m, K_d10=case.K_d10,
         null_space_projection=float(case.projection == "nullspace"), coriolis_decoupling=float(case.tau_mu))
-
-
-def waypoints(ref: ReferenceSpec):
-    from .. import trajectory
-
-    return trajectory.PoseWaypoints(np.array(ref.times, float), np.array(ref.translations, float), np.array(ref.rotations, float))
 
 
 def allocation(study) -> np.ndarray:
@@ -197,15 +162,6 @@ def allocation(study) -> np.ndarray:
         return thrust.allocation_matrix(thrust.OctarotorGeometry(**study.sim.octarotor.model_dump()))
     except thrust.AllocationError as err:
         raise StudyError(f"field 'sim.octarotor': {err}") from None
-
-
-def stack_cases(cases):
-    """Per-case parameter trees -> (batched params, in_axes): leaves equal across cases stay unbatched."""
-    import jax
-
-    from ..scenario import unbatch_shared
-
-    return unbatch_shared(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *cases))
 
 
 def torque_limits(model) -> np.ndarray:

@@ -14,9 +14,9 @@ from typing import Literal
 import numpy as np
 
 from .. import se3_study
-from ..config import StudyError, _Strict
+from ..config import StudyError, _Strict, symmetric_gain
 from . import study as wbc_study
-from .study import WbcGainsSpec, WbcSimSpec, _symmetric
+from .study import WbcGainsSpec, WbcSimSpec
 
 
 class TeleopCaseSpec(se3_study.SE3CaseSpec):
@@ -38,7 +38,7 @@ class TeleopStudySpec(_Strict):
 def parse_teleop_study(raw: dict, file_names: bool = True) -> TeleopStudySpec:
     def check_slave(case, sim):
         wbc_study.check_gains(case.slave)
-        se3_study.check_explicit_bounds(case, _symmetric("slave.K_D", case.slave.K_D, True), sim.dt)
+        se3_study.check_explicit_bounds(case, symmetric_gain("slave.K_D", case.slave.K_D, True), sim.dt)
 
     cases, sim = se3_study.parse_cases(raw, TeleopCaseSpec, TeleopSimSpec, check_slave, file_names)
     return TeleopStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
@@ -59,7 +59,7 @@ def case_builder(study: TeleopStudySpec):
         key = (repr(case.slave.q0), repr(case.slave.K_D))
         if key not in at_q0:
             q0 = wbc_study.initial_q(model, case.slave)
-            K_D = _symmetric("slave.K_D", case.slave.K_D, True)
+            K_D = symmetric_gain("slave.K_D", case.slave.K_D, True)
             ratio = wbc_study.damping_step_ratio(model, q0, K_D, study.sim.dt)
             if ratio >= 2.0:
                 raise StudyError(f"case '{case.name}': field 'slave.K_D': dt * max eig(Lambda_x^-1 K_D) = {ratio:.3g} >= 2 at q0")
