@@ -6,7 +6,7 @@
   tdpa-jax sweep CONFIG --out DIR [--quick] [--precision ...] [--distributed [--coordinator-address HOST:PORT
                  --num-processes N --process-id I]] [--no-progress]
   tdpa-jax check CONFIG --baseline FILE [--update-baseline] [--quick]
-  tdpa-jax tune CONFIG --out DIR [--precision ...] [--no-progress]   tune gains by gradient (optax); rerun to resume
+  tdpa-jax tune CONFIG --out DIR [--quick] [--precision ...] [--no-progress]   tune gains by gradient (optax); rerun to resume
 
 STUDY is a built-in name or a TOML path, of any study kind (``tdpa_jax.kinds``); a sweep's or
 check's CONFIG starts from such a study (``base``). Bad input exits with status 2 and a message
