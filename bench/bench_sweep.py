@@ -7,7 +7,8 @@ Runs the sweep (any kind) with the runner (chunks, Parquet writes, manifest, sum
 temporary directory, then the same scenarios as one in-memory batch (one compiled chunk of size N,
 nothing written), and reports both (compile excluded), their throughput ratio
 (``chunked_over_in_memory_throughput``: 1 means chunking costs nothing) and the host's time to
-build one chunk's parameters. ``--duration`` shortens the scenarios.
+build one chunk's parameters (``--case-by-case``: also on the SE(3) kinds' per-scenario path).
+``--duration`` shortens the scenarios.
 """
 import argparse
 import json
@@ -22,6 +23,8 @@ parser.add_argument("--precision", choices=["float32", "float64"], default="floa
 parser.add_argument("--scenarios", type=int, default=None)
 parser.add_argument("--chunk-size", type=int, default=None)
 parser.add_argument("--duration", type=float, default=None, help="override sim.duration [s]")
+parser.add_argument("--case-by-case", action="store_true",
+                    help="also time one chunk's parameters built case by case (the SE(3) kinds' fallback path)")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
@@ -59,6 +62,15 @@ t0 = time.perf_counter()
 runner.params(ids[: sweep.chunk_size])
 host_params_s = time.perf_counter() - t0
 steps = runner.steps
+case_by_case_s = None
+if args.case_by_case:
+    from tdpa_jax.sampling import sample, sweep_study
+
+    slow = sweep.study_kind().sweep.program(sweep, sweep_study(sweep), vectorise=False)
+    values, keys = sample(sweep, ids[: sweep.chunk_size])
+    t0 = time.perf_counter()
+    slow.params(values, keys)
+    case_by_case_s = time.perf_counter() - t0
 row = {
     "config": args.config, "quick": args.quick, "scenarios": sweep.scenarios, "chunk_size": sweep.chunk_size,
     "steps": steps, "precision": args.precision, "device": str(jax.devices()[0]), "device_count": len(jax.devices()),
@@ -67,6 +79,7 @@ row = {
     "in_memory_run_s": single, "in_memory_scenarios_per_s": sweep.scenarios / single,
     "in_memory_instance_steps_per_s": sweep.scenarios * steps / single,
     "in_memory_first_call_s": in_memory_first_s, "host_params_one_chunk_s": host_params_s,
+    "host_params_one_chunk_case_by_case_s": case_by_case_s,
     "chunked_over_in_memory_throughput": single / chunked["run_s"], "chunking_overhead_ratio": chunked["run_s"] / single, "fraction_passive": summary["fraction_passive"],
     "kind": sweep.kind,
 }

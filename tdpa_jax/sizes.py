@@ -71,6 +71,12 @@ def check_float32_stamps(steps: int, ring_slots: int, itemsize: int):
                          "shorten the run, or run in float64 (--precision float64)")
 
 
+def delay_trace_steps(channel, dt: float) -> int:
+    """The length of a channel spec's delay trace in steps as the loops hold it (zero-order hold at
+    trace_dt, plus the trailing entry): the trace term of ``check_batch``."""
+    return len(channel.delay_trace_ms) * max(1, round(channel.trace_dt / dt)) + 1
+
+
 def describe_cost(batch: int, steps: int) -> str:
     """The run's size in instance-steps, for the progress line."""
     return f"{batch * steps:.3g} instance-steps"

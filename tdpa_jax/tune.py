@@ -49,13 +49,16 @@ import numpy as np
 from pydantic import Field, ValidationError
 
 from .config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir
+from .kinds import KINDS
 from .kinds.teleop import apply_gains, objective  # noqa: F401  (the 1-DoF/3-DoF objective, as before kinds)
 from .storage import atomic_write, package_versions, read_toml, strict_json
 
 BUILTIN_DIR = Path(__file__).parent / "studies" / "tune"
 THETA_LIMIT = 30.0  # |theta| clip: K stays in [2 sigmoid(-30), 2 sigmoid(30)], strictly inside (0, 2)
 FORWARD_MODE_MAX_GAINS = 3  # ``gradient_fn``: forward mode up to this many tuned gains (bench/RESULTS.md)
-CONVERGENT_GAINS = ("K", "k_R", "K_T")  # compensator gains, 2 sigmoid(theta) in (0, 2) (3.49); others softplus
+# compensator gains, 2 sigmoid(theta) in (0, 2) (3.49); every other tunable softplus: as the kinds declare them
+CONVERGENT_GAINS = tuple(sorted({name for kind in KINDS.values() if kind.tune is not None
+                                 for name, constraint in kind.tune.tunables.items() if constraint == "convergent"}))
 
 
 class ObjectiveSpec(_Strict):
@@ -425,14 +428,16 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
     seeds = spec.optimizer.training_seeds
     if seeds == 1:
         return _run_one(spec, train, holdout, out_dir, progress, problem, stop_after)[0]
-    runs = []
+    results, histories, first_problem = [], [], None
     for k in range(seeds):
-        result, run_problem = _run_one(spec, train.model_copy(update={"seed": train.seed + k}), holdout,
-                                       out_dir / f"seed-{k}", progress, problem if k == 0 else None, stop_after)
+        result, run_problem, history = _run_one(spec, train.model_copy(update={"seed": train.seed + k}), holdout,
+                                                out_dir / f"seed-{k}", progress, problem if k == 0 else None, stop_after)
         if "stopped_at" in result:
             return {"stopped_at": result["stopped_at"], "seed": k}
-        runs.append((result, run_problem if k == 0 else None))
-    return _combine_seeds(spec, train, runs, out_dir)
+        results.append(result)
+        histories.append(history)
+        first_problem = first_problem or run_problem
+    return _combine_seeds(spec, train, results, histories, first_problem, out_dir)
 
 
 def _spread(values) -> dict:
@@ -441,17 +446,23 @@ def _spread(values) -> dict:
             "mean": float(values.mean()), "std": float(values.std())}
 
 
-def _combine_seeds(spec: TuneSpec, train, runs: list, out_dir: Path) -> dict:
-    """DIR/summary.json of a several-seed tuning: every run, the spread, the median gains evaluated."""
-    results, problem = [r for r, _ in runs], runs[0][1]
-    median = {k: float(np.median([r["tuned_gains"][k] for r in results])) for k in spec.tune}
-    theta_start = {k: np.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
-    theta_median = {k: np.asarray(v) for k, v in to_unconstrained(median).items()}
+def _evaluate(problem: "Problem", theta_start, theta) -> dict:
+    """Exact-law objective and terms of the start and the tuned gains on the training and held-out sets."""
     rows = {}
-    for label, th in (("initial", theta_start), ("tuned", theta_median)):
+    for label, th in (("initial", theta_start), ("tuned", theta)):
         for which, fn in (("train", problem.evaluate_train), ("holdout", problem.evaluate_holdout)):
             J, terms = fn(th)
             rows[f"{label}_{which}"] = {"objective": float(J), **_scalar_terms(terms)}
+    return rows
+
+
+def _combine_seeds(spec: TuneSpec, train, results: list, histories: list, problem: "Problem", out_dir: Path) -> dict:
+    """DIR/summary.json of a several-seed tuning: every run, the spread, the median gains evaluated
+    (``problem``: run 0's, for its training scenarios and the shared held-out set)."""
+    median = {k: float(np.median([r["tuned_gains"][k] for r in results])) for k in spec.tune}
+    theta_start = {k: np.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
+    theta_median = {k: np.asarray(v) for k, v in to_unconstrained(median).items()}
+    rows = _evaluate(problem, theta_start, theta_median)
     holdout_objectives = [r["evaluation"]["tuned_holdout"]["objective"] for r in results]
     summary = {
         **{k: results[0][k] for k in ("name", "description", "config_hash", "precision", "initial_gains", "iterations",
@@ -468,11 +479,8 @@ def _combine_seeds(spec: TuneSpec, train, runs: list, out_dir: Path) -> dict:
     }
     from . import plots
 
-    histories = {}
-    for k in range(len(results)):
-        with open(out_dir / f"seed-{k}" / "history.csv") as f:
-            histories[f"seed {train.seed + k}"] = [{key: float(v) for key, v in row.items()} for row in csv.DictReader(f)]
-    files = {"summary.json": strict_json(summary) + b"\n", "tuning.png": plots.tuning_figure(histories, sorted(median)),
+    labelled = {f"seed {train.seed + k}": history for k, history in enumerate(histories)}
+    files = {"summary.json": strict_json(summary) + b"\n", "tuning.png": plots.tuning_figure(labelled, sorted(median)),
              "before_after.png": _before_after(spec, problem, theta_start, theta_median)}
     for name, data in files.items():
         atomic_write(out_dir / name, data)
@@ -481,7 +489,7 @@ def _combine_seeds(spec: TuneSpec, train, runs: list, out_dir: Path) -> dict:
 
 def _run_one(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool, problem: "Problem | None",
              stop_after: int | None):
-    """One optimisation into out_dir: (summary.json's content or {"stopped_at": n}, its Problem)."""
+    """One optimisation into out_dir: (summary.json's content or {"stopped_at": n}, its Problem, its history)."""
     import jax.numpy as jnp
     from tqdm import tqdm
 
@@ -516,20 +524,16 @@ def _run_one(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool, prob
             _save_checkpoint(ckpt, run_hash(spec), done, theta, opt_state, history)
         if stop_after is not None and done - start >= stop_after and done < n:
             bar.close()
-            return {"stopped_at": done}, problem
+            return {"stopped_at": done}, problem, history
     bar.close()
-    return finalize(spec, problem, theta_start, theta, history, out_dir), problem
+    return finalize(spec, problem, theta_start, theta, history, out_dir), problem, history
 
 
 def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_dir: Path) -> dict:
     """Exact-law evaluation of the start and tuned gains on train and holdout; write the outputs."""
     from .sweep import resolved_precision
 
-    rows = {}
-    for label, th in (("initial", theta_start), ("tuned", theta)):
-        for which, fn in (("train", problem.evaluate_train), ("holdout", problem.evaluate_holdout)):
-            J, terms = fn(th)
-            rows[f"{label}_{which}"] = {"objective": float(J), **_scalar_terms(terms)}
+    rows = _evaluate(problem, theta_start, theta)
     tuned = {k: float(v) for k, v in constrain(theta).items()}
     result = {
         "name": spec.name, "description": spec.description, "config_hash": spec.config_hash(),

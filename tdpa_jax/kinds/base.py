@@ -81,7 +81,8 @@ class SweepSupport:
     """How a kind runs in ``tdpa-jax sweep`` / ``check``.
 
     ``program(sweep, study)``: the ChunkProgram of a sweep (``study`` is the kind's validated one-case
-    study of the sweep's sim and defaults; built once a sweep, so it may cache per-model work);
+    study of the sweep's sim and defaults; built once a sweep, so it may cache per-model work; the SE(3)
+    kinds' also take ``vectorise=False``, their case-by-case reference path);
     ``metrics``: the Summary fields kept in the results table, in order (the verdicts are added; a test
     holds them to the loop's Summary);
     ``check_metrics``: ``check``'s default metrics; ``static_fields``: case fields that change the

@@ -77,6 +77,16 @@ LEAF_FIELDS = {
 }
 
 
+def _paths(path_or_paths) -> tuple:
+    """A leaf field's parameter paths: one path (a tuple of names) or several (a tuple of such tuples)."""
+    return path_or_paths if isinstance(path_or_paths[0], tuple) else (path_or_paths,)
+
+
+def _row(tree, i: int):
+    """Scenario i of a NamedTuple of batched leaves (a chunk's ChannelParams)."""
+    return type(tree)(*(np.asarray(leaf)[i] for leaf in tree))
+
+
 def _channel_field(name: str) -> bool:
     return name in ("rtt_ms", "loss") or (name.startswith("channel.") and not name.endswith(("delay_trace_ms", "trace_dt")))
 
@@ -101,7 +111,7 @@ def vectorised_params(base_params, base_case, sim, values: dict, keys, leaf_fiel
     params = jax.tree.map(lambda leaf: np.repeat(np.asarray(leaf)[None], batch, axis=0), base_params)
     for name, path in leaf_fields.items():
         if name in columns:
-            for one_path in (path if isinstance(path[0], tuple) else (path,)):
+            for one_path in _paths(path):
                 leaf = np.asarray(getattr_path(params, one_path))
                 params = _replace(params, one_path, np.broadcast_to(
                     columns[name].reshape((batch,) + (1,) * (leaf.ndim - 1)), leaf.shape).astype(leaf.dtype))
@@ -150,10 +160,9 @@ def program(sweep, study, case_builder, make_slave, leaf_fields=LEAF_FIELDS, vec
     random = channel_is_random(se3_study.channel_case(base)) or swept_random_channel(sweep)
     cfg = se3_study.loop_config(study, base.pc, base.master_filter.enabled, random, record_every=0)
     make_case_slave = make_slave(model)  # params -> the slave model inside the trace
-    trace = len(base.channel.forward.delay_trace_ms) * max(1, round(base.channel.forward.trace_dt / study.sim.dt)) + 1
-
-    base_channels = se3_study.channels([se3_study.channel_case(base)], study.sim)
-    base_params = per_case(0, base, *(type(c)(*(np.asarray(leaf)[0] for leaf in c)) for c in base_channels))
+    trace = sizes.delay_trace_steps(base.channel.forward, study.sim.dt)
+    base_forward, base_backward = se3_study.channels([se3_study.channel_case(base)], study.sim)
+    base_params = per_case(0, base, _row(base_forward, 0), _row(base_backward, 0))
 
     def params(values, keys):
         batch = len(keys[0])
@@ -162,8 +171,7 @@ def program(sweep, study, case_builder, make_slave, leaf_fields=LEAF_FIELDS, vec
             return fast
         cases = scenario_cases(type(base), sweep.defaults, values, batch)
         forward, backward = se3_study.channels([se3_study.channel_case(c) for c in cases], study.sim, keys)
-        pick = lambda tree, i: type(tree)(*(np.asarray(leaf)[i] for leaf in tree))
-        return stack([per_case(i, c, pick(forward, i), pick(backward, i)) for i, c in enumerate(cases)])
+        return stack([per_case(i, c, _row(forward, i), _row(backward, i)) for i, c in enumerate(cases)])
 
     def rollout(axes):
         batched = se3_teleop.batched_rollout(make_case_slave, cfg, axes)
@@ -188,8 +196,7 @@ def with_gains(params, gains: dict, leaf_fields: dict):
         elif name == "K_T":
             params = params._replace(K_trans=value * jnp.eye(3, dtype=params.K_trans.dtype))
         else:
-            paths = leaf_fields[name]
-            for path in (paths if isinstance(paths[0], tuple) else (paths,)):
+            for path in _paths(leaf_fields[name]):
                 leaf = getattr_path(params, path)
                 params = _replace(params, path, jnp.broadcast_to(value, jnp.shape(leaf)).astype(jnp.result_type(leaf)))
     return params

@@ -63,8 +63,7 @@ def _program(sweep, study) -> ChunkProgram:
     from .. import scenario, sizes, teleop
 
     cfg = sweep_loop_config(sweep, study, record_every=0)
-    base = sweep.base_case().channel.forward
-    trace = len(base.delay_trace_ms) * max(1, round(base.trace_dt / sweep.sim.dt)) + 1
+    trace = sizes.delay_trace_steps(sweep.base_case().channel.forward, sweep.sim.dt)
 
     def rollout(axes):
         return lambda params: teleop.batched_rollout(cfg, params, axes)[0]
