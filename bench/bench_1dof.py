@@ -38,7 +38,11 @@ import numpy as np  # noqa: E402
 
 import tomllib  # noqa: E402
 
-from tdpa_jax import config, kinds, scenario, teleop, verdicts  # noqa: E402
+from tdpa_jax.io import config
+from tdpa_jax import kinds
+from tdpa_jax.kinds import scenario
+from tdpa_jax.loops import teleop
+from tdpa_jax.core import verdicts  # noqa: E402
 
 raw = tomllib.loads(kinds.builtin_studies()["ch3-1dof-wall"].read_text())
 direction = {"jitter_ms": args.jitter_ms, "loss": args.loss}

@@ -25,7 +25,9 @@ os.environ.setdefault("JAX_ENABLE_X64", "1")
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tdpa_jax import kinds, scenario, teleop  # noqa: E402
+from tdpa_jax import kinds
+from tdpa_jax.kinds import scenario
+from tdpa_jax.loops import teleop  # noqa: E402
 
 study = kinds.resolve_study("ch3-1dof-wall")
 study = kinds.with_duration(study, args.seconds)

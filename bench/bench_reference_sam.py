@@ -47,12 +47,14 @@ import jax  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tdpa_jax import kinds, se3_teleop  # noqa: E402
-from tdpa_jax.sam import plant, teleop, teleop_study  # noqa: E402
+from tdpa_jax import kinds
+from tdpa_jax.loops import se3_teleop  # noqa: E402
+from tdpa_jax.slaves.sam import plant, teleop
+from tdpa_jax.kinds import sam_teleop_study  # noqa: E402
 
 study = kinds.resolve_study("ch5-sam-teleop")
 study = study.model_copy(update={"sim": study.sim.model_copy(update={"duration": args.seconds})})
-batches, model = teleop_study.build(study)
+batches, model = sam_teleop_study.build(study)
 assert len(batches) == 1, "all ch5-sam-teleop cases are one coupled group"
 _, base, base_axes, cfg = next(iter(batches.values()))
 cfg = cfg._replace(record_every=1)
@@ -372,7 +374,7 @@ def fresh_datas(q0):
 def component_check(seed=1):
     """Max |reference - tdpa_jax| of M, bias, G, J, J-dot, J_platform, the tool pose, Lambda_x^-1 and tau at a
     random (q, qd) and tool wrench (tau with the full-matrix mu of (4.4) against wbc's product form)."""
-    from tdpa_jax.sam import wbc
+    from tdpa_jax.slaves.sam import wbc
 
     gains = jax.tree.map(lambda x: np.asarray(x)[0], p.slave.wbc)
     rng = np.random.default_rng(seed)

@@ -33,8 +33,8 @@ if args.worker is not None:  # one device count, in a fresh process
     os.environ.setdefault("JAX_ENABLE_X64", "1")
     import jax
 
-    from tdpa_jax.sampling import load_sweep
-    from tdpa_jax.sweep import run_sweep
+    from tdpa_jax.engines.sampling import load_sweep
+    from tdpa_jax.engines.sweep import run_sweep
 
     sweep = load_sweep(args.config)
     update = {k: v for k, v in (("scenarios", args.scenarios), ("chunk_size", args.chunk_size)) if v}

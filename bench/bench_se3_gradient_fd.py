@@ -15,7 +15,8 @@ os.environ.setdefault("JAX_ENABLE_X64", "1")
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from tdpa_jax import kinds, tune_se3  # noqa: E402
+from tdpa_jax import kinds
+from tdpa_jax.engines import tune_se3  # noqa: E402
 
 base = kinds.resolve_study("ch3-6dof-hug")
 base = base.model_copy(update={"cases": [c for c in base.cases if c.name == "coupled-se3-compensator"]})

@@ -30,7 +30,7 @@ args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
 
 from tdpa_jax import cli  # noqa: E402
-from tdpa_jax.sampling import load_sweep  # noqa: E402
+from tdpa_jax.engines.sampling import load_sweep  # noqa: E402
 
 sweep = load_sweep(args.config, quick=args.quick)
 if sweep.study_kind().mjx:
@@ -39,7 +39,7 @@ if sweep.study_kind().mjx:
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tdpa_jax.sweep import ChunkRunner, run_sweep  # noqa: E402
+from tdpa_jax.engines.sweep import ChunkRunner, run_sweep  # noqa: E402
 
 update = {k: v for k, v in (("scenarios", args.scenarios), ("chunk_size", args.chunk_size)) if v}
 if args.duration:
@@ -64,7 +64,7 @@ host_params_s = time.perf_counter() - t0
 steps = runner.steps
 case_by_case_s = None
 if args.case_by_case:
-    from tdpa_jax.sampling import sample, sweep_study
+    from tdpa_jax.engines.sampling import sample, sweep_study
 
     slow = sweep.study_kind().sweep.program(sweep, sweep_study(sweep), vectorise=False)
     values, keys = sample(sweep, ids[: sweep.chunk_size])

@@ -35,7 +35,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tdpa_jax import scanning, tune  # noqa: E402
+from tdpa_jax.core import scanning
+from tdpa_jax.engines import tune  # noqa: E402
 
 import tomllib  # noqa: E402
 

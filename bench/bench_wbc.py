@@ -31,22 +31,23 @@ import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from tdpa_jax import kinds  # noqa: E402
-from tdpa_jax.sam import plant, simulate  # noqa: E402
-from tdpa_jax.sam import study as wbc_study  # noqa: E402
+from tdpa_jax.slaves.sam import plant, simulate  # noqa: E402
+from tdpa_jax.kinds import sam_wbc_study  # noqa: E402
 
 if args.loop == "wbc":
     study = kinds.resolve_study("ch4-wbc")
     study = study.model_copy(update={"cases": study.cases[2:]})  # controller no. 3
-    model, _, params, in_axes, _ = wbc_study.build(study)
+    model, _, params, in_axes, _ = sam_wbc_study.build(study)
     mx, sites = plant.put(model)
     cfg = simulate.TrackingConfig(steps=args.steps, dt=study.sim.dt, record_every=0)
     batched_rollout = simulate.batched_rollout
 else:
-    from tdpa_jax.sam import teleop, teleop_study  # noqa: E402
+    from tdpa_jax.slaves.sam import teleop
+    from tdpa_jax.kinds import sam_teleop_study  # noqa: E402
 
     study = kinds.resolve_study("ch5-sam-teleop")
     study = study.model_copy(update={"cases": [c for c in study.cases if c.name == "tdpa-se3-compensator"]})
-    batches, model = teleop_study.build(study)
+    batches, model = sam_teleop_study.build(study)
     _, params, in_axes, cfg = next(iter(batches.values()))
     mx, sites = plant.put(model)
     cfg = cfg._replace(steps=args.steps, record_every=0)

@@ -26,7 +26,10 @@ import tomllib  # noqa: E402
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
-from tdpa_jax import config, kinds, scenario, teleop  # noqa: E402
+from tdpa_jax.io import config
+from tdpa_jax import kinds
+from tdpa_jax.kinds import scenario
+from tdpa_jax.loops import teleop  # noqa: E402
 
 text = kinds.builtin_studies()["ch3-1dof-wall"].read_text()
 lossy = tomllib.loads(text)

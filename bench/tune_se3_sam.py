@@ -29,7 +29,7 @@ cli.study_runner(full)  # XLA fusion off for MJX on a CPU, before jax is importe
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tdpa_jax import tune_se3  # noqa: E402
+from tdpa_jax.engines import tune_se3  # noqa: E402
 
 t0 = time.perf_counter()
 groups, make_slave = tune_se3.study_problem(kinds.with_duration(full, args.train_seconds))

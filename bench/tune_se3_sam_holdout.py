@@ -24,7 +24,7 @@ study = kinds.with_duration(study.model_copy(update={"cases": cases}), study.sim
 cli.study_runner(study)  # XLA fusion off for MJX on a CPU, before jax is imported
 import numpy as np  # noqa: E402
 
-from tdpa_jax import tune_se3  # noqa: E402
+from tdpa_jax.engines import tune_se3  # noqa: E402
 
 tuned = json.load(open(args.tuned))["tuned_gains"]
 groups, make_slave = tune_se3.study_problem(study)

@@ -94,7 +94,7 @@ def main(argv=None) -> int:
     # The application (not the library) chooses the precision, before jax is imported. Sweeps and
     # checks always enable x64 (scenario draws are float64) and cast the rollout to --precision.
     os.environ.setdefault("JAX_ENABLE_X64", "0" if getattr(args, "precision", "float64") == "float32" and args.command in ("run", "tune") else "1")
-    from .config import StudyError
+    from .io.config import StudyError
     from .kinds import builtin_studies, kind_of, resolve_study, with_duration
 
     try:
@@ -107,13 +107,13 @@ def main(argv=None) -> int:
             study = resolve_study(str(path))
             first = study.description.strip().splitlines()[0] if study.description else ""
             print(f"study  {name:20s} {len(study.cases):7d} cases      [{kind_of(study).name}] {first}")
-        from .sampling import builtin_sweeps, load_sweep
+        from .engines.sampling import builtin_sweeps, load_sweep
 
         for name in builtin_sweeps():
             sweep = load_sweep(name)
             first = sweep.description.strip().splitlines()[0] if sweep.description else ""
             print(f"sweep  {name:20s} {sweep.scenarios:7d} scenarios  [{sweep.kind}] {first}")
-        from .tune import builtin_tunes, load_tune
+        from .engines.tune import builtin_tunes, load_tune
 
         for name in builtin_tunes():
             spec = load_tune(name)[0]
@@ -151,7 +151,7 @@ def study_runner(study):
 def _compilation_cache(choice: str | None):
     """Point JAX's persistent compilation cache at ``choice`` (a folder or "off"), else $TDPA_JAX_COMPILATION_CACHE,
     else the user cache folder; a JAX_COMPILATION_CACHE_DIR set by the user wins over the default."""
-    from .config import StudyError
+    from .io.config import StudyError
 
     choice = choice if choice is not None else os.environ.get(CACHE_ENV)
     if choice is None and os.environ.get("JAX_COMPILATION_CACHE_DIR"):
@@ -185,8 +185,8 @@ def _unfused_cpu_compilation():
 
 
 def _tune(args) -> int:
-    from .config import StudyError
-    from .tune import load_tune, run_tune
+    from .io.config import StudyError
+    from .engines.tune import load_tune, run_tune
 
     try:
         spec, train, holdout = load_tune(args.config, quick=args.quick)
@@ -205,7 +205,7 @@ def _tune(args) -> int:
 def _distributed_options(args):
     """(address, processes, id) for jax.distributed.initialize, or None to let it detect a managed cluster;
     StudyError naming the option where they are incomplete or out of range."""
-    from .config import StudyError
+    from .io.config import StudyError
 
     given = {"--coordinator-address": args.coordinator_address, "--num-processes": args.num_processes,
              "--process-id": args.process_id}
@@ -228,15 +228,15 @@ def _distributed_options(args):
 
 
 def _sweep_or_check(args) -> int:
-    from .config import StudyError
-    from .sampling import load_sweep
+    from .io.config import StudyError
+    from .engines.sampling import load_sweep
 
     try:
         sweep = load_sweep(args.config, quick=args.quick)
         if sweep.study_kind().mjx:
             _unfused_cpu_compilation()  # nothing has been computed yet
         if args.command == "check":
-            from .check import run_check
+            from .engines.check import run_check
 
             return run_check(sweep, args.baseline, update=args.update_baseline)
         import jax
@@ -244,7 +244,7 @@ def _sweep_or_check(args) -> int:
         if args.distributed:
             options = _distributed_options(args)
             jax.distributed.initialize(*options) if options else jax.distributed.initialize()
-        from .sweep import run_sweep
+        from .engines.sweep import run_sweep
 
         summary = run_sweep(sweep, args.out, progress=not args.no_progress, precision=args.precision)
         if jax.process_index() != 0:

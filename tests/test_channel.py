@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tdpa_jax import channel
+from tdpa_jax.core import channel
 
 N_STEPS, MAX_DELAY = 400, 40
 

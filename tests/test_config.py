@@ -6,7 +6,8 @@ from pathlib import Path
 import pytest
 from conftest import run_cli
 
-from tdpa_jax import config, kinds
+from tdpa_jax.io import config
+from tdpa_jax import kinds
 
 BASE = """
 name = "tiny"

@@ -9,7 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tdpa_jax import config, device_study, kinds
+from tdpa_jax.io import config
+from tdpa_jax.kinds import device_study
+from tdpa_jax import kinds
 
 ROOT = Path(__file__).resolve().parents[1]
 RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "ch3-6dof-hug.toml").read_text())
@@ -159,7 +161,7 @@ def test_se3_drift_relation_in_the_device_loop(every_step):
     with (3.39)-(3.40): the drift evolves only through what the compensator adds."""
     import jax.numpy as jnp
 
-    from tdpa_jax import lie
+    from tdpa_jax.core import lie
 
     study, _, _, rec = every_step
     dt, case = study.sim.dt, NAMES.index("coupled-se3-compensator")

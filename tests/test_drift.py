@@ -3,7 +3,7 @@ drift in one step; the Euclidean law is its translational special case."""
 import jax.numpy as jnp
 import numpy as np
 
-from tdpa_jax import drift, lie
+from tdpa_jax.core import drift, lie
 
 rng = np.random.default_rng(2)
 

@@ -13,9 +13,11 @@ import pytest
 from conftest import run_cli
 from test_teleop import WALL_CASE
 
-from tdpa_jax import cli, config, sampling, sizes, storage, tune
-from tdpa_jax.study import run_study, write_all
-from tdpa_jax.sweep import ChunkRunner, run_sweep
+from tdpa_jax import cli
+from tdpa_jax.io import config, sizes, storage
+from tdpa_jax.engines import sampling, tune
+from tdpa_jax.kinds.euclidean_study import run_study, write_all
+from tdpa_jax.engines.sweep import ChunkRunner, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = {"progress": lambda _: None}
@@ -143,7 +145,7 @@ def test_bad_studies_exit_2_with_the_field(tmp_path, capsys, change, needle):
 
 def test_a_delay_longer_than_any_int32_runs_with_a_ring_no_larger_than_the_run():
     study = config.parse_study(_study_raw(defaults=dict(copy.deepcopy(WALL_CASE), rtt_ms=1e12)))
-    from tdpa_jax import scenario
+    from tdpa_jax.kinds import scenario
 
     assert scenario.loop_config(study).max_delay_steps == study.sim.steps
     result = run_study(study, None, **QUIET)

@@ -11,40 +11,57 @@ import pandas as pd
 import pytest
 from conftest import run_cli
 
-from tdpa_jax import check, kinds, sampling, se3_teleop, sweep, teleop
-from tdpa_jax.config import StudyError
+from tdpa_jax.engines import check, sampling, sweep
+from tdpa_jax import kinds
+from tdpa_jax.loops import se3_teleop, teleop
+from tdpa_jax.io.config import StudyError
 
 ROOT = Path(__file__).resolve().parents[1]
 SAM_CHECK = ROOT / "studies" / "ci-check-sam.toml"
 DEVICE_CHECK = ROOT / "studies" / "ci-check-6dof.toml"
 
 
+LAYERS = ("core", "io", "devices", "loops", "slaves", "kinds", "engines")  # bottom up (tdpa_jax/__init__.py)
+
+
 def _imports(path: Path) -> set[str]:
-    """The tdpa_jax modules a source file imports (relative imports resolved to their last name)."""
+    """The tdpa_jax modules a package file imports, as absolute dotted names (``tdpa_jax.core.lie``)."""
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    package = parts[:-1]  # the file's package (an __init__'s own package too)
     names = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
-            names.add(node.module or "")
-            names.update(f"{node.module}.{a.name}" if node.module else a.name for a in node.names)
+            base = package[:len(package) - node.level + 1] if node.level else []
+            module = ".".join(base + (node.module.split(".") if node.module else []))
+            names.add(module)
+            names.update(f"{module}.{a.name}" for a in node.names)
         elif isinstance(node, ast.Import):
             names.update(a.name for a in node.names)
-    return names
+    return {n for n in names if n.startswith("tdpa_jax.")}
 
 
-def test_every_kind_is_registered_and_config_knows_none():
+def _layer(module: str) -> int:
+    """The rank of a module's layer; the top-level modules (cli, __main__) sit above every layer."""
+    top = module.split(".")[1]
+    return LAYERS.index(top) if top in LAYERS else len(LAYERS)
+
+
+def test_every_kind_is_registered_and_no_import_runs_up_a_layer():
     assert set(kinds.KINDS) == {"teleop", "cartesian-teleop", "sam-teleop", "sam-wbc"}
     for name in ("ch3-1dof-wall", "ch3-6dof-hug", "ch4-wbc", "ch5-sam-teleop"):
         study = kinds.resolve_study(name)
         assert kinds.kind_of(study).name == getattr(study, "kind", "teleop")
-    imported = _imports(ROOT / "tdpa_jax" / "config.py")
-    upward = [m for m in imported if any(k in m for k in ("kinds", "study", "sam", "sweep", "sampling", "teleop"))]
-    assert not upward, f"config.py imports the layers above it: {upward}"
+    files = sorted((ROOT / "tdpa_jax").rglob("*.py"))
+    assert {f.relative_to(ROOT / "tdpa_jax").parts[0] for f in files if len(f.relative_to(ROOT / "tdpa_jax").parts) > 1} == set(LAYERS)
+    for path in files:
+        module = ".".join(path.relative_to(ROOT).with_suffix("").parts)
+        if module == "tdpa_jax.__init__":
+            continue
+        upward = [m for m in _imports(path) if m.count(".") >= 1 and _layer(m) > _layer(module)]
+        assert not upward, f"{module} imports from a layer above it: {upward}"
     for shared in ("se3_study.py", "device_study.py"):  # the shared SE(3) layer and the device kind know no SAM
-        sam = [m for m in _imports(ROOT / "tdpa_jax" / shared) if m.startswith(("sam", ".sam")) or ".sam." in m]
+        sam = [m for m in _imports(ROOT / "tdpa_jax" / "kinds" / shared) if "sam" in m]
         assert not sam, f"{shared} imports the SAM modules: {sam}"
-    for kind_module in (ROOT / "tdpa_jax" / "kinds").glob("*.py"):  # the engines sit above the kinds
-        engines = [m for m in _imports(kind_module) if m.split(".")[-1] in ("sweep", "check", "cli", "tune")]
-        assert not engines, f"{kind_module.name} imports engines: {engines}"
 
 
 def test_each_kind_declares_its_loops_summary():
@@ -299,7 +316,7 @@ def test_tune_6dof_hug_quick_lowers_its_training_objective_and_reports_the_holdo
     (('base = "ch3-6dof-hug"\nscenarios = 32\nseed = 1', 'base = "ch3-1dof-wall"\nscenarios = 32\nseed = 1'), "defaults: field 'compensator'"),
 ])
 def test_bad_se3_tune_configs_name_the_field(tmp_path, edit, needle):
-    from tdpa_jax import tune
+    from tdpa_jax.engines import tune
 
     text = (ROOT / "tdpa_jax" / "studies" / "tune" / "tune-6dof-hug.toml").read_text()
     assert edit[0] in text
@@ -310,7 +327,7 @@ def test_bad_se3_tune_configs_name_the_field(tmp_path, edit, needle):
 
 
 def test_tune_train_and_holdout_of_different_kinds_are_refused(tmp_path):
-    from tdpa_jax import tune
+    from tdpa_jax.engines import tune
 
     text = (ROOT / "tdpa_jax" / "studies" / "tune" / "tune-6dof-hug.toml").read_text()
     train, holdout = text.split("[holdout]")
@@ -325,9 +342,9 @@ def test_se3_force_rate_term_is_the_smooth_peak_of_the_recorded_force_rate():
     trajectory of the exact rollout (every step recorded)."""
     import jax
 
-    from tdpa_jax import se3_teleop
+    from tdpa_jax.loops import se3_teleop
     from tdpa_jax.kinds import se3_common
-    from tdpa_jax.tune import ObjectiveSpec
+    from tdpa_jax.engines.tune import ObjectiveSpec
 
     spec = sampling.load_sweep(str(DEVICE_CHECK))
     spec = spec.model_copy(update={"sim": spec.sim.model_copy(update={"duration": 0.6})})

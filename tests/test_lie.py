@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tdpa_jax import lie
+from tdpa_jax.core import lie
 
 rng = np.random.default_rng(0)
 

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from tdpa_jax import passivity
+from tdpa_jax.core import passivity
 
 rng = np.random.default_rng(1)
 

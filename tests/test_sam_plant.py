@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from tdpa_jax.sam import plant
+from tdpa_jax.slaves.sam import plant
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from tdpa_jax import config, kinds
-from tdpa_jax.sam import study as wbc_study
+from tdpa_jax.io import config
+from tdpa_jax import kinds
+from tdpa_jax.kinds import sam_wbc_study
 
 ROOT = Path(__file__).resolve().parents[1]
 RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "ch4-wbc.toml").read_text())
@@ -35,7 +36,7 @@ def test_ch4_wbc_study_runs_from_the_cli(tmp_path):
     assert names == ["1-conflicting", "2-decoupled", "3-decoupled-secondary"]
     for case in summary["cases"]:
         assert case["finite"] and 0 <= case["thrust_feasible_fraction"] <= 1
-        assert set(wbc_study.TABLE_COLUMNS) <= set(case) and case["damping_step_ratio"] < 2
+        assert set(sam_wbc_study.TABLE_COLUMNS) <= set(case) and case["damping_step_ratio"] < 2
     by_name = {c["name"]: c for c in summary["cases"]}
     assert by_name["2-decoupled"]["tau_n"] == 0.0 and by_name["1-conflicting"]["tau_mu"] == 0.0
     assert "| 3-decoupled-secondary |" in (out / "table.md").read_text()
@@ -65,19 +66,19 @@ def test_bad_wbc_input_names_the_field(changes, message):
 ])
 def test_model_level_checks_fail_before_compiling(changes, message):
     with pytest.raises(config.StudyError, match=message):
-        wbc_study.build(parsed(**changes))
+        sam_wbc_study.build(parsed(**changes))
 
 
 def test_out_path_that_is_a_file_is_refused_and_left_alone(tmp_path):
     target = tmp_path / "taken"
     target.write_text("keep me")
     with pytest.raises(config.StudyError, match="not a directory"):
-        wbc_study.run_wbc_study(parsed(), target)
+        sam_wbc_study.run_wbc_study(parsed(), target)
     assert target.read_text() == "keep me"
 
 
 def test_torque_limits_come_from_the_model():
-    from tdpa_jax.sam import plant
+    from tdpa_jax.slaves.sam import plant
 
-    limits = wbc_study.torque_limits(plant.load_model())
+    limits = sam_wbc_study.torque_limits(plant.load_model())
     assert np.all(np.isinf(limits[:6])) and limits[6:].tolist() == [176, 176, 100, 100, 100, 38, 38]

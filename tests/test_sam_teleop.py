@@ -11,8 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tdpa_jax import config, kinds, lie
-from tdpa_jax.sam import plant, teleop, teleop_study
+from tdpa_jax.io import config
+from tdpa_jax import kinds
+from tdpa_jax.core import lie
+from tdpa_jax.slaves.sam import plant, teleop
+from tdpa_jax.kinds import sam_teleop_study
 
 ROOT = Path(__file__).resolve().parents[1]
 RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "ch5-sam-teleop.toml").read_text())
@@ -38,7 +41,7 @@ def study_with(**sim):
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("ch5")
-    result, summary, records = teleop_study.run_teleop_study(
+    result, summary, records = sam_teleop_study.run_teleop_study(
         study_with(duration=5.0, record_every=5), out, figures=True, progress=lambda *_: None, return_arrays=True)
     return summary, records, result, out
 
@@ -67,7 +70,7 @@ def test_bad_teleop_input_is_named_before_compiling(changes, message):
     raw = copy.deepcopy(RAW)
     raw["defaults"].update(changes)
     with pytest.raises(config.StudyError, match=message):
-        teleop_study.build(kinds.parse_any_study(raw))
+        sam_teleop_study.build(kinds.parse_any_study(raw))
 
 
 def test_every_case_is_passive_and_finite(runs):
@@ -153,7 +156,7 @@ def drift_jvp():
         "times": [0.0, 0.5], "translations": [[0, 0, 0], [0.1, 0.05, -0.05]], "rotations": [[0, 0, 0], [0.0, 0.1, 0.1]]}})
     raw["cases"] = [{"name": "gradient", "compensator": "se3"}]
     study = kinds.parse_any_study(raw)
-    batches, model = teleop_study.build(study)
+    batches, model = sam_teleop_study.build(study)
     (_, params, in_axes, cfg), = batches.values()
     params = jax.tree.map(lambda x, axis: x[0] if axis == 0 else x, params, in_axes)  # the one case, unbatched
     cfg = cfg._replace(record_every=0)

@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from tdpa_jax import trajectory
-from tdpa_jax.sam import plant, simulate, thrust, wbc
+from tdpa_jax.core import trajectory
+from tdpa_jax.slaves.sam import plant, simulate, thrust, wbc
 
 TABLE_4_1 = dict(k_v=500.0, k_w=300.0, K_D=np.diag([100.0, 100, 300, 230, 230, 230]))
 

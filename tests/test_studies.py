@@ -2,7 +2,10 @@
 import numpy as np
 import pytest
 
-from tdpa_jax import kinds, scenario, teleop, verdicts
+from tdpa_jax import kinds
+from tdpa_jax.kinds import scenario
+from tdpa_jax.loops import teleop
+from tdpa_jax.core import verdicts
 
 
 def _short(name, duration):

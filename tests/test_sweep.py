@@ -10,8 +10,9 @@ import pandas as pd
 import pytest
 from conftest import run_cli
 
-from tdpa_jax import config, sampling
-from tdpa_jax.sweep import ChunkRunner
+from tdpa_jax.io import config
+from tdpa_jax.engines import sampling
+from tdpa_jax.engines.sweep import ChunkRunner
 
 SWEEP = """
 name = "tiny-sweep"

@@ -4,7 +4,10 @@ import jax
 import numpy as np
 import pytest
 
-from tdpa_jax import config, kinds, scenario, teleop
+from tdpa_jax.io import config
+from tdpa_jax import kinds
+from tdpa_jax.kinds import scenario
+from tdpa_jax.loops import teleop
 
 rng = np.random.default_rng(7)
 
@@ -144,9 +147,10 @@ def test_deterministic_channel_path_is_the_random_path_without_draws():
         forward=config.ChannelSpec(loss=0.1))})] + study.cases[1:]})
     assert scenario.loop_config(lossy).random_channel
     from tdpa_jax.kinds.teleop import sweep_loop_config
-    from tdpa_jax.sampling import load_sweep
+    from tdpa_jax.engines.sampling import load_sweep, sweep_study
 
-    assert sweep_loop_config(load_sweep("mc-1dof-stability")).random_channel  # the base is lossless, the sweep is not
+    sweep = load_sweep("mc-1dof-stability")
+    assert sweep_loop_config(sweep, sweep_study(sweep)).random_channel  # the base is lossless, the sweep is not
 
 
 def test_every_summary_metric_has_a_finite_derivative_at_rest():

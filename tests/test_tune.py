@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from conftest import run_cli
-from tdpa_jax import config, tune
+from tdpa_jax.io import config
+from tdpa_jax.engines import tune
 
 ROOT = Path(__file__).resolve().parents[1]
 RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "tune" / "tune-1dof-wall.toml").read_text())
@@ -109,14 +110,15 @@ def test_history_stays_in_range(uninterrupted):
 
 def test_gradients_are_finite_at_zero_delay_and_at_rest():
     from tdpa_jax.kinds.teleop import sweep_loop_config
-    from tdpa_jax.sweep import ChunkRunner
+    from tdpa_jax.engines.sampling import sweep_study
+    from tdpa_jax.engines.sweep import ChunkRunner
 
     raw = small(train_s=0.2, scenarios=1)
     raw["train"]["params"] = {}
     raw["train"]["defaults"] = {"compensator": "gain", "rtt_ms": 0.0, "operator": {"amplitude": 0.0, "offset": 0.0}}
     spec, train, _ = tune.parse_tune(raw, ROOT)
     params = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[0]), ChunkRunner(train, chunk_size=1).params(np.arange(1))[0])
-    cfg = sweep_loop_config(train, record_every=0)
+    cfg = sweep_loop_config(train, sweep_study(train), record_every=0)
 
     def loss(theta):
         return tune.objective(cfg, tune.apply_gains(params, tune.constrain(theta), 1), spec.objective)[0]

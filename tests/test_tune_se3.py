@@ -2,7 +2,8 @@
 the loop's gradients against finite differences in test_sam_teleop.py)."""
 import pytest
 
-from tdpa_jax import kinds, tune_se3
+from tdpa_jax import kinds
+from tdpa_jax.engines import tune_se3
 
 
 def test_start_values_outside_the_convergent_range_are_rejected_before_compiling():

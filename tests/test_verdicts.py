@@ -16,8 +16,12 @@ import numpy as np
 import pytest
 from test_teleop import WALL_CASE, _random_case, _run, _study
 
-from tdpa_jax import channel, config, devices, lie, passivity, scenario, teleop, verdicts
-from tdpa_jax.study import run_study
+from tdpa_jax.core import channel, lie, passivity, verdicts
+from tdpa_jax.io import config
+from tdpa_jax.devices import euclidean
+from tdpa_jax.kinds import scenario
+from tdpa_jax.loops import teleop
+from tdpa_jax.kinds.euclidean_study import run_study
 
 AUDIT_TOL = 1e-9  # J
 
@@ -142,19 +146,19 @@ def test_a_diverging_wall_is_refused_before_compiling_with_the_field_named():
 
 @pytest.mark.parametrize("mass,implicit,explicit", [(0.02, 0.0, 0.0), (0.02, 0.05, 1.0), (0.3, 2.0, 6.0), (0.005, 2.0, 0.0)])
 def test_the_stability_bound_is_the_integrators(mass, implicit, explicit):
-    """The pre-check's largest stable stiffness is where ``devices.device_step`` under an explicit
+    """The pre-check's largest stable stiffness is where ``euclidean.device_step`` under an explicit
     spring-damper turns from bounded to growing (simulated, 20000 steps), and 4 m / dT^2 without damping."""
     dt = 1e-3
     k_max = config._largest_stable_stiffness(mass, implicit, explicit, dt)
     if implicit == 0.0 and explicit == 0.0:
         np.testing.assert_allclose(k_max, 4 * mass / dt**2, rtol=1e-9)
-    params = devices.DeviceParams(jnp.array([mass]), jnp.array([implicit]))
+    params = euclidean.DeviceParams(jnp.array([mass]), jnp.array([implicit]))
 
     def amplitude(k):
         def step(state, _):
             force = -k * state.position - explicit * state.velocity
-            return devices.device_step(state, force, params, dt), None
-        state = jax.lax.scan(step, devices.DeviceState(jnp.array([1e-3]), jnp.array([0.0])), None, length=20000)[0]
+            return euclidean.device_step(state, force, params, dt), None
+        state = jax.lax.scan(step, euclidean.DeviceState(jnp.array([1e-3]), jnp.array([0.0])), None, length=20000)[0]
         size = float(jnp.abs(state.position[0]) + dt * jnp.abs(state.velocity[0]))
         return size if np.isfinite(size) else np.inf
 
@@ -329,7 +333,7 @@ def test_delayed_master_position_is_the_master_position_shifted_exactly():
 def test_left_jacobian_inverse_on_both_sides_of_the_taylor_switch(phi_sq_over_threshold):
     """A^-1 (2.11)-(2.12) against its closed form in extended precision (numpy longdouble), at
     rtol 1e-13, just below and above the series switch of float64."""
-    from tdpa_jax.numerics import series_threshold
+    from tdpa_jax.core.numerics import series_threshold
 
     theta = np.sqrt(phi_sq_over_threshold * series_threshold(jnp.float64))
     axis = np.array([0.36, -0.48, 0.8])

@@ -19,7 +19,8 @@ import numpy as np  # noqa: E402
 import tomllib  # noqa: E402
 from jax.custom_derivatives import SymbolicZero  # noqa: E402
 
-from tdpa_jax import scanning, tune  # noqa: E402
+from tdpa_jax.core import scanning
+from tdpa_jax.engines import tune  # noqa: E402
 
 _layouts = {}
 _fns = {}

@@ -19,7 +19,11 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tdpa_jax import config, scenario, teleop, tune, verdicts  # noqa: E402
+from tdpa_jax.io import config
+from tdpa_jax.kinds import scenario
+from tdpa_jax.loops import teleop
+from tdpa_jax.engines import tune
+from tdpa_jax.core import verdicts  # noqa: E402
 
 
 def _verdicts(summary):

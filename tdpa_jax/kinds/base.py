@@ -19,7 +19,7 @@ import difflib
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, NamedTuple
 
-from ..config import StudyError
+from ..io.config import StudyError
 
 
 def dotted_leaves(d: dict, prefix: str = ""):

@@ -2,8 +2,8 @@
 P-F loop, section 3.6.3 (ch3-6dof-hug). Spec and runner: ``device_study``."""
 from __future__ import annotations
 
-from .. import device_study
-from ..se3_study import SE3SimSpec
+from . import device_study
+from .se3_study import SE3SimSpec
 from . import se3_common
 from .base import StudyKind
 
@@ -13,7 +13,7 @@ def _run(study, out_dir, figures=True, progress=print):
 
 
 def _make_slave(model):
-    from ..se3_teleop import make_device_slave
+    from ..loops.se3_teleop import make_device_slave
 
     return make_device_slave
 

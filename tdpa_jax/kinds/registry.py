@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..config import StudyError
-from ..storage import read_toml
+from ..io.config import StudyError
+from ..io.storage import read_toml
 from . import cartesian_teleop, sam_teleop, sam_wbc, teleop
 from .base import StudyKind
 

@@ -1,8 +1,8 @@
 """The SAM teleoperation kind (``kind = "sam-teleop"``): the SAM under its whole-body controller as the
-slave of the SE(3) P-F loop, chapter 5 (ch5-sam-teleop). Spec and runner: ``sam.teleop_study``."""
+slave of the SE(3) P-F loop, chapter 5 (ch5-sam-teleop). Spec and runner: ``sam_teleop_study``."""
 from __future__ import annotations
 
-from ..sam import teleop_study
+from . import sam_teleop_study
 from . import se3_common
 from .base import StudyKind, SweepReport
 
@@ -16,7 +16,7 @@ REPORT = SweepReport(
 )
 
 
-# the whole-body controller's Cartesian stiffness is also the slave PD's (teleop_study.case_builder)
+# the whole-body controller's Cartesian stiffness is also the slave PD's (sam_teleop_study.case_builder)
 SLAVE_LEAF_FIELDS = {
     "slave.k_v": (("slave_pd", "k_v"), ("slave", "wbc", "k_v")),
     "slave.k_w": (("slave_pd", "k_w"), ("slave", "wbc", "k_w")),
@@ -26,15 +26,15 @@ SLAVE_LEAF_FIELDS = {
 
 
 def _run(study, out_dir, figures=True, progress=print):
-    return teleop_study.run_teleop_study(study, out_dir, figures=figures, progress=progress)
+    return sam_teleop_study.run_teleop_study(study, out_dir, figures=figures, progress=progress)
 
 
 KIND = StudyKind(
     name="sam-teleop",
     summary="SE(3) teleoperation of the SAM (MJX) under its whole-body controller (chapter 5)",
-    parse=teleop_study.parse_teleop_study, run=_run, case_model=teleop_study.TeleopCaseSpec,
-    sim_model=teleop_study.TeleopSimSpec, mjx=True,
-    sweep=se3_common.sweep_support(teleop_study.case_builder, teleop_study.make_slave, SLAVE_LEAF_FIELDS, report=REPORT),
+    parse=sam_teleop_study.parse_teleop_study, run=_run, case_model=sam_teleop_study.TeleopCaseSpec,
+    sim_model=sam_teleop_study.TeleopSimSpec, mjx=True,
+    sweep=se3_common.sweep_support(sam_teleop_study.case_builder, sam_teleop_study.make_slave, SLAVE_LEAF_FIELDS, report=REPORT),
     tune=se3_common.tune_support({**se3_common.LEAF_FIELDS, **SLAVE_LEAF_FIELDS},
                                  ("slave.k_v", "slave.k_w", "slave.K_m", "slave.K_d10")),
 )

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import LOSS_MODELS, channel_is_random
+from ..io.config import LOSS_MODELS, channel_is_random
 from .base import ChunkProgram, Loop, SweepReport, SweepSupport, TuneSupport
 
 STATIC_FIELDS = {
@@ -98,7 +98,7 @@ def vectorised_params(base_params, base_case, sim, values: dict, keys, leaf_fiel
     holds both paths to the same parameters."""
     import jax
 
-    from .. import scenario, se3_study
+    from . import scenario, se3_study
 
     batch = len(keys[0])
     columns = {}
@@ -152,7 +152,9 @@ def program(sweep, study, case_builder, make_slave, leaf_fields=LEAF_FIELDS, vec
     """The ChunkProgram of an SE(3) kind: ``case_builder(study) -> (per_case(i, case, forward, backward),
     model)``; ``make_slave(model)`` the slave of ``se3_teleop.batched_rollout``; ``leaf_fields`` the
     kind's one-leaf fields (``vectorised_params``; ``vectorise=False`` always builds case by case)."""
-    from .. import se3_study, se3_teleop, sizes
+    from . import se3_study
+    from ..loops import se3_teleop
+    from ..io import sizes
     from .teleop import swept_random_channel
 
     base = study.cases[0]
@@ -209,9 +211,10 @@ def loop_objective(slave, config, params, weights, segment: int | None = None):
     + w_peak (P_p(|f_s|) + P_p(|f_m|)) + w_rate P_p(|df_s/dt|) + w_passivity max(-min margin, 0)."""
     import jax.numpy as jnp
 
-    from .. import drift, lie, se3_teleop
-    from ..numerics import root, smooth_peak
-    from ..scanning import checkpointed_scan
+    from ..core import drift, lie
+    from ..loops import se3_teleop
+    from ..core.numerics import root, smooth_peak
+    from ..core.scanning import checkpointed_scan
 
     p = weights.peak_power
     zero = jnp.zeros((), params.K_trans.dtype)
@@ -246,7 +249,7 @@ def loop_objective(slave, config, params, weights, segment: int | None = None):
 
 
 def _recorded_rollout(loop, params):
-    from .. import se3_teleop
+    from ..loops import se3_teleop
 
     return se3_teleop.rollout(loop.make_slave(params), loop.config, params)[2]
 
@@ -264,7 +267,7 @@ def tune_support(leaf_fields: dict, slave_tunables: tuple[str, ...]) -> TuneSupp
         return {k: np.asarray(v) for k, v in out._asdict().items() if k not in ("drift_prev", "drift_now")}
 
     def figure(traces, title):
-        from .. import plots
+        from ..io import plots
 
         return plots.se3_before_after_figure(traces, title)
 

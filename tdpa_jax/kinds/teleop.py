@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import config
-from ..config import COMPENSATORS, LOSS_MODELS, CaseSpec, SimSpec
+from ..io import config
+from ..io.config import COMPENSATORS, LOSS_MODELS, CaseSpec, SimSpec
 from .base import ChunkProgram, Loop, StudyKind, SweepReport, SweepSupport, TuneSupport
 CATEGORICAL = {"compensator": COMPENSATORS, "channel.forward.loss_model": LOSS_MODELS,
                "channel.backward.loss_model": LOSS_MODELS}
@@ -19,7 +19,7 @@ def _parse(raw: dict, file_names: bool = True):
 
 
 def _run(study, out_dir, figures=True, progress=print):
-    from ..study import run_study
+    from .euclidean_study import run_study
 
     return run_study(study, out_dir, figures=figures, progress=progress)
 
@@ -29,19 +29,19 @@ def swept_random_channel(sweep) -> bool:
     return any(key in name for name in sweep.params for key in RANDOM_CHANNEL_KEYS)
 
 
-def sweep_loop_config(sweep, study=None, **overrides):
-    """The LoopConfig of a sweep's rollouts. The base case may have a deterministic channel while the
-    swept parameters are not: the per-packet draws stay on whenever loss or jitter is swept."""
-    from ..sampling import sweep_study
-    from ..scenario import loop_config
+def sweep_loop_config(sweep, study, **overrides):
+    """The LoopConfig of a sweep's rollouts (``study``: the sweep's one-case study, ``sampling.sweep_study``).
+    The base case may have a deterministic channel while the swept parameters are not: the per-packet
+    draws stay on whenever loss or jitter is swept."""
+    from .scenario import loop_config
 
-    cfg = loop_config(study if study is not None else sweep_study(sweep), **overrides)
+    cfg = loop_config(study, **overrides)
     return cfg._replace(random_channel=True) if swept_random_channel(sweep) else cfg
 
 
 def sweep_columns(sweep, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Columns for ``scenario.batch_params``: the base case broadcast, the swept values set."""
-    from .. import scenario
+    from . import scenario
 
     n = sweep.sim.dof
     batch = len(next(iter(values.values()))) if values else 1
@@ -60,7 +60,9 @@ def sweep_columns(sweep, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]
 
 
 def _program(sweep, study) -> ChunkProgram:
-    from .. import scenario, sizes, teleop
+    from . import scenario
+    from ..io import sizes
+    from ..loops import teleop
 
     cfg = sweep_loop_config(sweep, study, record_every=0)
     trace = sizes.delay_trace_steps(sweep.base_case().channel.forward, sweep.sim.dt)
@@ -105,9 +107,9 @@ def objective(config, params, weights, segment=None):
     + w_passivity max(-min margin, 0) with P_p a smooth peak (``numerics.smooth_peak``, p = peak_power)."""
     import jax.numpy as jnp
 
-    from .. import teleop
-    from ..numerics import root, smooth_peak
-    from ..scanning import checkpointed_scan
+    from ..loops import teleop
+    from ..core.numerics import root, smooth_peak
+    from ..core.scanning import checkpointed_scan
 
     p, dt = weights.peak_power, params.dt
     zero = jnp.zeros((), params.x0.dtype)
@@ -144,14 +146,14 @@ def _tune_objective(loop, params, gains, weights, segment=None):
 def _trajectory(loop, params, gains):
     import jax
 
-    from .. import teleop
+    from ..loops import teleop
 
     params = apply_gains(params, gains, loop.config.dof)
     return jax.tree.map(np.asarray, jax.jit(teleop.rollout, static_argnums=0)(loop.config, params)[2])
 
 
 def _figure(traces, title):
-    from .. import plots
+    from ..io import plots
 
     return plots.before_after_figure(traces, title)
 

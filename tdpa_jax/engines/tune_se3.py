@@ -1,5 +1,5 @@
 """Gradient tuning of the SE(3) drift compensator gains k_R and K_T (3.39) on a Cartesian teleoperation
-study: the device slave of ``device_study`` or the SAM of ``sam.teleop_study`` (any ``se3_teleop`` slave).
+study: the device slave of ``device_study`` or the SAM of ``sam_teleop_study`` (any ``se3_teleop`` slave).
 
 The 1-DoF/3-DoF tuner (``tune``, ``tdpa-jax tune``) covers K of (3.32) and the slave PD; this is its SE(3)
 counterpart, as a library call (the notebook ``studies/gain_tuning.ipynb`` walks through both):
@@ -30,8 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import se3_teleop
-from .kinds import se3_common
+from ..loops import se3_teleop
+from ..kinds import se3_common
 from .tune import OptimizerSpec, constrain, gradient_fn, optimizer as make_optimizer, to_unconstrained
 
 GAINS = ("k_R", "K_T")
@@ -55,9 +55,9 @@ def study_problem(study):
     sam-teleop study, every check done, nothing compiled."""
     kind = getattr(study, "kind", None)
     if kind == "cartesian-teleop":
-        from .device_study import build_with_slave
+        from ..kinds.device_study import build_with_slave
     elif kind == "sam-teleop":
-        from .sam.teleop_study import build_with_slave
+        from ..kinds.sam_teleop_study import build_with_slave
     else:
         raise ValueError(f"study '{study.name}' is of kind {kind!r}; SE(3) tuning needs 'cartesian-teleop' or 'sam-teleop'")
     groups, make_slave, _ = build_with_slave(study)

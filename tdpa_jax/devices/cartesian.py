@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from . import geometric_pd, lie, trajectory
+from ..core import geometric_pd, lie, trajectory
 
 
 class CartesianDeviceParams(NamedTuple):

@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 
 from . import se3_study
-from .config import Gain, Pos, StudyError, _Strict, symmetric_gain
+from ..io.config import Gain, Pos, StudyError, _Strict, symmetric_gain
 from .se3_study import SE3CaseSpec, SE3SimSpec, Six, Three
 
 
@@ -62,7 +62,9 @@ def parse_device_study(raw: dict, file_names: bool = True) -> DeviceStudySpec:
 
 def case_params(i, case: DeviceCaseSpec, forward, backward):
     """The SE3TeleopParams of one case (its channel given)."""
-    from . import cartesian, lie, se3_teleop
+    from ..devices import cartesian
+    from ..core import lie
+    from ..loops import se3_teleop
 
     s = case.slave
     position = np.asarray(s.position, float)
@@ -104,7 +106,7 @@ def master_spectra(traj: dict) -> tuple[np.ndarray, np.ndarray]:
 def _extra_files(study, rows, traj, figures: bool) -> dict[str, bytes]:
     files = {"comparison.md": comparison_table(rows).encode()}
     if figures:
-        from . import plots
+        from ..io import plots
 
         freqs, spectra = master_spectra(traj)
         files["master_spectrum.png"] = plots.spectrum_figure(freqs, spectra, [c.name for c in study.cases],
@@ -114,7 +116,7 @@ def _extra_files(study, rows, traj, figures: bool) -> dict[str, bytes]:
 
 def build_with_slave(study: DeviceStudySpec):
     """(groups as ``build``, make_slave, a description): what ``se3_study.run`` and ``tune_se3`` need."""
-    from .se3_teleop import make_device_slave
+    from ..loops.se3_teleop import make_device_slave
 
     return build(study), make_device_slave, "two Cartesian devices on SE(3)"
 

@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "models" / "sam.xml"
+DEFAULT_MODEL = Path(__file__).resolve().parents[3] / "models" / "sam.xml"
 N_DOF = 13
 
 

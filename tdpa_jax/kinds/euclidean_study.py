@@ -11,9 +11,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from . import plots, scenario, sizes, teleop, verdicts
-from .config import StudyError, StudySpec, check_out_dir
-from .storage import atomic_write, package_versions, strict_json
+from ..io import plots, sizes
+from . import scenario
+from ..loops import teleop
+from ..core import verdicts
+from ..io.config import StudyError, StudySpec, check_out_dir
+from ..io.storage import atomic_write, package_versions, strict_json
 
 
 def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:

@@ -47,9 +47,10 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import cartesian, channel, drift, geometric_pd, lie, passivity, verdicts
-from .numerics import safe_norm, safe_sqrt
-from .scanning import recorded_scan
+from ..devices import cartesian
+from ..core import channel, drift, geometric_pd, lie, passivity, verdicts
+from ..core.numerics import safe_norm, safe_sqrt
+from ..core.scanning import recorded_scan
 
 
 class SE3TeleopConfig(NamedTuple):

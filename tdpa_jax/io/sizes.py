@@ -63,7 +63,7 @@ def check_memory(parts: dict, batch_field: str, limit: int | None = None):
 
 def check_float32_stamps(steps: int, ring_slots: int, itemsize: int):
     """A float32 channel stamps packets exactly only below 2^24 steps (``channel.init``)."""
-    from .channel import MAX_FLOAT32_STAMP
+    from ..core.channel import MAX_FLOAT32_STAMP
 
     if itemsize == 4 and steps + ring_slots >= MAX_FLOAT32_STAMP:
         raise StudyError(f"field 'sim.duration': {steps} steps; a float32 run stamps packets exactly only up to "

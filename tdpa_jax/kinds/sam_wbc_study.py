@@ -19,9 +19,9 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
-from ..config import (Gain, NonNeg, Pos, ReferenceSpec, StudyError, _Strict, check_out_dir, check_reference,
-                      expand_cases, symmetric_gain)
-from ..storage import package_versions
+from ..io.config import (Gain, NonNeg, Pos, ReferenceSpec, StudyError, _Strict, check_out_dir, check_reference,
+                         expand_cases, symmetric_gain)
+from ..io.storage import package_versions
 
 
 
@@ -96,7 +96,7 @@ def parse_wbc_study(raw: dict) -> WbcStudySpec:
 
 
 def model_of(study):
-    from . import plant
+    from ..slaves.sam import plant
 
     try:
         return plant.load_model(study.sim.model or plant.DEFAULT_MODEL)
@@ -110,7 +110,7 @@ def initial_q(model, case: WbcGainsSpec) -> np.ndarray:
 
 def damping_step_ratio(model, q, K_D, dt) -> float:
     """dt * max eig(Lambda_x^-1 K_D) at q (MuJoCo C, no compilation): explicit damping needs < 2."""
-    from . import plant
+    from ..slaves.sam import plant
 
     M, _, J = plant.c_api_dynamics(model, q, np.zeros(model.nv))
     Lambda_inv = J @ np.linalg.solve(M, J.T)
@@ -119,8 +119,8 @@ def damping_step_ratio(model, q, K_D, dt) -> float:
 
 def build(study: WbcStudySpec):
     """(model, config, params, in_axes, stability ratios): everything checked, nothing compiled."""
-    from ..scenario import pose_waypoints, stack_cases
-    from . import plant, simulate
+    from .scenario import pose_waypoints, stack_cases
+    from ..slaves.sam import plant, simulate
 
     model = model_of(study)
     B = allocation(study)
@@ -146,7 +146,7 @@ def build(study: WbcStudySpec):
 
 
 def wbc_gains(case: WbcGainsSpec):
-    from . import wbc
+    from ..slaves.sam import wbc
 
     return wbc.WbcGains(
         k_v=case.k_v, k_w=case.k_w, K_D=symmetric_gain("K_D", case.K_D, True), K_Pb=symmetric_gain("K_Pb", case.K_Pb, False),
@@ -156,7 +156,7 @@ def wbc_gains(case: WbcGainsSpec):
 
 def allocation(study) -> np.ndarray:
     """B of the study's octarotor, or StudyError."""
-    from . import thrust
+    from ..slaves.sam import thrust
 
     try:
         return thrust.allocation_matrix(thrust.OctarotorGeometry(**study.sim.octarotor.model_dump()))
@@ -211,8 +211,8 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     if out_dir is not None:
         check_out_dir(Path(out_dir))
     model, config, params, in_axes, ratios = build(study)
-    from ..study import compile_and_run, table_files, write_all
-    from . import plant, simulate
+    from .euclidean_study import compile_and_run, table_files, write_all
+    from ..slaves.sam import plant, simulate
 
     mx, sites = plant.put(model)
     progress(f"study {study.name}: {len(study.cases)} cases x {config.steps} steps (SAM whole-body control, MJX)")
@@ -226,7 +226,7 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
         return result
     files = {**table_files(result, rows), "table.md": markdown_table(rows).encode()}
     if figures:
-        from .. import plots
+        from ..io import plots
 
         traj = {k: np.asarray(v) for k, v in records._asdict().items()}
         for i, case in enumerate(study.cases):

@@ -14,7 +14,8 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from .. import lie, se3_teleop
+from ...core import lie
+from ...loops import se3_teleop
 from . import plant, thrust, wbc
 
 

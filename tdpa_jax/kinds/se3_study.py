@@ -1,6 +1,6 @@
 """SE(3) teleoperation studies: what every slave shares (``se3_teleop``).
 
-Kinds: ``sam-teleop`` (the SAM under its whole-body controller, ``sam.teleop_study``, chapter 5) and
+Kinds: ``sam-teleop`` (the SAM under its whole-body controller, ``sam_teleop_study``, chapter 5) and
 ``cartesian-teleop`` (a Cartesian device slave, ``device_study``, section 3.6.3). A case: ``rtt_ms``,
 ``compensator`` ("none" or "se3" with ``k_R``, ``K_T`` in (0, 2), (3.49)), ``loss`` (both
 directions; or the full ``channel`` tables of teleop studies), the PO-PC construction ``pc``
@@ -31,10 +31,10 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
-from . import config
-from .config import (ChannelsSpec, Gain, NonNeg, Pos, Prob, ReferenceSpec, StudyError, _Strict, check_out_dir,
-                     check_reference, symmetric_gain)
-from .storage import package_versions
+from ..io import config
+from ..io.config import (ChannelsSpec, Gain, NonNeg, Pos, Prob, ReferenceSpec, StudyError, _Strict, check_out_dir,
+                         check_reference, symmetric_gain)
+from ..io.storage import package_versions
 
 Six = Annotated[list[float], Field(min_length=6, max_length=6)]
 Three = Annotated[list[float], Field(min_length=3, max_length=3)]
@@ -188,7 +188,8 @@ def channels(channel_cases: list, sim, keys=None):
 
 def case_params(case: SE3CaseSpec, slave_pd, slave_params, forward, backward, tool_position):
     """The SE3TeleopParams of one case (slave-specific parts given)."""
-    from . import cartesian, se3_teleop
+    from ..devices import cartesian
+    from ..loops import se3_teleop
     from .scenario import pose_waypoints
 
     se3 = case.compensator == "se3"
@@ -209,7 +210,7 @@ def case_params(case: SE3CaseSpec, slave_pd, slave_params, forward, backward, to
 
 
 def slave_pd(k_v, k_w, K_D, case: SE3CaseSpec):
-    from .se3_teleop import SlavePD
+    from ..loops.se3_teleop import SlavePD
 
     return SlavePD(k_v, k_w, K_D, case.twist_feedforward)
 
@@ -239,7 +240,7 @@ def groups(study, per_case_params):
 
 def loop_config(study, pc: str, filtered: bool, random_channel: bool, **overrides):
     """The SE3TeleopConfig of a batch: the static structure (PO-PC construction, filter, per-packet draws)."""
-    from .se3_teleop import SE3TeleopConfig
+    from ..loops.se3_teleop import SE3TeleopConfig
 
     return SE3TeleopConfig(steps=study.sim.steps, dt=study.sim.dt, max_delay_steps=max_delay_steps(study),
                            record_every=study.sim.record_every, coupled=pc == "coupled", master_filter=filtered,
@@ -255,8 +256,8 @@ SUMMARY_KEYS = ["pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drif
 def case_rows(study, summary, thrust_check: bool) -> list[dict]:
     """One dict per case; ``thrust_feasible_fraction`` is the slave's own check where it has one
     (``thrust_check``), else null."""
-    from .study import audit_row
-    from .verdicts import verdicts
+    from .euclidean_study import audit_row
+    from ..core.verdicts import verdicts
 
     s = {k: np.asarray(v) for k, v in summary._asdict().items()}
     verdict = {k: np.asarray(v) for k, v in verdicts(summary).items()}
@@ -279,8 +280,9 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     batches, make_slave, what = build(study)
     import jax
 
-    from . import se3_teleop, sizes
-    from .study import compile_and_run, table_files, verdict_counts, write_all
+    from ..loops import se3_teleop
+    from ..io import sizes
+    from .euclidean_study import compile_and_run, table_files, verdict_counts, write_all
 
     for indices, params, _, cfg in batches.values():
         energy_dim = 1 if cfg.coupled else 6
@@ -313,7 +315,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
         files = table_files(result, rows)
         traj = {k: np.asarray(v) for k, v in records._asdict().items() if k not in ("drift_prev", "drift_now")}
         if figures:
-            from . import plots
+            from ..io import plots
 
             for i, case in enumerate(study.cases):
                 files[f"case-{case.name}.png"] = plots.se3_teleop_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")

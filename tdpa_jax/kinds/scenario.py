@@ -17,9 +17,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import channel, devices, teleop, trajectory
-from .config import (COMPENSATORS, LOSS_MODELS, CaseSpec, SimSpec, StudyError, StudySpec, as_gain_matrix,
-                     channel_is_random)
+from ..core import channel, trajectory
+from ..devices import euclidean
+from ..loops import teleop
+from ..io.config import (COMPENSATORS, LOSS_MODELS, CaseSpec, SimSpec, StudyError, StudySpec, as_gain_matrix,
+                         channel_is_random)
 
 
 # ----------------------------------------------------------------------------- columns
@@ -132,16 +134,16 @@ def batch_params(cols: dict[str, np.ndarray], sim: SimSpec, keys=None) -> teleop
     return teleop.Params(
         dt=np.full(batch, sim.dt),
         x0=ax("x0"),
-        master=devices.DeviceParams(ax("master.mass"), ax("master.damping")),
-        slave=devices.DeviceParams(ax("slave.mass"), ax("slave.damping")),
-        operator=devices.OperatorParams(
+        master=euclidean.DeviceParams(ax("master.mass"), ax("master.damping")),
+        slave=euclidean.DeviceParams(ax("slave.mass"), ax("slave.damping")),
+        operator=euclidean.OperatorParams(
             stiffness=ax("operator.stiffness"), damping=ax("operator.damping"), offset=ax("operator.offset"),
             amplitude=ax("operator.amplitude"), frequency=ax("operator.frequency"), phase=ax("operator.phase"),
             waypoint_times=wp[:, :, 0], waypoint_positions=wp[:, :, 1:],
         ),
-        wall=devices.WallParams(scalar("wall.position"), np.asarray(cols["wall.normal"], float),
+        wall=euclidean.WallParams(scalar("wall.position"), np.asarray(cols["wall.normal"], float),
                                 scalar("wall.stiffness"), scalar("wall.damping")),
-        slave_pd=devices.PDParams(ax("slave_pd.stiffness"), ax("slave_pd.damping"), scalar("slave_pd.feedforward")),
+        slave_pd=euclidean.PDParams(ax("slave_pd.stiffness"), ax("slave_pd.damping"), scalar("slave_pd.feedforward")),
         comp_gain=compensator_gains(cols, batch, n),
         forward=channel_params(cols, "forward", keys[0], sim),
         backward=channel_params(cols, "backward", keys[1], sim),

@@ -30,12 +30,12 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import scenario
-from .config import StudyError, check_out_dir
-from .storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
-                      remove_stale_temp_files, strict_json)
+from ..kinds import scenario
+from ..io.config import StudyError, check_out_dir
+from ..io.storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
+                          remove_stale_temp_files, strict_json)
 from .sampling import SweepSpec, sample, sweep_study
-from .verdicts import VERDICTS, verdicts
+from ..core.verdicts import VERDICTS, verdicts
 
 
 def metric_names(sweep: SweepSpec) -> list[str]:
@@ -303,7 +303,7 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
     if jax.process_count() > 1:  # every process has written its chunks before process 0 merges them
         from jax.experimental import multihost_utils
 
-        multihost_utils.sync_global_devices("tdpa_jax.sweep: chunks written")
+        multihost_utils.sync_global_devices("tdpa_jax.engines.sweep: chunks written")
     if jax.process_index() != 0:
         return {}
     missing = [c for c in range(-(-n // size)) if chunk_status(_chunk_path(out_dir, c), run_hash, *_chunk_range(sweep, c)) != "ok"]
@@ -348,7 +348,7 @@ def aggregate(df, sweep: SweepSpec) -> dict:
 
 def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
     """Merge the chunks into results.parquet, write summary.json and the figures."""
-    from . import plots
+    from ..io import plots
 
     df = read_results(out_dir, sweep)
     atomic_write(out_dir / "results.parquet", writer=lambda tmp: df.to_parquet(tmp, index=False))

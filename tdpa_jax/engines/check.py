@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import StudyError, check_writable_file
-from .storage import atomic_write, strict_json
+from ..io.config import StudyError, check_writable_file
+from ..io.storage import atomic_write, strict_json
 from .sampling import SweepSpec
 
 def _metrics(sweep: SweepSpec) -> list[str]:

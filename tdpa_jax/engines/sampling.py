@@ -37,9 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .config import StudyError, _deep_merge, _dotted, _format, _reject_nonfinite
-from .kinds import BUILTIN_DIR, DEFAULT_KIND, KINDS, get_kind, load_study, resolve_study
-from .storage import read_toml
+from ..io.config import StudyError, _deep_merge, _dotted, _format, _reject_nonfinite
+from ..kinds import BUILTIN_DIR, DEFAULT_KIND, KINDS, get_kind, load_study, resolve_study
+from ..io.storage import read_toml
 
 
 MAX_SCENARIOS = 2**31 - 1

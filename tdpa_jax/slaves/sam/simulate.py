@@ -17,9 +17,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .. import geometric_pd, lie, trajectory
-from ..numerics import safe_norm
-from ..scanning import recorded_scan
+from ...core import geometric_pd, lie, trajectory
+from ...core.numerics import safe_norm
+from ...core.scanning import recorded_scan
 from . import plant, thrust, wbc
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
-from .numerics import vdot
+from ..core.numerics import vdot
 
 
 class DeviceParams(NamedTuple):

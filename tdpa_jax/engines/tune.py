@@ -48,12 +48,12 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, ValidationError
 
-from .config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir
-from .kinds import KINDS
-from .kinds.teleop import apply_gains, objective  # noqa: F401  (the 1-DoF/3-DoF objective, as before kinds)
-from .storage import atomic_write, package_versions, read_toml, strict_json
+from ..io.config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir
+from ..kinds import KINDS
+from ..kinds.teleop import apply_gains, objective  # noqa: F401  (the 1-DoF/3-DoF objective, as before kinds)
+from ..io.storage import atomic_write, package_versions, read_toml, strict_json
 
-BUILTIN_DIR = Path(__file__).parent / "studies" / "tune"
+BUILTIN_DIR = Path(__file__).resolve().parent.parent / "studies" / "tune"
 THETA_LIMIT = 30.0  # |theta| clip: K stays in [2 sigmoid(-30), 2 sigmoid(30)], strictly inside (0, 2)
 FORWARD_MODE_MAX_GAINS = 3  # ``gradient_fn``: forward mode up to this many tuned gains (bench/RESULTS.md)
 # compensator gains, 2 sigmoid(theta) in (0, 2) (3.49); every other tunable softplus: as the kinds declare them
@@ -322,7 +322,7 @@ class Problem:
     def _params(sweep, program):
         import jax
 
-        from . import scenario
+        from ..kinds import scenario
         from .sampling import sample
 
         values, keys = sample(sweep, np.arange(sweep.scenarios))
@@ -477,7 +477,7 @@ def _combine_seeds(spec: TuneSpec, train, results: list, histories: list, proble
         "spread": {**{k: _spread([r["tuned_gains"][k] for r in results]) for k in spec.tune},
                    "tuned_holdout_objective": _spread(holdout_objectives)},
     }
-    from . import plots
+    from ..io import plots
 
     labelled = {f"seed {train.seed + k}": history for k, history in enumerate(histories)}
     files = {"summary.json": strict_json(summary) + b"\n", "tuning.png": plots.tuning_figure(labelled, sorted(median)),
@@ -547,7 +547,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
         "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "optax", "numpy")),
     }
     files = {"summary.json": strict_json(result) + b"\n", "history.csv": _history_csv(history)}
-    from . import plots
+    from ..io import plots
 
     files["tuning.png"] = plots.tuning_figure(history, sorted(tuned))
     files["before_after.png"] = _before_after(spec, problem, theta_start, theta)

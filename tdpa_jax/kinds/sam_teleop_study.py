@@ -13,10 +13,10 @@ from typing import Literal
 
 import numpy as np
 
-from .. import se3_study
-from ..config import StudyError, _Strict, symmetric_gain
-from . import study as wbc_study
-from .study import WbcGainsSpec, WbcSimSpec
+from . import se3_study
+from ..io.config import StudyError, _Strict, symmetric_gain
+from . import sam_wbc_study
+from .sam_wbc_study import WbcGainsSpec, WbcSimSpec
 
 
 class TeleopCaseSpec(se3_study.SE3CaseSpec):
@@ -37,7 +37,7 @@ class TeleopStudySpec(_Strict):
 
 def parse_teleop_study(raw: dict, file_names: bool = True) -> TeleopStudySpec:
     def check_slave(case, sim):
-        wbc_study.check_gains(case.slave)
+        sam_wbc_study.check_gains(case.slave)
         se3_study.check_explicit_bounds(case, symmetric_gain("slave.K_D", case.slave.K_D, True), sim.dt)
 
     cases, sim = se3_study.parse_cases(raw, TeleopCaseSpec, TeleopSimSpec, check_slave, file_names)
@@ -48,19 +48,19 @@ def case_builder(study: TeleopStudySpec):
     """(per_case(i, case, forward, backward) -> SE3TeleopParams, model). The model-dependent parts of a
     case (initial pose and its tool position, the damping bound, which call MuJoCo's C API) are computed
     once per distinct (q0, K_D): a sweep chunk of 10^4 scenarios usually has one."""
-    from . import plant, teleop
+    from ..slaves.sam import plant, teleop
 
-    model = wbc_study.model_of(study)
-    B_pinv = np.linalg.pinv(wbc_study.allocation(study))
+    model = sam_wbc_study.model_of(study)
+    B_pinv = np.linalg.pinv(sam_wbc_study.allocation(study))
     nominal = plant.nominal_params(model)
     at_q0 = {}
 
     def model_parts(case):
         key = (repr(case.slave.q0), repr(case.slave.K_D))
         if key not in at_q0:
-            q0 = wbc_study.initial_q(model, case.slave)
+            q0 = sam_wbc_study.initial_q(model, case.slave)
             K_D = symmetric_gain("slave.K_D", case.slave.K_D, True)
-            ratio = wbc_study.damping_step_ratio(model, q0, K_D, study.sim.dt)
+            ratio = sam_wbc_study.damping_step_ratio(model, q0, K_D, study.sim.dt)
             if ratio >= 2.0:
                 raise StudyError(f"case '{case.name}': field 'slave.K_D': dt * max eig(Lambda_x^-1 K_D) = {ratio:.3g} >= 2 at q0")
             at_q0[key] = (q0, K_D, plant.c_api_tool_pose(model, q0)[1])
@@ -69,7 +69,7 @@ def case_builder(study: TeleopStudySpec):
     def per_case(i, case, forward, backward):
         q0, K_D, tool_position = model_parts(case)
         slave = teleop.SamSlaveParams(
-            wbc=wbc_study.wbc_gains(case.slave),
+            wbc=sam_wbc_study.wbc_gains(case.slave),
             plant=nominal._replace(mass_scale=np.full(model.nbody, case.slave.mass_scale)),
             q0=q0, thrust_pinv=B_pinv, u_max=study.sim.octarotor.u_max)
         pd = se3_study.slave_pd(case.slave.k_v, case.slave.k_w, K_D, case)
@@ -86,7 +86,7 @@ def build(study: TeleopStudySpec):
 
 def make_slave(model):
     """The SAM slave of ``se3_teleop`` on ``model`` (put on the device once)."""
-    from . import plant, teleop
+    from ..slaves.sam import plant, teleop
 
     return teleop.make_slave(*plant.put(model))
 

@@ -27,9 +27,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .scanning import recorded_scan
-from . import channel, devices, drift, passivity, verdicts
-from .numerics import safe_norm, safe_sqrt, vdot
+from ..core.scanning import recorded_scan
+from ..core import channel, drift, passivity, verdicts
+from ..devices import euclidean
+from ..core.numerics import safe_norm, safe_sqrt, vdot
 
 
 class LoopConfig(NamedTuple):
@@ -52,11 +53,11 @@ class LoopConfig(NamedTuple):
 class Params(NamedTuple):
     dt: jnp.ndarray  # () s
     x0: jnp.ndarray  # (n,) initial position of both devices
-    master: devices.DeviceParams
-    slave: devices.DeviceParams
-    operator: devices.OperatorParams
-    wall: devices.WallParams
-    slave_pd: devices.PDParams
+    master: euclidean.DeviceParams
+    slave: euclidean.DeviceParams
+    operator: euclidean.OperatorParams
+    wall: euclidean.WallParams
+    slave_pd: euclidean.PDParams
     comp_gain: jnp.ndarray  # (n, n) K of V_ad = K x_err / dT: 0 none, I accumulator, k I gain-K
     forward: channel.ChannelParams  # master -> slave (T_f)
     backward: channel.ChannelParams  # slave -> master (T_b)
@@ -80,8 +81,8 @@ class Metrics(NamedTuple):
 
 class LoopState(NamedTuple):
     k: jnp.ndarray
-    master: devices.DeviceState
-    slave: devices.DeviceState
+    master: euclidean.DeviceState
+    slave: euclidean.DeviceState
     x_ref: jnp.ndarray
     v_ref: jnp.ndarray
     x_delayed: jnp.ndarray
@@ -124,7 +125,7 @@ class StepOutput(NamedTuple):
     stored_energy: jnp.ndarray  # E_mech after the step
 
 
-def stored_energy(master: devices.DeviceState, slave: devices.DeviceState, x_ref, params: Params):
+def stored_energy(master: euclidean.DeviceState, slave: euclidean.DeviceState, x_ref, params: Params):
     """E_mech: kinetic energy of both devices + the slave PD's spring + the wall's spring (J).
 
     With the channel passivated (the compensator's V_ad is inside the network the POs observe) and
@@ -140,7 +141,7 @@ def stored_energy(master: devices.DeviceState, slave: devices.DeviceState, x_ref
 def init(config: LoopConfig, params: Params) -> LoopState:
     n, dtype = config.dof, params.x0.dtype
     zero = jnp.zeros((), dtype)
-    at_rest = devices.DeviceState(params.x0, jnp.zeros_like(params.x0))
+    at_rest = euclidean.DeviceState(params.x0, jnp.zeros_like(params.x0))
     ch = functools.partial(channel.init, n, config.energy_dim, config.max_delay_steps, dtype, config.steps)
     return LoopState(
         k=jnp.array(0, jnp.int32),
@@ -166,7 +167,7 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     """One P-F step (see the module docstring). Returns (state, StepOutput)."""
     k, dt, coupled = state.k, params.dt, config.coupled
     # 1. samples
-    force_slave = devices.pd_force(state.x_ref, state.v_ref, state.slave, params.slave_pd)
+    force_slave = euclidean.pd_force(state.x_ref, state.v_ref, state.slave, params.slave_pd)
     v_master = state.master.velocity
     random = config.random_channel
     fwd, fwd_packet, v_delayed = channel.sample_phase(state.forward, v_master, k, params.forward, random)
@@ -182,7 +183,7 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     # 4. passivity observers and controllers
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
     tau = config.pc_temperature
-    pc_m = passivity.pc_correction(observed_m, v_master, devices.device_metric(params.master), dt, coupled, 0.0, tau)
+    pc_m = passivity.pc_correction(observed_m, v_master, euclidean.device_metric(params.master), dt, coupled, 0.0, tau)
     force_master = -force_hat - pc_m.correction
     observed_s = passivity.observe(port_s, energy_in_master_rx)
     metric_s_inv = jnp.diag(1.0 / params.slave.mass)
@@ -199,16 +200,16 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     new_drift = drift.update_drift(state.drift, v_delayed, v_used, dt)
     # 6. physics
     t = k.astype(dt.dtype) * dt
-    force_operator = devices.operator_force(t, state.master, params.operator)
-    master = devices.device_step(state.master, force_operator + force_master, params.master, dt)
-    force_env = devices.wall_force(state.slave, params.wall)
-    slave = devices.device_step(state.slave, force_slave + force_env, params.slave, dt)
+    force_operator = euclidean.operator_force(t, state.master, params.operator)
+    master = euclidean.device_step(state.master, force_operator + force_master, params.master, dt)
+    force_env = euclidean.wall_force(state.slave, params.wall)
+    slave = euclidean.device_step(state.slave, force_slave + force_env, params.slave, dt)
 
     m = state.metrics
     energy_drift_comp = m.energy_drift_comp + dt * jnp.maximum(vdot(force_slave, v_drift_comp), 0.0)
     tracking = x_delayed - slave.position
     e_stored = stored_energy(master, slave, x_ref, params)
-    spring_sampling = 0.5 * dt * dt * vdot(params.slave_pd.stiffness * v_ref, v_ref)  # devices.pd_force
+    spring_sampling = 0.5 * dt * dt * vdot(params.slave_pd.stiffness * v_ref, v_ref)  # euclidean.pd_force
     # the slave termination's power from the applied (post-PC) variables
     audit = verdicts.update_audit(m.audit, dt, vdot(force_operator, master.velocity), e_stored,
                                   vdot(force_slave, v_ref), spring_sampling)
