@@ -1,4 +1,4 @@
-"""The mutation sample of issues 17 and 18 (rows "kinds: ..."): apply plausible one-line mutations of the numerics and the hard
+"""The mutation sample of issues 17 and 18 (rows "kinds: ...", "layers: ..."): apply plausible one-line mutations of the numerics and the hard
 edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
 (the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
 on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
@@ -49,6 +49,11 @@ MUTATIONS = [
     ("kinds: SE(3) rate term dropped", "tdpa_jax/kinds/se3_common.py", "                acc_rate + smooth_norm_p((force - previous) / config.dt), force), None", "                acc_rate, force), None", ["tests/test_kinds.py::test_se3_force_rate_term_is_the_smooth_peak_of_the_recorded_force_rate"]),
     ("kinds: tuned k_R not applied", "tdpa_jax/kinds/se3_common.py", "            params = params._replace(k_rot=jnp.asarray(value, params.k_rot.dtype))", "            pass", ["tests/test_kinds.py::test_tuned_gains_land_in_every_parameter_they_stand_for"]),
     ("kinds: thrust fraction > 1", "tdpa_jax/kinds/sam_teleop.py", '(df["slave_feasible_fraction"] >= 1.0).mean()', '(df["slave_feasible_fraction"] > 1.0).mean()', ["tests/test_kinds.py::test_sam_sweep_killed_after_a_chunk_resumes_to_the_same_table"]),
+    ("kinds: wbc thrust verdict strict", "tdpa_jax/kinds/sam_wbc.py", "(summary.thrust_feasible_fraction >= 1.0)", "(summary.thrust_feasible_fraction > 1.0)", ["tests/test_kinds.py::test_wbc_sweep_samples_into_the_controller_and_plant_and_checks_against_a_baseline"]),
+    ("kinds: wbc projection not sampled", "tdpa_jax/kinds/sam_wbc_study.py", 'null_space_projection=float(case.projection == "nullspace")', "null_space_projection=1.0", ["tests/test_kinds.py::test_wbc_sweep_samples_into_the_controller_and_plant_and_checks_against_a_baseline"]),
+    ("kinds: verdict fractions dropped", "tdpa_jax/engines/sweep.py", 'for name in support.verdicts()[1] if df[name].dtype == bool}', 'for name in support.verdicts()[1] if False}', ["tests/test_kinds.py::test_wbc_sweep_samples_into_the_controller_and_plant_and_checks_against_a_baseline"]),
+    ("kinds: a metric named as a case field", "tdpa_jax/kinds/sam_wbc.py", "    mean_tau_mu: Any", "    tau_mu: Any", ["tests/test_kinds.py::test_each_kind_declares_its_loops_summary"]),
+    ("layers: a loop imports a slave", "tdpa_jax/loops/teleop.py", "from ..core.scanning import recorded_scan\n", "from ..core.scanning import recorded_scan\nfrom ..slaves.sam import plant  # noqa: F401\n", ["tests/test_kinds.py::test_every_kind_is_registered_and_no_import_runs_up_a_layer"]),
 ]
 only = sys.argv[1:]
 results = []

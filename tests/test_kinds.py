@@ -69,6 +69,9 @@ def test_each_kind_declares_its_loops_summary():
     assert kinds.get_kind("sam-teleop").sweep.metrics == se3_teleop.Summary._fields
     device = kinds.get_kind("cartesian-teleop").sweep.metrics
     assert set(se3_teleop.Summary._fields) - set(device) == {"slave_feasible_fraction"}
+    for kind in kinds.KINDS.values():  # a results table holds every swept field and every metric: no name twice
+        columns = list(kind.sweep.metrics) + list(kind.sweep.verdicts()[1])
+        assert not set(columns) & set(kind.case_fields()), kind.name
 
 
 def _runner(path: Path):
@@ -131,10 +134,56 @@ def test_bad_kind_and_unswept_kind_exit_2_naming_the_field(tmp_path):
     (tmp_path / "s.toml").write_text('name = "s"\nbase = "study.toml"\nscenarios = 4\n')
     res = run_cli("sweep", "s.toml", "--out", "o", cwd=tmp_path)
     assert res.returncode == 2 and "field 'kind': 'quadrotor' is not a study kind" in res.stderr
-    (tmp_path / "w.toml").write_text('name = "w"\nbase = "ch4-wbc"\nscenarios = 4\n')
+    (tmp_path / "w.toml").write_text('name = "w"\nbase = "ch4-wbc"\nscenarios = 4\n[params]\nK_Pb = { dist = "uniform", low = -1.0, high = 1.0 }\n')
     res = run_cli("check", "w.toml", "--baseline", "b.json", cwd=tmp_path)
-    assert res.returncode == 2 and "'sam-wbc' studies cannot be swept" in res.stderr
-    assert not (tmp_path / "o").exists()
+    assert res.returncode == 2 and "K_Pb" in res.stderr and "positive semi-definite" in res.stderr
+    assert not (tmp_path / "o").exists() and not (tmp_path / "b.json").exists()
+
+
+@pytest.fixture(scope="module")
+def wbc_runner():
+    """The compiled chunk program of the quick whole-body control sweep (4 scenarios x 20 steps)."""
+    return sweep.ChunkRunner(sampling.load_sweep("mc-sam-wbc", quick=True))
+
+
+def test_wbc_sweep_samples_into_the_controller_and_plant_and_checks_against_a_baseline(wbc_runner, tmp_path):
+    spec = wbc_runner.sweep
+    params, values = wbc_runner.params(np.arange(4))
+    gains = params.gains
+    np.testing.assert_array_equal(np.asarray(gains.null_space_projection), values["projection"] == "nullspace")
+    np.testing.assert_array_equal(np.asarray(gains.coriolis_decoupling), values["tau_mu"])
+    for name in ("K_Pb", "K_Db"):
+        np.testing.assert_allclose(np.asarray(getattr(gains, name)), values[name][:, None, None] * np.eye(6), rtol=1e-7)
+    for name in ("K_m", "K_d10", "k_v", "k_w"):
+        np.testing.assert_allclose(np.asarray(getattr(gains, name)), values[name], rtol=1e-7)
+    mass_scale = np.asarray(params.plant.mass_scale)  # (scenario, body)
+    np.testing.assert_allclose(mass_scale, values["mass_scale"][:, None] * np.ones_like(mass_scale), rtol=1e-7)
+    assert len(set(values["projection"])) == 2 and len(set(values["tau_mu"])) == 2  # both structures in one program
+
+    summary = sweep.run_sweep(spec, tmp_path / "s", progress=False, runner=wbc_runner)
+    df = pd.read_parquet(tmp_path / "s" / "results.parquet")
+    np.testing.assert_array_equal(df["tau_mu"].to_numpy(), values["tau_mu"])  # the case field, not a metric
+    assert summary["kind"] == "sam-wbc" and "min_passivity_margin" not in summary
+    for verdict in ("finite", "thrust_feasible", "within_torque_limits"):
+        assert summary[f"fraction_{verdict}"] == float(df[verdict].mean())
+    assert (df["max_position_error"] > 0).all() and (df["mean_tau_x"] > 0).all() and (df["max_thrust"] > 0).all()
+    assert df["thrust_feasible"].equals((df["thrust_feasible_fraction"] >= 1.0) & df["finite"])
+    assert df["within_torque_limits"].equals((df["peak_torque_ratio"] <= 1.0) & df["finite"])
+    figures = {p.name for p in (tmp_path / "s").glob("*.png")}
+    assert figures == {"tracking_map.png", "thrust_feasibility_map.png"}
+
+    baseline = tmp_path / "baseline.json"
+    assert check.run_check(spec, baseline, update=True, out=lambda _: None, runner=wbc_runner) == 0
+    lines = []
+    assert check.run_check(spec, baseline, out=lines.append, runner=wbc_runner) == 0, "\n".join(lines)
+    planted = json.loads(baseline.read_text())
+    worst = int(np.argmax(planted["metrics"]["max_position_error"]))
+    planted["metrics"]["max_position_error"][worst] *= 0.9  # "now" tracks 11 % worse in that scenario
+    (tmp_path / "planted.json").write_text(json.dumps(planted))
+    lines = []
+    assert check.run_check(spec, tmp_path / "planted.json", out=lines.append, runner=wbc_runner) == 1
+    row = next(line for line in "\n".join(lines).splitlines() if line.startswith("max_position_error"))
+    assert "REGRESSION" in row and f" {worst} " in row
 
 
 @pytest.fixture(scope="module")
@@ -274,7 +323,7 @@ def test_vectorised_chunk_parameters_equal_the_case_by_case_ones(tmp_path, monke
     validating every scenario's case and converting it one by one builds."""
     import jax
 
-    from tdpa_jax.kinds import se3_common
+    from tdpa_jax.kinds import scenario
 
     text = path.read_text().replace("[params]\n", "[params]\n" + "".join(f"{k} = {v}\n" for k, v in extra.items()))
     (tmp_path / "s.toml").write_text(text)
@@ -287,7 +336,7 @@ def test_vectorised_chunk_parameters_equal_the_case_by_case_ones(tmp_path, monke
     def no_cases(*args):
         raise AssertionError("the vectorised path built the scenarios' cases")
 
-    monkeypatch.setattr(se3_common, "scenario_cases", no_cases)
+    monkeypatch.setattr(scenario, "scenario_cases", no_cases)
     a = fast.params(values, keys)
     for (where, x), y in zip(jax.tree_util.tree_leaves_with_path(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=jax.tree_util.keystr(where))
@@ -324,6 +373,14 @@ def test_bad_se3_tune_configs_name_the_field(tmp_path, edit, needle):
     with pytest.raises(StudyError) as err:
         tune.load_tune(str(tmp_path / "t.toml"))
     assert needle in str(err.value)
+
+
+def test_a_kind_without_tunable_gains_is_refused_by_tune(tmp_path):
+    (tmp_path / "t.toml").write_text('name = "t"\n[train]\nbase = "ch4-wbc"\nscenarios = 2\n[holdout]\nbase = "ch4-wbc"\n'
+                                     'scenarios = 2\n[tune]\nK_m = 0.2\n')
+    res = run_cli("tune", "t.toml", "--out", "o", cwd=tmp_path)
+    assert res.returncode == 2 and "field 'base': 'sam-wbc' studies have no tunable gains" in res.stderr, res.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def test_tune_train_and_holdout_of_different_kinds_are_refused(tmp_path):

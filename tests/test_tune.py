@@ -75,6 +75,7 @@ def test_tuning_lowers_the_objective_and_beats_the_start_on_held_out_scenarios(u
         assert (out / name).stat().st_size > 0
     assert json.loads((out / "summary.json").read_text())["tuned_gains"] == result["tuned_gains"]
     assert result["gradient_mode"] == "forward"  # auto, one gain
+    assert result["timing"]["iterations_timed"] == result["iterations"] and result["timing"]["evaluation_s"] > 0
 
 
 def test_killed_run_resumes_to_the_same_result(problem, uninterrupted, tmp_path):

@@ -331,6 +331,6 @@ def sweep_study(sweep: SweepSpec):
     """The kind's one-case study of the sweep's sim and defaults (its static structure, the buffer size)."""
     study = sweep.study_kind().parse({"name": sweep.name, "kind": sweep.kind, "sim": sweep.sim.model_dump(),
                                       "cases": [sweep.base_case().model_dump()]})
-    if study.sim.max_delay_ms is None:
+    if hasattr(study.sim, "max_delay_ms") and study.sim.max_delay_ms is None:  # the kinds with a channel
         raise StudyError("sim.max_delay_ms: a sweep must fix the channel buffer (the largest one-way delay)")
     return study

@@ -35,12 +35,12 @@ from ..io.config import StudyError, check_out_dir
 from ..io.storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
                           remove_stale_temp_files, strict_json)
 from .sampling import SweepSpec, sample, sweep_study
-from ..core.verdicts import VERDICTS, verdicts
 
 
 def metric_names(sweep: SweepSpec) -> list[str]:
-    """The metric columns of a sweep's results table: its kind's Summary fields and the verdicts."""
-    return list(sweep.study_kind().sweep.metrics) + [v for v in VERDICTS if v != "finite"]
+    """The metric columns of a sweep's results table: its kind's Summary fields and verdicts."""
+    support = sweep.study_kind().sweep
+    return list(support.metrics) + [v for v in support.verdicts()[1] if v not in support.metrics]
 
 
 def resolved_precision(precision: str | None) -> str:
@@ -125,6 +125,7 @@ class ChunkRunner:
         self.padded = -(-size // len(self.devices)) * len(self.devices)  # a multiple of the device count
         self.program.check_size(self.padded // len(self.devices), self.dtype.itemsize if self.dtype is not None else None)
         self.metrics = metric_names(sweep)
+        self.verdicts = sweep.study_kind().sweep.verdicts()[0]
         self.mesh = Mesh(np.array(self.devices), ("batch",))
         self.sharding = NamedSharding(self.mesh, PartitionSpec("batch"))
         self.compiled = None
@@ -171,7 +172,7 @@ class ChunkRunner:
         for name, vals in values.items():
             table[name] = vals[:real]
         s = {k: np.asarray(v)[:real] for k, v in summary._asdict().items()}
-        s.update({k: np.asarray(v)[:real] for k, v in verdicts(summary).items()})  # finite: every value too
+        s.update({k: np.asarray(v)[:real] for k, v in self.verdicts(summary).items()})  # finite: every value too
         table.update({name: s[name] for name in self.metrics})
         return table
 
@@ -323,8 +324,10 @@ def read_results(out_dir: Path, sweep: SweepSpec):
 
 
 def aggregate(df, sweep: SweepSpec) -> dict:
-    """summary.json: the verdict fractions, the kind's quantiles and worst scenarios (``SweepReport``)."""
-    report = sweep.study_kind().sweep.report
+    """summary.json: the fraction of every boolean verdict, the kind's fractions, quantiles and worst
+    scenarios (``SweepReport``), and the smallest passivity margin where the kind has one."""
+    support = sweep.study_kind().sweep
+    report = support.report
     qs = [0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0]
     quant = lambda col: {f"q{int(q * 100):02d}": float(df[col].quantile(q)) for q in qs}
     worst = lambda col, ascending: [
@@ -335,12 +338,9 @@ def aggregate(df, sweep: SweepSpec) -> dict:
         "sweep": sweep.name,
         "kind": sweep.kind,
         "scenarios": int(len(df)),
-        "fraction_passive": float(df["passive"].mean()),
-        "fraction_finite": float(df["finite"].mean()),
-        "fraction_stable": float(df["stable"].mean()),
-        "fraction_slave_termination_active": float(df["slave_termination_active"].mean()),
+        **{f"fraction_{name}": float(df[name].mean()) for name in support.verdicts()[1] if df[name].dtype == bool},
         **{name: fraction(df) for name, fraction in report.fractions.items()},
-        "min_passivity_margin": float(df["min_passivity_margin"].min()),
+        **({"min_passivity_margin": float(df["min_passivity_margin"].min())} if "min_passivity_margin" in df else {}),
         "quantiles": {col: quant(col) for col in report.quantiles},
         "worst": {col: worst(col, ascending) for col, ascending in report.worst},
     }

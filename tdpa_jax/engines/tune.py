@@ -42,6 +42,7 @@ import csv
 import hashlib
 import io
 import json
+import time
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -503,9 +504,11 @@ def _run_one(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool, prob
         start, theta, opt_state, history = _load_checkpoint(ckpt, run_hash(spec), theta, opt_state,
                                                             spec.optimizer.steps)
     n = spec.optimizer.steps
+    seconds = []  # wall time of each iteration of this call (not of a resumed run's earlier ones)
     bar = tqdm(total=n, initial=start, desc=f"tune {spec.name} seed {train.seed} ({problem.gradient_mode} mode)", unit="it",
                disable=not progress)
     for it in range(start, n):
+        t0 = time.perf_counter()
         (loss, _), grads = problem.value_and_grad(theta)
         if not (np.isfinite(float(loss)) and all(np.all(np.isfinite(np.asarray(g))) for g in grads.values())):
             bar.close()
@@ -516,6 +519,7 @@ def _run_one(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool, prob
         gains = {k: float(v) for k, v in constrain(theta).items()}
         grad_norm = float(np.sqrt(sum(float(g) ** 2 for g in grads.values())))
         history.append({"iteration": it, "loss": float(loss), "grad_norm": grad_norm, **gains})
+        seconds.append(time.perf_counter() - t0)  # the floats above waited for the device; the first compiles
         theta = {k: theta[k] + updates[k] for k in theta}
         bar.set_postfix(loss=f"{float(loss):.4g}", **{k: f"{v:.4g}" for k, v in gains.items()})
         bar.update(1)
@@ -526,14 +530,17 @@ def _run_one(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool, prob
             bar.close()
             return {"stopped_at": done}, problem, history
     bar.close()
-    return finalize(spec, problem, theta_start, theta, history, out_dir), problem, history
+    return finalize(spec, problem, theta_start, theta, history, out_dir, seconds), problem, history
 
 
-def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_dir: Path) -> dict:
+def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_dir: Path,
+             seconds: list[float] = ()) -> dict:
     """Exact-law evaluation of the start and tuned gains on train and holdout; write the outputs."""
     from .sweep import resolved_precision
 
+    t0 = time.perf_counter()
     rows = _evaluate(problem, theta_start, theta)
+    evaluation_s = time.perf_counter() - t0
     tuned = {k: float(v) for k, v in constrain(theta).items()}
     result = {
         "name": spec.name, "description": spec.description, "config_hash": spec.config_hash(),
@@ -544,6 +551,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
         "training_loss_last": history[-1]["loss"] if history else None,
         "evaluation": rows,
         "tuned_beats_initial_on_holdout": rows["tuned_holdout"]["objective"] < rows["initial_holdout"]["objective"],
+        "timing": _timing(seconds, evaluation_s),
         "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "optax", "numpy")),
     }
     files = {"summary.json": strict_json(result) + b"\n", "history.csv": _history_csv(history)}
@@ -554,6 +562,15 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
     for name, data in files.items():
         atomic_write(Path(out_dir) / name, data)
     return result
+
+
+def _timing(seconds: list[float], evaluation_s: float) -> dict:
+    """Wall times [s] of this call: its first iteration (it compiles the gradient), the median of the
+    others, and the exact-law evaluation (it compiles the rollouts). Timings are not results: they stay
+    out of history.csv, which a resumed run reproduces byte for byte."""
+    return {"iterations_timed": len(seconds), "first_iteration_s": seconds[0] if seconds else None,
+            "iteration_s_median": float(np.median(seconds[1:])) if len(seconds) > 1 else None,
+            "evaluation_s": evaluation_s}
 
 
 def _history_csv(history: list[dict]) -> bytes:

@@ -290,7 +290,8 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
     """Sweep plots: per entry of ``maps`` ({file name: ((column, label), ...)}, the kind's
     ``SweepReport.maps``; default the Euclidean drift RMS and peak slave force) those metrics against
     the config's two axes (binned-mean heatmaps for two numeric axes, one row per value of ``facet``
-    when it was swept; a scatter coloured by category otherwise), and the passivity-margin histogram."""
+    when it was swept; a scatter coloured by category otherwise), and the passivity-margin histogram
+    where the kind has a passivity margin."""
     plt = _plt()
     figs = {}
     if maps is None:
@@ -330,6 +331,8 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
                 ax.legend(fontsize=7, markerscale=3)
         fig.tight_layout()
         figs[figure_name] = _png(fig)
+    if "min_passivity_margin" not in df:
+        return figs
     fig, ax = plt.subplots(figsize=(7, 4))
     margin = df["min_passivity_margin"].to_numpy(float)
     ax.hist(np.clip(margin, -1e-6, None), bins=60)

@@ -76,6 +76,13 @@ class TuneSupport(NamedTuple):
     rotation: bool = False
 
 
+def energy_verdicts():
+    """(verdicts, their names) of the teleoperation loops: finite, passive, stable, the slave termination."""
+    from ..core import verdicts
+
+    return verdicts.verdicts, verdicts.VERDICTS
+
+
 @dataclass(frozen=True)
 class SweepSupport:
     """How a kind runs in ``tdpa-jax sweep`` / ``check``.
@@ -87,7 +94,11 @@ class SweepSupport:
     holds them to the loop's Summary);
     ``check_metrics``: ``check``'s default metrics; ``static_fields``: case fields that change the
     compiled structure, {name: why} (a sweep rejects them); ``requires``: {swept field: (field,
-    value)} where a swept field acts only when another has a value (K needs compensator = "gain")."""
+    value)} where a swept field acts only when another has a value (K needs compensator = "gain");
+    ``verdicts() -> (verdicts(summary) -> {name: per-scenario array}, names)``: the verdict columns of
+    the results table (a function, so that the kind imports no jax before the CLI has set its flags;
+    default the teleoperation loops' energy verdicts, ``core.verdicts``). Every boolean verdict gets a
+    ``fraction_<name>`` in summary.json."""
 
     program: Callable
     metrics: tuple[str, ...]
@@ -96,6 +107,8 @@ class SweepSupport:
     static_fields: Mapping[str, str] = field(default_factory=dict)
     requires: Mapping[str, tuple[str, str]] = field(default_factory=dict)
     categorical: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    verdicts: Callable = energy_verdicts
+
 
 
 @dataclass(frozen=True)

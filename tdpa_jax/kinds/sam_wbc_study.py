@@ -84,15 +84,31 @@ def check_gains(case: WbcGainsSpec):
         raise StudyError(f"field 'q0': needs 13 joint values (or \"home\"), got {len(case.q0)}")
 
 
-def parse_wbc_study(raw: dict) -> WbcStudySpec:
-    cases, sim = expand_cases(raw, WbcCaseSpec, WbcSimSpec)
+def parse_wbc_study(raw: dict, file_names: bool = True) -> WbcStudySpec:
+    """A validated sam-wbc study (``file_names``: see ``config.expand_cases``), the explicit-damping bound
+    checked for every case at its initial posture."""
+    cases, sim = expand_cases(raw, WbcCaseSpec, WbcSimSpec, file_names)
     for case in cases:
         try:
             check_gains(case)
             check_reference(case.reference)
         except StudyError as err:
             raise StudyError(f"case '{case.name}': {err}") from None
-    return WbcStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
+    study = WbcStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
+    damping_step_ratios(study, model_of(study))
+    return study
+
+
+def damping_step_ratios(study: WbcStudySpec, model) -> list[float]:
+    """Each case's dt * max eig(Lambda_x^-1 K_D) at q0, or StudyError naming the case where it is >= 2."""
+    ratios = []
+    for case in study.cases:
+        ratio = damping_step_ratio(model, initial_q(model, case), symmetric_gain("K_D", case.K_D, True), study.sim.dt)
+        if ratio >= 2.0:
+            raise StudyError(f"case '{case.name}': field 'K_D': dt * max eig(Lambda_x^-1 K_D) = {ratio:.3g} at q0, "
+                             f"must be < 2 for the explicit 1/dt loop to be stable; lower K_D or sim.dt")
+        ratios.append(ratio)
+    return ratios
 
 
 def model_of(study):
@@ -117,32 +133,42 @@ def damping_step_ratio(model, q, K_D, dt) -> float:
     return float(dt * np.max(np.real(np.linalg.eigvals(Lambda_inv @ K_D))))
 
 
-def build(study: WbcStudySpec):
-    """(model, config, params, in_axes, stability ratios): everything checked, nothing compiled."""
-    from .scenario import pose_waypoints, stack_cases
+def case_builder(study: WbcStudySpec):
+    """(per_case(case) -> TrackingParams, model) for the study's sim: every case of a batch, or every
+    scenario of a sweep chunk (``kinds.sam_wbc``), becomes its parameters the same way."""
     from ..slaves.sam import plant, simulate
+    from .scenario import pose_waypoints
 
     model = model_of(study)
-    B = allocation(study)
-    ratios = []
-    for case in study.cases:
-        ratio = damping_step_ratio(model, initial_q(model, case), symmetric_gain("K_D", case.K_D, True), study.sim.dt)
-        if ratio >= 2.0:
-            raise StudyError(f"case '{case.name}': field 'K_D': dt * max eig(Lambda_x^-1 K_D) = {ratio:.3g} at q0, "
-                             f"must be < 2 for the explicit 1/dt loop to be stable; lower K_D or sim.dt")
-        ratios.append(ratio)
+    thrust_pinv = np.linalg.pinv(allocation(study))
+    nominal = plant.nominal_params(model)
+    limits = torque_limits(model)
 
     def per_case(case: WbcCaseSpec):
-        nominal = plant.nominal_params(model)
         return simulate.TrackingParams(
             gains=wbc_gains(case), reference=pose_waypoints(case.reference),
             plant=nominal._replace(mass_scale=nominal.mass_scale * case.mass_scale),
-            q0=initial_q(model, case), qd0=np.zeros(model.nv), thrust_pinv=np.linalg.pinv(B),
-            u_max=study.sim.octarotor.u_max, torque_limits=torque_limits(model))
+            q0=initial_q(model, case), qd0=np.zeros(model.nv), thrust_pinv=thrust_pinv,
+            u_max=study.sim.octarotor.u_max, torque_limits=limits)
 
+    return per_case, model
+
+
+def tracking_config(study: WbcStudySpec, record_every: int | None = None):
+    from ..slaves.sam import simulate
+
+    return simulate.TrackingConfig(steps=study.sim.steps, dt=study.sim.dt,
+                                   record_every=study.sim.record_every if record_every is None else record_every)
+
+
+def build(study: WbcStudySpec):
+    """(model, config, params, in_axes, stability ratios): everything checked, nothing compiled."""
+    from .scenario import stack_cases
+
+    per_case, model = case_builder(study)
+    ratios = damping_step_ratios(study, model)
     params, in_axes = stack_cases([per_case(c) for c in study.cases])
-    config = simulate.TrackingConfig(steps=study.sim.steps, dt=study.sim.dt, record_every=study.sim.record_every)
-    return model, config, params, in_axes, ratios
+    return model, tracking_config(study), params, in_axes, ratios
 
 
 def wbc_gains(case: WbcGainsSpec):

@@ -194,9 +194,33 @@ def study_params(study: StudySpec):
     return unbatch_shared(batch_params(case_columns(study.cases, study.sim.dof), study.sim))
 
 
+def stack(trees: list):
+    """Per-scenario parameter trees -> one tree with every leaf batched (numpy)."""
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
+
+
 def stack_cases(cases):
     """Per-case parameter trees -> (batched params, in_axes): leaves equal across cases stay unbatched."""
-    return unbatch_shared(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *cases))
+    return unbatch_shared(stack(cases))
+
+
+def _with(tree: dict, dotted_name: str, value) -> dict:
+    """``tree`` with the leaf at ``dotted_name`` replaced; only the dicts on its path are copied (the rest
+    is shared: validation reads it, nothing writes it, and a deep copy a scenario cost 10 ms)."""
+    head, _, rest = dotted_name.partition(".")
+    return {**tree, head: _with(tree.get(head, {}), rest, value) if rest else value}
+
+
+def scenario_cases(case_model, defaults: dict, values: dict[str, np.ndarray], batch: int) -> list:
+    """The validated case of every scenario: the sweep's defaults with its sampled values set."""
+    columns = {name: np.asarray(vals).tolist() for name, vals in values.items()}  # numpy -> python, once
+    cases = []
+    for i in range(batch):
+        merged = defaults
+        for name, vals in columns.items():
+            merged = _with(merged, name, vals[i])
+        cases.append(case_model.model_validate(_with(merged, "name", f"scenario{i}")))
+    return cases
 
 
 def pose_waypoints(ref):

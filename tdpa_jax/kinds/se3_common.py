@@ -36,25 +36,6 @@ REPORT = SweepReport(
                                   ("peak_force_slave", "peak slave force [N]"))})
 
 
-def _with(tree: dict, dotted_name: str, value) -> dict:
-    """``tree`` with the leaf at ``dotted_name`` replaced; only the dicts on its path are copied (the rest
-    is shared: validation reads it, nothing writes it, and a deep copy a scenario cost 10 ms)."""
-    head, _, rest = dotted_name.partition(".")
-    return {**tree, head: _with(tree.get(head, {}), rest, value) if rest else value}
-
-
-def scenario_cases(case_model, defaults: dict, values: dict[str, np.ndarray], batch: int) -> list:
-    """The validated case of every scenario: the sweep's defaults with its sampled values set."""
-    columns = {name: np.asarray(vals).tolist() for name, vals in values.items()}  # numpy -> python, once
-    cases = []
-    for i in range(batch):
-        merged = defaults
-        for name, vals in columns.items():
-            merged = _with(merged, name, vals[i])
-        cases.append(case_model.model_validate(_with(merged, "name", f"scenario{i}")))
-    return cases
-
-
 def _replace(tree, path: tuple[str, ...], value):
     """A NamedTuple tree with the leaf at ``path`` (attribute names) replaced."""
     head, *rest = path
@@ -141,20 +122,13 @@ def getattr_path(tree, path: tuple[str, ...]):
     return tree
 
 
-def stack(trees: list):
-    """Per-scenario parameter trees -> one tree with every leaf batched (numpy)."""
-    import jax
-
-    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
-
-
 def program(sweep, study, case_builder, make_slave, leaf_fields=LEAF_FIELDS, vectorise=True) -> ChunkProgram:
     """The ChunkProgram of an SE(3) kind: ``case_builder(study) -> (per_case(i, case, forward, backward),
     model)``; ``make_slave(model)`` the slave of ``se3_teleop.batched_rollout``; ``leaf_fields`` the
     kind's one-leaf fields (``vectorised_params``; ``vectorise=False`` always builds case by case)."""
-    from . import se3_study
-    from ..loops import se3_teleop
     from ..io import sizes
+    from ..loops import se3_teleop
+    from . import scenario, se3_study
     from .teleop import swept_random_channel
 
     base = study.cases[0]
@@ -171,9 +145,9 @@ def program(sweep, study, case_builder, make_slave, leaf_fields=LEAF_FIELDS, vec
         fast = vectorised_params(base_params, base, study.sim, values, keys, leaf_fields) if vectorise else None
         if fast is not None:
             return fast
-        cases = scenario_cases(type(base), sweep.defaults, values, batch)
+        cases = scenario.scenario_cases(type(base), sweep.defaults, values, batch)
         forward, backward = se3_study.channels([se3_study.channel_case(c) for c in cases], study.sim, keys)
-        return stack([per_case(i, c, _row(forward, i), _row(backward, i)) for i, c in enumerate(cases)])
+        return scenario.stack([per_case(i, c, _row(forward, i), _row(backward, i)) for i, c in enumerate(cases)])
 
     def rollout(axes):
         batched = se3_teleop.batched_rollout(make_case_slave, cfg, axes)
