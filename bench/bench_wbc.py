@@ -1,6 +1,6 @@
 """Closed-loop whole-body control step of the SAM (ch4-wbc controller no. 3), or with ``--loop teleop``
 the full SE(3) teleoperation step (ch5-sam-teleop with the compensator: master, channel both ways,
-coupled PCs, SE(3) compensator, WBC, MJX physics), beside raw mjx.step on models/sam.xml, same batch,
+coupled PCs, SE(3) compensator, WBC, MJX physics), beside raw mjx.step on the packaged models/sam.xml, same batch,
 same process: instance-steps/s and their ratio.
 
 The WBC step: one linearised MJX position pass (M, J, J-dot, N, N-dot, dJ/dq_10), the velocity pass

@@ -3,6 +3,7 @@
   tdpa-jax                      run the default study (ch3-1dof-wall) into ./tdpa-runs/ch3-1dof-wall
   tdpa-jax run STUDY [--out DIR] [--duration S] [--precision float32|float64] [--no-figures]
   tdpa-jax studies              list the built-in studies, sweeps and tuning configs
+  tdpa-jax show NAME            print a built-in study, sweep or tuning config as TOML (to copy and edit)
   tdpa-jax sweep CONFIG --out DIR [--quick] [--precision ...] [--distributed [--coordinator-address HOST:PORT
                  --num-processes N --process-id I]] [--no-progress]
   tdpa-jax check CONFIG --baseline FILE [--update-baseline] [--quick]
@@ -26,6 +27,8 @@ import os
 import sys
 from pathlib import Path
 
+from . import __version__
+
 DEFAULT_STUDY = "ch3-1dof-wall"
 
 
@@ -40,16 +43,26 @@ def _parser() -> argparse.ArgumentParser:
     common.add_argument("--no-compilation-cache", action="store_const", const="off", dest="compilation_cache",
                         help="compile everything afresh (same as --compilation-cache off)")
     p = argparse.ArgumentParser(prog="tdpa-jax", description="Time-delayed teleoperation with TDPA, in JAX.")
+    p.add_argument("--version", action="version", version=f"tdpa-jax {__version__}")
     sub = p.add_subparsers(dest="command")
     add = lambda name, **kw: sub.add_parser(name, parents=[common], **kw)
-    run = add("run", help="run a study (built-in name or TOML path)")
+    overridable = argparse.ArgumentParser(add_help=False)
+    overridable.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                             help="override one key of the config file, validated like the file; repeatable "
+                                  "(TOML keys and values: --set sim.duration=5 --set defaults.rtt_ms=200 "
+                                  "--set 'params.\"channel.forward.loss\"={dist=\"uniform\", low=0.0, high=0.1}')")
+    add_cfg = lambda name, **kw: sub.add_parser(name, parents=[common, overridable], **kw)
+    run = add_cfg("run", help="run a study (built-in name or TOML path)")
     run.add_argument("study")
     run.add_argument("--out", type=Path, default=None, help="output directory (default ./tdpa-runs/STUDY)")
     run.add_argument("--duration", type=float, default=None, help="override sim.duration [s]")
     run.add_argument("--precision", choices=["float64", "float32"], default="float64")
     run.add_argument("--no-figures", action="store_true")
     add("studies", help="list the built-in studies and sweeps")
-    sw = add("sweep", help="run (or resume) a Monte Carlo sweep into DIR")
+    show = add("show", help="print a built-in study, sweep or tuning config as TOML, to copy: tdpa-jax show "
+                            "ch3-1dof-wall > my-study.toml")
+    show.add_argument("name", help="a name that `tdpa-jax studies` lists")
+    sw = add_cfg("sweep", help="run (or resume) a Monte Carlo sweep into DIR")
     sw.add_argument("config", help="sweep TOML path or built-in sweep name")
     sw.add_argument("--out", type=Path, required=True)
     sw.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
@@ -64,12 +77,12 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--process-id", type=int, default=_env_int("JAX_PROCESS_ID"), metavar="I",
                     help="this process, 0 .. N-1 (default: $JAX_PROCESS_ID)")
     sw.add_argument("--no-progress", action="store_true")
-    ck = add("check", help="regression check of a sweep's scenario set against a baseline")
+    ck = add_cfg("check", help="regression check of a sweep's scenario set against a baseline")
     ck.add_argument("config")
     ck.add_argument("--baseline", type=Path, required=True)
     ck.add_argument("--update-baseline", action="store_true")
     ck.add_argument("--quick", action="store_true")
-    tu = add("tune", help="tune gains by gradient over training scenarios (optax); rerun to resume")
+    tu = add_cfg("tune", help="tune gains by gradient over training scenarios (optax); rerun to resume")
     tu.add_argument("config", help="tuning TOML path or built-in name")
     tu.add_argument("--out", type=Path, required=True)
     tu.add_argument("--precision", choices=["float64", "float32"], default="float64",
@@ -94,7 +107,7 @@ def main(argv=None) -> int:
     # The application (not the library) chooses the precision, before jax is imported. Sweeps and
     # checks always enable x64 (scenario draws are float64) and cast the rollout to --precision.
     os.environ.setdefault("JAX_ENABLE_X64", "0" if getattr(args, "precision", "float64") == "float32" and args.command in ("run", "tune") else "1")
-    from .io.config import StudyError
+    from .io.config import StudyError, parse_overrides
     from .kinds import builtin_studies, kind_of, resolve_study, with_duration
 
     try:
@@ -120,12 +133,14 @@ def main(argv=None) -> int:
             first = spec.description.strip().splitlines()[0] if spec.description else ""
             print(f"tune   {name:20s} {spec.optimizer.steps:7d} iterations {first}")
         return 0
+    if args.command == "show":
+        return _show(args.name)
     if args.command in ("sweep", "check"):
         return _sweep_or_check(args)
     if args.command == "tune":
         return _tune(args)
     try:
-        study = resolve_study(args.study)
+        study = resolve_study(args.study, parse_overrides(args.set))
         if args.duration is not None:
             study = with_duration(study, args.duration)
         out = args.out if args.out is not None else Path("tdpa-runs") / study.name
@@ -133,6 +148,30 @@ def main(argv=None) -> int:
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
+    return 0
+
+
+def builtin_configs() -> dict[str, Path]:
+    """Every built-in config by name: studies, sweeps, tuning configs (their names do not overlap: a test)."""
+    from .engines.sampling import builtin_sweeps
+    from .engines.tune import builtin_tunes
+    from .kinds import builtin_studies
+
+    return {**builtin_studies(), **builtin_sweeps(), **builtin_tunes()}
+
+
+def _show(name: str) -> int:
+    """Print a built-in's TOML as shipped; an unknown name exits 2 with the closest names."""
+    import difflib
+
+    configs = builtin_configs()
+    if name not in configs:
+        close = difflib.get_close_matches(name, configs, n=3, cutoff=0.4)
+        hint = f" (closest: {', '.join(close)})" if close else ""
+        print(f"tdpa-jax: error: show: '{name}' is not a built-in{hint}; built-ins: {', '.join(sorted(configs))}",
+              file=sys.stderr)
+        return 2
+    sys.stdout.write(configs[name].read_text())
     return 0
 
 
@@ -185,11 +224,11 @@ def _unfused_cpu_compilation():
 
 
 def _tune(args) -> int:
-    from .io.config import StudyError
     from .engines.tune import load_tune, run_tune
+    from .io.config import StudyError, parse_overrides
 
     try:
-        spec, train, holdout = load_tune(args.config, quick=args.quick)
+        spec, train, holdout = load_tune(args.config, quick=args.quick, overrides=parse_overrides(args.set))
         if train.study_kind().mjx:
             _unfused_cpu_compilation()  # nothing has been computed yet
         result = run_tune(spec, train, holdout, args.out, progress=not args.no_progress)
@@ -228,11 +267,11 @@ def _distributed_options(args):
 
 
 def _sweep_or_check(args) -> int:
-    from .io.config import StudyError
     from .engines.sampling import load_sweep
+    from .io.config import StudyError, parse_overrides
 
     try:
-        sweep = load_sweep(args.config, quick=args.quick)
+        sweep = load_sweep(args.config, quick=args.quick, overrides=parse_overrides(args.set))
         if sweep.study_kind().mjx:
             _unfused_cpu_compilation()  # nothing has been computed yet
         if args.command == "check":

@@ -95,3 +95,25 @@ def test_cli_runs_and_failed_run_keeps_outputs(tmp_path: Path):
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     res = run_cli("studies", cwd=tmp_path)
     assert "ch3-1dof-wall" in res.stdout and "ch3-3dof" in res.stdout
+
+
+def test_set_overrides_are_toml_keys_and_values_validated_like_the_file(tmp_path: Path):
+    from tdpa_jax.engines import sampling, tune
+
+    over = config.parse_overrides(['sim.duration=0.5', 'defaults.slave_pd.damping=0.1', 'defaults.operator.phase=0.25',
+                                   'params."channel.forward.loss"={dist="uniform", low=0.0, high=0.1}'])
+    assert over["params"]["channel.forward.loss"] == {"dist": "uniform", "low": 0.0, "high": 0.1}
+    study = kinds.resolve_study("ch3-1dof-wall", {k: v for k, v in over.items() if k != "params"})
+    assert study.sim.duration == 0.5 and all(c.slave_pd.damping == 0.1 for c in study.cases)  # beside the file's keys
+    assert all(c.operator.phase == 0.25 for c in study.cases)
+    base = sampling.load_sweep("mc-1dof-stability")
+    swept = sampling.load_sweep("mc-1dof-stability", overrides=config.parse_overrides(["scenarios=8", "sim.duration=1"]))
+    assert (swept.scenarios, swept.sim.duration) == (8, 1.0) and swept.config_hash() != base.config_hash()
+    assert tune.load_tune("tune-1dof-wall", overrides=config.parse_overrides(["optimizer.steps=3"]))[0].optimizer.steps == 3
+    for bad, needle in (("sim.duration", "needs KEY=VALUE"), ("a b=1", "not a TOML key")):
+        with pytest.raises(config.StudyError, match=needle):
+            config.parse_overrides([bad])
+    res = run_cli("run", "ch3-1dof-wall", "--set", "sim.duration=-1", "--out", "o", cwd=tmp_path)
+    assert res.returncode == 2 and "field 'duration'" in res.stderr and not (tmp_path / "o").exists()
+    res = run_cli("sweep", "mc-1dof-stability", "--set", "defaults.rtt_ms=5000", "--out", "o", cwd=tmp_path)
+    assert res.returncode == 2 and "max_delay_ms" in res.stderr and not (tmp_path / "o").exists()

@@ -189,11 +189,12 @@ def builtin_sweeps() -> dict[str, Path]:
     return {p.stem: p for p in sorted((BUILTIN_DIR / "sweeps").glob("*.toml"))}
 
 
-def load_sweep(path_or_name: str, quick: bool = False) -> SweepSpec:
-    """A sweep TOML path, or a built-in sweep name (listed by ``tdpa-jax studies``)."""
+def load_sweep(path_or_name: str, quick: bool = False, overrides: dict | None = None) -> SweepSpec:
+    """A sweep TOML path, or a built-in sweep name (listed by ``tdpa-jax studies``); ``overrides``
+    (``config.parse_overrides``: the CLI's ``--set``) are merged over its table before validation."""
     builtins = builtin_sweeps()
     path = builtins.get(path_or_name, Path(path_or_name))
-    raw = read_toml(path, f"sweep config (built-ins: {', '.join(builtins)})", StudyError)
+    raw = _deep_merge(read_toml(path, f"sweep config (built-ins: {', '.join(builtins)})", StudyError), overrides or {})
     try:
         return parse_sweep(raw, path.parent, quick)
     except StudyError as err:

@@ -49,7 +49,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, ValidationError
 
-from ..io.config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir
+from ..io.config import NonNeg, Pos, StudyError, _deep_merge, _format, _Strict, check_out_dir
 from ..kinds import KINDS
 from ..kinds.teleop import apply_gains, objective  # noqa: F401  (the 1-DoF/3-DoF objective, as before kinds)
 from ..io.storage import atomic_write, package_versions, read_toml, strict_json
@@ -203,10 +203,12 @@ def builtin_tunes() -> dict[str, Path]:
     return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
 
 
-def load_tune(path_or_name: str, quick: bool = False):
+def load_tune(path_or_name: str, quick: bool = False, overrides: dict | None = None):
+    """(spec, train, holdout) of a tuning TOML path or built-in name; ``overrides`` (the CLI's ``--set``,
+    ``config.parse_overrides``) are merged over its table before validation."""
     builtins = builtin_tunes()
     path = builtins.get(path_or_name, Path(path_or_name))
-    raw = read_toml(path, f"tuning config (built-ins: {', '.join(builtins)})", StudyError)
+    raw = _deep_merge(read_toml(path, f"tuning config (built-ins: {', '.join(builtins)})", StudyError), overrides or {})
     try:
         return parse_tune(raw, path.parent, quick)
     except StudyError as err:

@@ -212,6 +212,40 @@ def _deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
+def parse_overrides(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` items -> one nested dict to merge over a config file's table. KEY is a TOML key
+    (dotted, quoted parts allowed: ``params."channel.forward.loss"``), VALUE a TOML value (``5``, ``[1, 2]``,
+    ``"none"``, ``true``); a VALUE that is not TOML is taken as a string (``compensator=gain``)."""
+    import tomllib
+
+    merged: dict = {}
+    for item in items:
+        quoted, split = None, -1
+        for i, ch in enumerate(item):  # the first '=' outside quotes
+            if ch in "\"'" and quoted in (None, ch):
+                quoted = None if quoted else ch
+            elif ch == "=" and quoted is None:
+                split = i
+                break
+        key, value = item[:split].strip(), item[split + 1:].strip()
+        if split <= 0 or not value:
+            raise StudyError(f"--set {item!r}: needs KEY=VALUE, e.g. --set sim.duration=5 or --set defaults.rtt_ms=200")
+        try:
+            table = tomllib.loads(f"{key} = {value}")
+        except tomllib.TOMLDecodeError:
+            try:
+                table = tomllib.loads(f"{key} = {_toml_string(value)}")
+            except tomllib.TOMLDecodeError:
+                raise StudyError(f"--set {item!r}: '{key}' is not a TOML key (dotted names; quote a part that "
+                                 f"holds dots: params.\"channel.forward.loss\"=0.1)") from None
+        merged = _deep_merge(merged, table)
+    return merged
+
+
+def _toml_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
 def _dotted(key: str, val) -> dict:
     for part in reversed(key.split(".")):
         val = {part: val}

@@ -1,29 +1,28 @@
 """Figures in the style of the thesis (Figs. 3.7-3.22): positions, forces/torques, energies per side.
 
-matplotlib with the Agg backend (no display needed); one PNG per case.
+Figures are ``matplotlib.figure.Figure`` objects drawn without pyplot, so the library never switches
+the global backend (a notebook's inline plots keep working) and needs no display; each is returned as PNG.
 """
 from __future__ import annotations
 
 import numpy as np
 
 
-def _plt():
-    import matplotlib
+def _subplots(*args, figsize=None, **kwargs):
+    """(figure, axes) as ``pyplot.subplots`` returns them, without pyplot's global state."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kwargs)
 
 
 def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> bytes:
     """Four panels per axis as in Figs. 3.7-3.15: (a) positions, (b) forces, (c) energies at the
     master (E_in^S received vs E_out^M), (d) energies at the slave (E_in^M vs E_out^S, E_ad)."""
-    plt = _plt()
     t = traj["t"]
     n = traj["x_master"].shape[-1]
     unit_x, unit_f = ("rad", "N m") if rotary else ("m", "N")
-    fig, axes = plt.subplots(4, n, figsize=(6 * n, 10), sharex=True, squeeze=False)
+    fig, axes = _subplots(4, n, figsize=(6 * n, 10), sharex=True, squeeze=False)
     for i in range(n):
         ax = axes[0, i]
         ax.plot(t, traj["x_master"][:, i], label="master $x_m$")
@@ -60,9 +59,8 @@ def wbc_case_figure(traj: dict, title: str) -> bytes:
     """Figs. 4.4-4.7 for one controller: (a) tool positions and (b) RPY orientations, desired
     dashed; (c) torque norms |tau_x|, |tau_n|, |tau_mu|; (d) ||q_1-6||^2 and manipulability w(q);
     (e) the eight propeller thrusts of the allocation."""
-    plt = _plt()
     t = traj["t"]
-    fig, axes = plt.subplots(5, 1, figsize=(8, 13), sharex=True)
+    fig, axes = _subplots(5, 1, figsize=(8, 13), sharex=True)
     for i, axis in enumerate("xyz"):
         line, = axes[0].plot(t, traj["p_tool"][:, i], label=axis)
         axes[0].plot(t, traj["p_desired"][:, i], "--", color=line.get_color(), lw=0.9)
@@ -97,9 +95,8 @@ def se3_teleop_figure(traj: dict, title: str) -> bytes:
     """Figs. 5.1-5.5 for one case: (a) master and slave positions, (b) RPY orientations, (c) tool-frame
     forces and (d) torques (master F_m, slave F_s), (e) energies: slave side E_in^M vs E_out^S - E_PC^S,
     master side E_in^S vs E_out^M - E_PC^M; (f) position and rotation drift |p_E|, |phi_E|."""
-    plt = _plt()
     t = traj["t"]
-    fig, axes = plt.subplots(6, 1, figsize=(8, 15), sharex=True)
+    fig, axes = _subplots(6, 1, figsize=(8, 15), sharex=True)
     for i, axis in enumerate("xyz"):
         line, = axes[0].plot(t, traj["p_master"][:, i], label=f"master {axis}")
         axes[0].plot(t, traj["p_slave"][:, i], "--", color=line.get_color(), lw=0.9, label=f"slave {axis}")
@@ -133,8 +130,7 @@ def se3_teleop_figure(traj: dict, title: str) -> bytes:
 def spectrum_figure(freqs, spectra, names: list[str], title: str) -> bytes:
     """Amplitude spectra (one line per case, log scale), e.g. of the master force: the impedance PC's
     high-frequency oscillations show as the tail above a few Hz."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig, ax = _subplots(figsize=(8, 4))
     for spectrum, name in zip(spectra, names):
         ax.semilogy(freqs[1:], spectrum[1:] + 1e-12, lw=0.7, label=name)
     ax.set_xlabel("frequency [Hz]")
@@ -149,8 +145,7 @@ def spectrum_figure(freqs, spectra, names: list[str], title: str) -> bytes:
 def tuning_figure(history, names: list[str]) -> bytes:
     """(a) training loss per iteration, (b) each tuned gain per iteration (log scale); ``history`` one run's
     rows, or {label: rows} of several runs (the training seeds)."""
-    plt = _plt()
-    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    fig, axes = _subplots(2, 1, figsize=(7, 6), sharex=True)
     runs = history if isinstance(history, dict) else {"": history}
     for label, rows in runs.items():
         it = [h["iteration"] for h in rows]
@@ -172,8 +167,7 @@ def tuning_figure(history, names: list[str]) -> bytes:
 
 def before_after_figure(traces: dict, title: str) -> bytes:
     """Master/slave positions and slave forces of one scenario, for each labelled run (first DoF)."""
-    plt = _plt()
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    fig, axes = _subplots(3, 1, figsize=(8, 8), sharex=True)
     for label, tr in traces.items():
         t = tr.t
         line, = axes[0].plot(t, tr.x_slave[:, 0], label=f"slave ({label})")
@@ -195,8 +189,7 @@ def before_after_figure(traces: dict, title: str) -> bytes:
 def se3_before_after_figure(traces: dict, title: str) -> bytes:
     """SE(3) tuning: slave and master x positions, position and rotation drift, slave force norm of one
     scenario, for each labelled run (``se3_teleop.Output`` fields as numpy)."""
-    plt = _plt()
-    fig, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
+    fig, axes = _subplots(4, 1, figsize=(8, 10), sharex=True)
     for label, tr in traces.items():
         t = tr["t"]
         line, = axes[0].plot(t, tr["p_slave"][:, 0], label=f"slave x ({label})")
@@ -216,8 +209,7 @@ def se3_before_after_figure(traces: dict, title: str) -> bytes:
 
 def delay_figure(rows: list[dict]) -> bytes:
     """Final position drift and peak slave force against RTT, one line per (compensator, loss)."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = _subplots(1, 2, figsize=(11, 4))
     groups = sorted({(r["compensator"], r["loss"]) for r in rows})
     for comp, loss in groups:
         sel = sorted((r for r in rows if r["compensator"] == comp and r["loss"] == loss), key=lambda r: r["rtt_ms"])
@@ -237,8 +229,7 @@ def delay_figure(rows: list[dict]) -> bytes:
 
 def overview_figure(traj: dict, rows: list[dict]) -> bytes:
     """Drift |x_err| over time for every case, and peak slave force / final drift per case."""
-    plt = _plt()
-    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(10, 8))
+    fig, (ax0, ax1) = _subplots(2, 1, figsize=(10, 8))
     for i, row in enumerate(rows):
         ax0.plot(traj["t"][i], np.linalg.norm(traj["drift"][i], axis=-1), label=row["name"], lw=1)
     ax0.set_xlabel("time [s]")
@@ -265,7 +256,6 @@ def _png(fig) -> bytes:
 
     buf = io.BytesIO()
     fig.savefig(buf, dpi=90, format="png")
-    _plt().close(fig)
     return buf.getvalue()
 
 
@@ -292,7 +282,6 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
     the config's two axes (binned-mean heatmaps for two numeric axes, one row per value of ``facet``
     when it was swept; a scatter coloured by category otherwise), and the passivity-margin histogram
     where the kind has a passivity margin."""
-    plt = _plt()
     figs = {}
     if maps is None:
         maps = {"drift_force_map.png": (("drift_rms", "drift RMS"), ("peak_slave_force", "peak slave force"))}
@@ -304,7 +293,7 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
             groups = list(df.groupby(facet)) if facet in df and df[facet].nunique() > 1 and facet not in axes else [("all", df)]
             x_all, y_all = df[a0].to_numpy(float), df[a1].to_numpy(float)
             bins = [np.linspace(x_all.min(), x_all.max() + 1e-12, 21), np.linspace(y_all.min(), y_all.max() + 1e-12, 21)]
-            fig, panels = plt.subplots(len(groups), len(metrics), figsize=(width, 4.5 * len(groups)), squeeze=False)
+            fig, panels = _subplots(len(groups), len(metrics), figsize=(width, 4.5 * len(groups)), squeeze=False)
             for row, (key, sub) in zip(panels, groups):
                 for ax, (col, label) in zip(row, metrics):
                     finite = df[col][np.isfinite(df[col])]
@@ -319,7 +308,7 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
             groups = a1 if numeric == a0 else a0
             if numeric is None:
                 numeric, groups = a0, None
-            fig, panels = plt.subplots(1, len(metrics), figsize=(width, 5), squeeze=False)
+            fig, panels = _subplots(1, len(metrics), figsize=(width, 5), squeeze=False)
             for ax, (col, label) in zip(panels[0], metrics):
                 for key, sub in (df.groupby(groups) if groups is not None else [("all", df)]):
                     ax.scatter(sub[numeric], sub[col], s=4, alpha=0.5, label=str(key))
@@ -333,7 +322,7 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
         figs[figure_name] = _png(fig)
     if "min_passivity_margin" not in df:
         return figs
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = _subplots(figsize=(7, 4))
     margin = df["min_passivity_margin"].to_numpy(float)
     ax.hist(np.clip(margin, -1e-6, None), bins=60)
     ax.axvline(-1e-9, color="r", ls="--", label="-1e-9 J")

@@ -5,7 +5,8 @@ and ``kinds.kind_of`` give the ``StudyKind`` that the engines work through (``ki
 """
 from .base import ChunkProgram, StudyKind, SweepReport, SweepSupport
 from .registry import (BUILTIN_DIR, DEFAULT_KIND, KINDS, builtin_studies, get_kind, kind_of, load_study,
-                       parse_any_study, resolve_study, with_duration)
+                       parse_any_study, resolve_study, run_study, with_duration)
 
 __all__ = ["BUILTIN_DIR", "DEFAULT_KIND", "KINDS", "ChunkProgram", "StudyKind", "SweepReport", "SweepSupport",
-           "builtin_studies", "get_kind", "kind_of", "load_study", "parse_any_study", "resolve_study", "with_duration"]
+           "builtin_studies", "get_kind", "kind_of", "load_study", "parse_any_study", "resolve_study", "run_study",
+           "with_duration"]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..io.config import StudyError
+from ..io.config import StudyError, _deep_merge
 from ..io.storage import read_toml
 from . import cartesian_teleop, sam_teleop, sam_wbc, teleop
 from .base import StudyKind
@@ -34,10 +34,11 @@ def parse_any_study(raw: dict, file_names: bool = True):
     return get_kind(raw.get("kind", DEFAULT_KIND)).parse(raw, file_names)
 
 
-def load_study(path: str | Path):
-    """Read and validate a study TOML of any kind; every failure is a StudyError naming the file."""
+def load_study(path: str | Path, overrides: dict | None = None):
+    """Read and validate a study TOML of any kind, ``overrides`` (``config.parse_overrides``: the CLI's
+    ``--set``) merged over its table first; every failure is a StudyError naming the file."""
     path = Path(path)
-    raw = read_toml(path, "study file", StudyError)
+    raw = _deep_merge(read_toml(path, "study file", StudyError), overrides or {})
     try:
         return parse_any_study(raw)
     except StudyError as err:
@@ -48,14 +49,20 @@ def builtin_studies() -> dict[str, Path]:
     return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
 
 
-def resolve_study(name_or_path: str):
-    """A built-in study name or a TOML path."""
+def resolve_study(name_or_path: str, overrides: dict | None = None):
+    """A built-in study name or a TOML path (``overrides``: see ``load_study``)."""
     builtins = builtin_studies()
     if name_or_path in builtins:
-        return load_study(builtins[name_or_path])
+        return load_study(builtins[name_or_path], overrides)
     if Path(name_or_path).suffix == ".toml" or Path(name_or_path).exists():
-        return load_study(name_or_path)
+        return load_study(name_or_path, overrides)
     raise StudyError(f"unknown study '{name_or_path}': not a TOML file and not a built-in ({', '.join(builtins)})")
+
+
+def run_study(study, out_dir=None, figures: bool = True, progress=print) -> dict:
+    """Run a parsed study of any kind with its kind's runner; writes into ``out_dir`` when given
+    (summary.json, tables, figures) and returns the result dict."""
+    return kind_of(study).run(study, out_dir, figures=figures, progress=progress)
 
 
 def with_duration(study, duration: float):

@@ -39,7 +39,7 @@ class WbcSimSpec(_Strict):
     dt: Pos = 0.001
     duration: Pos = 10.0
     record_every: Annotated[int, Field(ge=1)] = 10
-    model: str | None = None  # MJCF path; default models/sam.xml
+    model: str | None = None  # MJCF path; default the packaged models/sam.xml (plant.DEFAULT_MODEL)
     octarotor: OctarotorSpec = OctarotorSpec()
 
     @property

@@ -1,6 +1,6 @@
 """The SAM plant in MJX: the dynamics quantities of the whole-body controller, and its integration.
 
-For the 13 generalized coordinates of ``models/sam.xml`` (base rx, ry, rz hinges, base x, y, z
+For the 13 generalized coordinates of ``models/sam.xml`` beside this module (base rx, ry, rz hinges, base x, y, z
 slides, LWR joints 1-7; see the model file for frames):
 
 - ``position_pass(mx, q)``: one MJX kinematics + composite-rigid-body pass (what M(q) and the
@@ -17,6 +17,7 @@ Names carry frames: ``R_world_tool``, ``p_world_tool``, ``J_tool``.
 """
 from __future__ import annotations
 
+from importlib.resources import files
 from pathlib import Path
 from typing import NamedTuple
 
@@ -25,7 +26,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-DEFAULT_MODEL = Path(__file__).resolve().parents[3] / "models" / "sam.xml"
+# package data (pyproject's package-data): found in a wheel or any install, not only in the source tree
+DEFAULT_MODEL = Path(str(files("tdpa_jax.slaves.sam").joinpath("models", "sam.xml")))
 N_DOF = 13
 
 
