@@ -117,3 +117,21 @@ def test_set_overrides_are_toml_keys_and_values_validated_like_the_file(tmp_path
     assert res.returncode == 2 and "field 'duration'" in res.stderr and not (tmp_path / "o").exists()
     res = run_cli("sweep", "mc-1dof-stability", "--set", "defaults.rtt_ms=5000", "--out", "o", cwd=tmp_path)
     assert res.returncode == 2 and "max_delay_ms" in res.stderr and not (tmp_path / "o").exists()
+
+
+def test_a_run_records_its_provenance_and_never_mixes_with_another_runs_files(tmp_path: Path):
+    import tdpa_jax
+
+    quiet = lambda _: None  # noqa: E731
+    study = tdpa_jax.resolve_study("ch3-1dof-wall", config.parse_overrides(["sim.duration=0.1"]))
+    out = tmp_path / "out"
+    tdpa_jax.run_study(study, out, figures=True, progress=quiet)
+    record = json.loads((out / "run.json").read_text())
+    assert record["config"] == study.model_dump(mode="json") and record["precision"] in ("float64", "float32")
+    assert set(record["files"]) == {p.name for p in out.iterdir()} and "overview.png" in record["files"]
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    res = run_cli("run", "ch3-3dof", "--out", out, cwd=tmp_path)  # another study: refused, nothing touched
+    assert res.returncode == 2 and "holds the results of study 'ch3-1dof-wall'" in res.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    tdpa_jax.run_study(study, out, figures=False, progress=quiet)  # the same study again: its old figures go
+    assert {p.name for p in out.iterdir()} == {"summary.json", "metrics.csv", "run.json"}

@@ -475,6 +475,27 @@ def check_out_dir(out_dir: Path):
         raise StudyError(f"--out {out_dir}: {existing} is not writable; choose another --out")
 
 
+RUN_RECORD = "run.json"  # a study run's provenance and file list (``euclidean_study.write_all``)
+
+
+def check_run_dir(out_dir: Path, study_name: str):
+    """``check_out_dir``, and a folder that holds another study's run (its run.json, or the summary.json
+    of a run before run.json existed) is refused: the outputs of two studies are never mixed."""
+    import json
+
+    out_dir = Path(out_dir)
+    check_out_dir(out_dir)
+    for record in (RUN_RECORD, "summary.json"):
+        try:
+            previous = json.loads((out_dir / record).read_text()).get("study")
+        except (OSError, ValueError, AttributeError):
+            continue
+        if previous is not None and previous != study_name:
+            raise StudyError(f"--out {out_dir}: holds the results of study '{previous}' ({record}); choose another "
+                             f"--out or delete that folder (a run replaces only its own study's files)")
+        return
+
+
 def check_writable_file(path: Path, field: str):
     """A file to be written: not a directory, and its nearest existing folder writable."""
     path = Path(path)

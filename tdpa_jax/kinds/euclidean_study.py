@@ -5,18 +5,20 @@ from __future__ import annotations
 import csv
 import functools
 import io
+import json
 import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from ..io import plots, sizes
-from . import scenario
-from ..loops import teleop
 from ..core import verdicts
-from ..io.config import StudyError, StudySpec, check_out_dir
-from ..io.storage import atomic_write, package_versions, strict_json
+from ..io import plots, sizes
+from ..io.config import RUN_RECORD, StudyError, StudySpec, check_run_dir
+from ..io.storage import atomic_write, git_commit, package_versions, strict_json
+from ..loops import teleop
+from . import scenario
 
 
 def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
@@ -63,16 +65,42 @@ def verdict_counts(rows: list[dict]) -> str:
             f"{count('slave_termination_active')} slave termination{'s' if count('slave_termination_active') != 1 else ''} active")
 
 
-def write_all(out_dir: Path, files: dict[str, bytes]):
+def write_all(out_dir: Path, files: dict[str, bytes], study=None):
     """Each file atomically; a failure before this point leaves DIR as it was. Every file name is
-    checked to land inside DIR (names come from validated study and case names; this is the guard)."""
+    checked to land inside DIR (names come from validated study and case names; this is the guard).
+
+    With ``study``, run.json is written last: the resolved config (every default filled in), the
+    float precision, versions, git commit and devices, and the files of this run; the files an earlier
+    run of the same study wrote and this one did not (a case renamed, figures off) are then removed,
+    so DIR holds one run (``config.check_run_dir`` refuses another study's folder before compiling)."""
     root = Path(out_dir).resolve()
+    previous = _recorded_files(root) if study is not None else set()
+    if study is not None:
+        files = {**files, RUN_RECORD: strict_json(run_record(study, sorted(files)), indent=1)}
     paths = {name: (root / name).resolve() for name in files}
     outside = [name for name, path in paths.items() if path.parent != root]
     if outside:
         raise StudyError(f"refusing to write outside --out {out_dir}: {outside}")
     for name, data in files.items():
         atomic_write(paths[name], data)
+    for name in previous - set(files):
+        stale = (root / name).resolve()
+        if stale.parent == root:
+            stale.unlink(missing_ok=True)
+
+
+def _recorded_files(root: Path) -> set[str]:
+    try:
+        return set(json.loads((root / RUN_RECORD).read_text())["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return set()
+
+
+def run_record(study, files: list[str]) -> dict:
+    """run.json: what a run's results were computed from, so that they can be redone and checked."""
+    return {"study": study.name, "kind": getattr(study, "kind", "teleop"), "config": study.model_dump(mode="json"),
+            "precision": str(jnp.dtype(jnp.result_type(float))), "devices": [str(d) for d in jax.devices()],
+            "git_commit": git_commit(), "versions": package_versions(), "files": files + [RUN_RECORD]}
 
 
 def compile_and_run(fn, params, batch: int, steps: int):
@@ -99,7 +127,7 @@ def table_files(result: dict, rows: list[dict]) -> dict[str, bytes]:
 def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, progress=print) -> dict:
     """Run every case of ``study`` as one batch; write results to ``out_dir`` (if given)."""
     if out_dir is not None:
-        check_out_dir(Path(out_dir))
+        check_run_dir(Path(out_dir), study.name)
     cfg = scenario.loop_config(study)
     params, in_axes = scenario.study_params(study)
     batch = len(study.cases)
@@ -122,6 +150,6 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
             files[f"case-{case.name}.png"] = plots.euclidean_case_figure(
                 {k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}", rotary=cfg.dof == 1)
         files["overview.png"] = plots.overview_figure(traj, rows)
-    write_all(out_dir, files)
+    write_all(out_dir, files, study)
     progress(f"wrote {len(files)} files to {out_dir}")
     return result

@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
-from ..io.config import (Gain, NonNeg, Pos, ReferenceSpec, StudyError, _Strict, check_out_dir, check_reference,
+from ..io.config import (Gain, NonNeg, Pos, ReferenceSpec, StudyError, _Strict, check_run_dir, check_reference,
                          expand_cases, symmetric_gain)
 from ..io.storage import package_versions
 
@@ -235,7 +235,7 @@ def markdown_table(rows: list[dict]) -> str:
 def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = True, progress=print) -> dict:
     """Run every case as one batch; write results to ``out_dir`` (if given)."""
     if out_dir is not None:
-        check_out_dir(Path(out_dir))
+        check_run_dir(Path(out_dir), study.name)
     model, config, params, in_axes, ratios = build(study)
     from .euclidean_study import compile_and_run, table_files, write_all
     from ..slaves.sam import plant, simulate
@@ -257,6 +257,6 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
         traj = {k: np.asarray(v) for k, v in records._asdict().items()}
         for i, case in enumerate(study.cases):
             files[f"case-{case.name}.png"] = plots.wbc_case_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
-    write_all(out_dir, files)
+    write_all(out_dir, files, study)
     progress(f"wrote {len(files)} files to {out_dir}")
     return result

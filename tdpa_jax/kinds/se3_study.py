@@ -32,7 +32,7 @@ import numpy as np
 from pydantic import Field
 
 from ..io import config
-from ..io.config import (ChannelsSpec, Gain, NonNeg, Pos, Prob, ReferenceSpec, StudyError, _Strict, check_out_dir,
+from ..io.config import (ChannelsSpec, Gain, NonNeg, Pos, Prob, ReferenceSpec, StudyError, _Strict, check_run_dir,
                          check_reference, symmetric_gain)
 from ..io.storage import package_versions
 
@@ -276,7 +276,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
         return_arrays=False, extra_files=None):
     """``build(study) -> (groups, make_slave, description)``; compile each group, run, write the outputs."""
     if out_dir is not None:
-        check_out_dir(Path(out_dir))
+        check_run_dir(Path(out_dir), study.name)
     batches, make_slave, what = build(study)
     import jax
 
@@ -323,7 +323,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
                 files["delay.png"] = plots.delay_figure(rows)
         if extra_files is not None:
             files.update(extra_files(study, rows, traj, figures))
-        write_all(out_dir, files)
+        write_all(out_dir, files, study)
         progress(f"wrote {len(files)} files to {out_dir}")
     if return_arrays:
         return result, summary, records
