@@ -135,3 +135,42 @@ def test_a_run_records_its_provenance_and_never_mixes_with_another_runs_files(tm
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     tdpa_jax.run_study(study, out, figures=False, progress=quiet)  # the same study again: its old figures go
     assert {p.name for p in out.iterdir()} == {"summary.json", "metrics.csv", "run.json"}
+
+
+def _readme_study(tmp_path: Path) -> Path:
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = text.split("## A study file", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "my-study.toml").write_text(block)
+    return tmp_path / "my-study.toml"
+
+
+def test_the_readme_study_runs_with_nonzero_metrics_and_an_idle_operator_is_warned_about(tmp_path: Path):
+    import tdpa_jax
+
+    study = tdpa_jax.resolve_study(str(_readme_study(tmp_path)), config.parse_overrides(["sim.duration=2"]))
+    assert len(study.cases) == 9 and all(c.name.startswith("soft-wall") for c in study.cases)
+    said = []
+    result = tdpa_jax.run_study(study, None, progress=said.append)
+    assert not any("warning" in line for line in said), said
+    for row in result["cases"]:
+        assert row["peak_slave_force"] > 0 and row["tracking_rms"] > 0 and row["passive"], row["name"]
+    idle = tdpa_jax.resolve_study(str(_readme_study(tmp_path)), config.parse_overrides(
+        ["defaults.operator.amplitude=0", "defaults.operator.offset=0", "sim.duration=0.1"]))
+    said = []
+    tdpa_jax.run_study(idle, None, progress=said.append)
+    assert any(line.startswith("warning: the operator does not move in 9 case(s)") for line in said), said
+
+
+def test_a_study_inherits_from_its_base(tmp_path: Path):
+    (tmp_path / "a.toml").write_text('name = "a"\nbase = "ch3-1dof-wall"\n[sim]\nduration = 0.3\n'
+                                     '[defaults.slave_pd]\ndamping = 0.1\n')
+    (tmp_path / "b.toml").write_text('name = "b"\nbase = "a.toml"\n[grid]\nrtt_ms = [100]\n')
+    wall = kinds.resolve_study("ch3-1dof-wall")
+    b = kinds.resolve_study(str(tmp_path / "b.toml"))
+    assert b.name == "b" and b.sim.duration == 0.3 and len(b.cases) == 3  # the base's compensator grid stays
+    assert all(c.slave_pd.damping == 0.1 and c.slave_pd.stiffness == wall.cases[0].slave_pd.stiffness for c in b.cases)
+    (tmp_path / "loop.toml").write_text('name = "loop"\nbase = "loop.toml"\n')
+    (tmp_path / "missing.toml").write_text('name = "m"\nbase = "ch3-1dof-wal"\n')
+    for name, needle in (("loop", "inherits from itself"), ("missing", "neither a built-in study nor a file")):
+        with pytest.raises(config.StudyError, match=needle):
+            kinds.resolve_study(str(tmp_path / f"{name}.toml"))

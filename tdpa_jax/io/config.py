@@ -143,6 +143,19 @@ class CaseSpec(_Strict):
     slave_pd: PDSpec = PDSpec()
 
 
+def operator_is_idle(case: CaseSpec) -> bool:
+    """The scripted operator holds the master where it starts: no waypoints and a constant target
+    (amplitude or frequency 0) equal to x0. Such a case runs with every metric 0 unless something else
+    (a wall penetrated at the start) moves it."""
+    op = case.operator
+    if op.waypoints:
+        return False
+    amplitude, frequency = np.asarray(op.amplitude, float), np.asarray(op.frequency, float)
+    constant = np.all((amplitude == 0) | (frequency == 0))
+    target = np.asarray(op.offset, float) + amplitude * np.sin(np.asarray(op.phase, float))
+    return bool(constant and np.all(target == np.asarray(case.x0, float)))
+
+
 class StudySpec(_Strict):
     name: str
     description: str = ""

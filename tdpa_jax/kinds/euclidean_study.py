@@ -15,7 +15,7 @@ import numpy as np
 
 from ..core import verdicts
 from ..io import plots, sizes
-from ..io.config import RUN_RECORD, StudyError, StudySpec, check_run_dir
+from ..io.config import RUN_RECORD, StudyError, StudySpec, check_run_dir, operator_is_idle
 from ..io.storage import atomic_write, git_commit, package_versions, strict_json
 from ..loops import teleop
 from . import scenario
@@ -133,6 +133,12 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     batch = len(study.cases)
     sizes.check_batch(batch, cfg.steps, cfg.max_delay_steps + 1, cfg.dof + cfg.energy_dim + 1, cfg.record_every,
                       len(teleop.StepOutput._fields) * cfg.dof, params.forward.delay_trace.shape[-1], "the number of cases")
+    idle = [case.name for case in study.cases if operator_is_idle(case)]
+    if idle:
+        progress(f"warning: the operator does not move in {len(idle)} case(s) ({', '.join(idle[:5])}"
+                 f"{', ...' if len(idle) > 5 else ''}): operator.amplitude or .frequency is 0, no operator.waypoints, "
+                 f"and operator.offset = x0, so every metric will be 0; set operator.amplitude and "
+                 f"operator.frequency, or operator.waypoints")
     progress(f"study {study.name}: {batch} cases x {cfg.steps} steps (dof {cfg.dof}, "
              f"{'coupled' if cfg.coupled else 'concatenated'} PC; {sizes.describe_cost(batch, cfg.steps)})")
     fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
@@ -141,6 +147,12 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     result = {"study": study.name, "description": study.description, "cases": rows, "timing": timing, "versions": package_versions()}
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s); "
              f"{verdict_counts(rows)}")
+    config_columns = ("name", "rtt_ms", "compensator", "K", "passivity_tolerance")
+    still = [r["name"] for r in rows if r["name"] not in idle
+             and not any(v for k, v in r.items() if k not in config_columns and not isinstance(v, bool))]
+    if still:
+        progress(f"warning: every metric is 0 in {len(still)} case(s) ({', '.join(still[:5])}): nothing moved; "
+                 f"check the operator, the initial state and sim.duration against the delays")
     if out_dir is None:
         return result
     files = table_files(result, rows)

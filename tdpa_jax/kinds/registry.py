@@ -34,11 +34,30 @@ def parse_any_study(raw: dict, file_names: bool = True):
     return get_kind(raw.get("kind", DEFAULT_KIND)).parse(raw, file_names)
 
 
+def study_table(path: Path, _seen: tuple = ()) -> dict:
+    """A study file's table with its ``base`` resolved: ``base = "ch3-1dof-wall"`` (a built-in, or a TOML
+    path relative to this file) is read first and this file's keys are merged over it (tables key by
+    key, lists and values replaced: ``[[cases]]`` here replaces the base's cases)."""
+    raw = read_toml(path, "study file", StudyError)
+    if "base" not in raw:
+        return raw
+    base = raw.pop("base")
+    builtins = builtin_studies()
+    base_path = builtins[base] if base in builtins else (path.parent / str(base))
+    if not base_path.exists():
+        raise StudyError(f"{path}: field 'base': '{base}' is neither a built-in study nor a file "
+                         f"({', '.join(builtins)})")
+    if base_path.resolve() in _seen:
+        raise StudyError(f"{path}: field 'base': '{base}' inherits from itself")
+    return _deep_merge(study_table(base_path, _seen + (path.resolve(),)), raw)
+
+
 def load_study(path: str | Path, overrides: dict | None = None):
-    """Read and validate a study TOML of any kind, ``overrides`` (``config.parse_overrides``: the CLI's
-    ``--set``) merged over its table first; every failure is a StudyError naming the file."""
+    """Read and validate a study TOML of any kind (its ``base`` resolved, ``study_table``), ``overrides``
+    (``config.parse_overrides``: the CLI's ``--set``) merged over it; every failure is a StudyError
+    naming the file."""
     path = Path(path)
-    raw = _deep_merge(read_toml(path, "study file", StudyError), overrides or {})
+    raw = _deep_merge(study_table(path), overrides or {})
     try:
         return parse_any_study(raw)
     except StudyError as err:
