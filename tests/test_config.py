@@ -174,3 +174,17 @@ def test_a_study_inherits_from_its_base(tmp_path: Path):
     for name, needle in (("loop", "inherits from itself"), ("missing", "neither a built-in study nor a file")):
         with pytest.raises(config.StudyError, match=needle):
             kinds.resolve_study(str(tmp_path / f"{name}.toml"))
+
+
+def test_the_config_reference_in_docs_is_current():
+    """docs/config/*.md are generated from the validation models (python3 -m tdpa_jax.engines.reference docs/config)."""
+    from tdpa_jax.engines import reference
+
+    folder = Path(__file__).resolve().parents[1] / "docs" / "config"
+    pages = reference.pages()
+    assert {p.name for p in folder.glob("*.md")} == set(pages)
+    for name, text in pages.items():
+        assert (folder / name).read_text() == text, f"docs/config/{name} is stale: rerun the generator"
+    rows = "\n".join(pages.values())
+    for key in ("`rtt_ms`", "`channel.forward.loss`", "`slave.mass_scale`", "`K_Pb`", "`scenarios`", "`optimizer.steps`"):
+        assert key in rows, key

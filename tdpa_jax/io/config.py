@@ -47,13 +47,13 @@ class _Strict(BaseModel):
 
 
 class SimSpec(_Strict):
-    dt: Pos = 0.001
-    duration: Pos = 10.0
-    dof: Literal[1, 3] = 1
-    pc: Literal["coupled", "concatenated"] = "coupled"
-    record_every: Annotated[int, Field(ge=0)] = 10
+    dt: Pos = 0.001  # s: the sample time dT of loop, channel and PCs
+    duration: Pos = 10.0  # s
+    dof: Literal[1, 3] = 1  # 1: rotary devices (rad, N m), 3: translational (m, N)
+    pc: Literal["coupled", "concatenated"] = "coupled"  # the PO-PC construction (section 3.3)
+    record_every: Annotated[int, Field(ge=0)] = 10  # trajectory decimation for figures (0: none)
     max_delay_ms: NonNeg | None = None  # ring size; default: the largest delay any case can draw
-    drift_from_slave_velocity: bool = False
+    drift_from_slave_velocity: bool = False  # integrate x~_sd from the slave's velocity instead of V_sd
     # the explicit-stability pre-check (check_explicit_stability): "error" refuses a case beyond the
     # bound before compiling, "warn" runs it (its `stable` verdict will tell), "off" skips the check
     stability_check: Literal["error", "warn", "off"] = "error"
@@ -73,15 +73,15 @@ class SimSpec(_Strict):
 class ChannelSpec(_Strict):
     """One direction. ``delay_ms`` defaults to half the case's ``rtt_ms``."""
 
-    delay_ms: NonNeg | None = None
+    delay_ms: NonNeg | None = None  # ms, one way; default rtt_ms / 2
     jitter_ms: NonNeg = 0.0  # extra delay, uniform in [0, jitter_ms]
     delay_trace_ms: list[NonNeg] = []  # extra delay over time, zero-order hold at trace_dt
-    trace_dt: Pos = 0.001
+    trace_dt: Pos = 0.001  # s: the trace's sample time
     loss: Prob = 0.0  # Bernoulli loss probability (the good state's loss for Gilbert-Elliott)
     loss_model: Literal["bernoulli", "gilbert_elliott"] = "bernoulli"
-    p_good_to_bad: Prob = 0.0
-    p_bad_to_good: Prob = 1.0
-    loss_bad: Prob = 1.0
+    p_good_to_bad: Prob = 0.0  # Gilbert-Elliott: per packet, good -> bad
+    p_bad_to_good: Prob = 1.0  # per packet, bad -> good (mean burst length 1 / p_bad_to_good)
+    loss_bad: Prob = 1.0  # loss probability in the bad state
 
 
 class ChannelsSpec(_Strict):
@@ -90,17 +90,17 @@ class ChannelsSpec(_Strict):
 
 
 class DeviceSpec(_Strict):
-    mass: Pos | list[Pos] = 0.02
-    damping: NonNeg | list[NonNeg] = 0.05
+    mass: Pos | list[Pos] = 0.02  # kg m^2 (rotary) or kg, per axis
+    damping: NonNeg | list[NonNeg] = 0.05  # N m s/rad or N s/m, per axis
 
 
 class OperatorSpec(_Strict):
-    stiffness: NonNeg | list[NonNeg] = 5.0
-    damping: NonNeg | list[NonNeg] = 0.2
-    offset: float | list[float] = 0.0
-    amplitude: float | list[float] = 0.0
-    frequency: NonNeg | list[NonNeg] = 0.0
-    phase: float | list[float] = 0.0
+    stiffness: NonNeg | list[NonNeg] = 5.0  # N m/rad or N/m: the hand's spring to the target
+    damping: NonNeg | list[NonNeg] = 0.2  # N m s/rad or N s/m
+    offset: float | list[float] = 0.0  # rad or m: target = offset + amplitude sin(2 pi frequency t + phase)
+    amplitude: float | list[float] = 0.0  # rad or m (0: the operator holds still)
+    frequency: NonNeg | list[NonNeg] = 0.0  # Hz
+    phase: float | list[float] = 0.0  # rad
     waypoints: list[list[float]] = []  # [[t, x_1..x_n], ...], t increasing
 
     @field_validator("waypoints")
@@ -113,15 +113,15 @@ class OperatorSpec(_Strict):
 
 
 class WallSpec(_Strict):
-    position: float = 1.5
+    position: float = 1.5  # rad or m along the normal
     normal: list[float] | None = None  # unit normal (dof > 1); default +x
-    stiffness: NonNeg = 0.0  # 0: no wall
-    damping: NonNeg = 0.0
+    stiffness: NonNeg = 0.0  # N m/rad or N/m; 0: no wall
+    damping: NonNeg = 0.0  # N m s/rad or N s/m, while penetrated
 
 
 class PDSpec(_Strict):
-    stiffness: NonNeg | list[NonNeg] = 10.0
-    damping: NonNeg | list[NonNeg] = 0.3
+    stiffness: NonNeg | list[NonNeg] = 10.0  # K_p: N m/rad or N/m
+    damping: NonNeg | list[NonNeg] = 0.3  # K_d: N m s/rad or N s/m
     # weight c of the reference velocity in the damping term, K_d (c V_sd - V_s): 0 (default) damps the
     # measured velocity, a passive termination; 1 is Fig. 3.5 verbatim, whose one-step-late V_sd can
     # make the slave port active (devices.pd_force; the termination audit flags it)
@@ -130,11 +130,11 @@ class PDSpec(_Strict):
 
 class CaseSpec(_Strict):
     name: str = ""
-    rtt_ms: NonNeg = 0.0
-    compensator: Literal["none", "accumulator", "gain"] = "none"
+    rtt_ms: NonNeg = 0.0  # ms: round-trip delay, split evenly unless channel.*.delay_ms is set
+    compensator: Literal["none", "accumulator", "gain"] = "none"  # drift compensation (3.31) / (3.32)
     K: float | list[float] | list[list[float]] = 0.0025  # gain-K (3.32) / K_T (3.39): eig in (0, 2)
-    x0: float | list[float] = 0.0
-    seed: Annotated[int, Field(ge=0)] = 0
+    x0: float | list[float] = 0.0  # rad or m: both devices start at rest here
+    seed: Annotated[int, Field(ge=0)] = 0  # the channel's random draws (jitter, loss)
     channel: ChannelsSpec = ChannelsSpec()
     master: DeviceSpec = DeviceSpec()
     slave: DeviceSpec = DeviceSpec()
