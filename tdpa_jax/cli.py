@@ -115,6 +115,8 @@ def main(argv=None) -> int:
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
+    if args.command in ("run", "sweep", "check", "tune", "studies"):
+        _import_mjx_quietly()
     if args.command == "studies":
         for name, path in builtin_studies().items():
             study = resolve_study(str(path))
@@ -208,6 +210,22 @@ def _compilation_cache(choice: str | None):
 
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)  # only what is worth keeping
+
+
+def _import_mjx_quietly():
+    """Import MJX without its two notes about its optional Warp backend ("Failed to import warp /
+    mujoco_warp": expected, tdpa_jax runs MJX's JAX backend); anything else it prints is passed on.
+    Before any study is read (reading a SAM study loads the model); jax computes nothing here, so the
+    XLA flags set later (``_unfused_cpu_compilation``) still apply."""
+    import contextlib
+    import io
+
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):
+        import mujoco.mjx  # noqa: F401
+    for line in captured.getvalue().splitlines():
+        if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
+            print(line)
 
 
 def _unfused_cpu_compilation():

@@ -22,6 +22,10 @@ from typing import Any, Callable, Mapping, NamedTuple
 from ..io.config import StudyError
 
 
+# what to expect while an MJX kind compiles (the progress line before a compilation)
+MJX_COMPILE_NOTE = "MJX: 1-3 min on a CPU, about 1 min on a GPU; "
+
+
 def dotted_leaves(d: dict, prefix: str = ""):
     """(dotted name, value) of every leaf of a nested dict (``{"a": {"b": 1}}`` -> ``("a.b", 1)``)."""
     for key, val in d.items():

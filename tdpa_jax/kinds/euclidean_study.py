@@ -103,8 +103,11 @@ def run_record(study, files: list[str]) -> dict:
             "git_commit": git_commit(), "versions": package_versions(), "files": files + [RUN_RECORD]}
 
 
-def compile_and_run(fn, params, batch: int, steps: int):
-    """AOT-compile ``fn(params)``, run it once; (outputs, timing dict). Shared by every study kind."""
+def compile_and_run(fn, params, batch: int, steps: int, progress=None, note: str = ""):
+    """AOT-compile ``fn(params)``, run it once; (outputs, timing dict). Shared by every study kind.
+    ``progress`` gets a line before the compilation (``note``: what to expect, ``base.MJX_COMPILE_NOTE``)."""
+    if progress is not None:
+        progress(f"compiling ({note}kept in the compilation cache: a rerun skips most of it)...")
     t0 = time.perf_counter()
     compiled = fn.lower(params).compile()
     t1 = time.perf_counter()
@@ -142,7 +145,7 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     progress(f"study {study.name}: {batch} cases x {cfg.steps} steps (dof {cfg.dof}, "
              f"{'coupled' if cfg.coupled else 'concatenated'} PC; {sizes.describe_cost(batch, cfg.steps)})")
     fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
-    (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps)
+    (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps, progress)
     rows = case_rows(study, summary)
     result = {"study": study.name, "description": study.description, "cases": rows, "timing": timing, "versions": package_versions()}
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s); "
