@@ -50,14 +50,14 @@ class _Strict(BaseModel):
 
 
 class Distribution(_Strict):
-    dist: Literal["uniform", "log_uniform", "normal", "choice"] | None = None
-    low: float | None = None
+    dist: Literal["uniform", "log_uniform", "normal", "choice"] | None = None  # one of dist, grid, same_as
+    low: float | None = None  # bounds of uniform and log_uniform (0 < low), truncation of normal
     high: float | None = None
-    mean: float | None = None
-    std: Annotated[float, Field(ge=0.0)] | None = None
-    values: list[Any] | None = None
-    grid: list[Any] | None = None
-    same_as: str | None = None
+    mean: float | None = None  # normal
+    std: Annotated[float, Field(ge=0.0)] | None = None  # normal
+    values: list[Any] | None = None  # choice: drawn with equal probability
+    grid: list[Any] | None = None  # the values in turn, scenario i taking grid[i % len(grid)]
+    same_as: str | None = None  # another swept parameter's value, scenario by scenario
 
     @model_validator(mode="after")
     def _shape(self):
@@ -91,30 +91,30 @@ class Distribution(_Strict):
 class CheckSpec(_Strict):
     """Tolerances of ``tdpa-jax check``: |now - baseline| <= atol + rtol |baseline| per scenario."""
 
-    rtol: Annotated[float, Field(ge=0.0)] = 1e-6
-    atol: Annotated[float, Field(ge=0.0)] = 1e-9
+    rtol: Annotated[float, Field(ge=0.0)] = 1e-6  # relative tolerance per metric and scenario
+    atol: Annotated[float, Field(ge=0.0)] = 1e-9  # absolute tolerance
     metrics: list[str] | None = None  # default: every metric
-    per_metric: dict[str, dict[str, Annotated[float, Field(ge=0.0)]]] = {}
+    per_metric: dict[str, dict[str, Annotated[float, Field(ge=0.0)]]] = {}  # {metric: {rtol, atol}} overrides
 
 
 class QuickSpec(_Strict):
-    scenarios: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)] = 256
-    duration: Annotated[float, Field(gt=0.0)] | None = None
+    scenarios: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)] = 256  # --quick: fewer scenarios
+    duration: Annotated[float, Field(gt=0.0)] | None = None  # s: a shorter sim.duration
     chunk_size: Annotated[int, Field(ge=1)] | None = None
 
 
 class SweepSpec(_Strict):
-    name: str
+    name: str  # the output's name (a safe file name)
     description: str = ""
-    base: str | None = None
+    base: str | None = None  # the study (built-in or TOML path) whose [sim] and first case start the sweep
     kind: str = DEFAULT_KIND  # the base study's kind (``kinds``)
     scenarios: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)]  # scenario ids are folded into the keys as uint32
-    seed: Annotated[int, Field(ge=0)] = 0
-    chunk_size: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)] = 1024
-    axes: list[str] = []
+    seed: Annotated[int, Field(ge=0)] = 0  # scenario i draws from (seed, i) alone
+    chunk_size: Annotated[int, Field(ge=1, le=MAX_SCENARIOS)] = 1024  # scenarios a compiled batch (32768+ on a GPU)
+    axes: list[str] = []  # two swept parameters for the maps
     sim: Any  # the kind's sim model, validated by parse_sweep
-    defaults: dict = {}
-    params: dict[str, Any] = {}
+    defaults: dict = {}  # case fields over the base's first case
+    params: dict[str, Any] = {}  # case field -> a value or a distribution (below)
     quick: QuickSpec = QuickSpec()
     check: CheckSpec = CheckSpec()
 

@@ -64,51 +64,51 @@ CONVERGENT_GAINS = tuple(sorted({name for kind in KINDS.values() if kind.tune is
 
 class ObjectiveSpec(_Strict):
     drift_rms: NonNeg = 100.0  # per m (per rad for the rotary 1-DoF task); SE(3) kinds: the position drift |p_E|
-    drift_final: NonNeg = 100.0
+    drift_final: NonNeg = 100.0  # per m (rad) of the drift at the end of the window
     rot_drift_rms: NonNeg = 0.0  # per rad of rotation drift angle(R_E): SE(3) kinds only
-    rot_drift_final: NonNeg = 0.0
+    rot_drift_final: NonNeg = 0.0  # per rad, at the end of the window
     force_peak: NonNeg = 0.01  # per N, slave + master smooth peaks
     force_rate: NonNeg = 0.0  # per N/s
     passivity: NonNeg = 1000.0  # per J of negative margin
-    peak_power: Annotated[float, Field(ge=2.0, le=64.0)] = 8.0
+    peak_power: Annotated[float, Field(ge=2.0, le=64.0)] = 8.0  # p of the smooth peak (mean |f|^p)^(1/p)
 
 
 class OptimizerSpec(_Strict):
     name: str = "adam"  # any optax optimiser taking learning_rate
-    learning_rate: Pos = 0.1
-    schedule: Literal["constant", "cosine", "exponential", "warmup_cosine"] = "constant"
-    steps: Annotated[int, Field(ge=1)] = 50
+    learning_rate: Pos = 0.1  # of the unconstrained parameters theta
+    schedule: Literal["constant", "cosine", "exponential", "warmup_cosine"] = "constant"  # of the learning rate
+    steps: Annotated[int, Field(ge=1)] = 50  # iterations
     clip_norm: Pos | None = 1.0  # global gradient-norm clipping (of the batch mean)
     # per-scenario clipping to r x the batch median |gradient| (per parameter) before averaging: the closed loop's
     # sensitivity explodes in a few scenarios now and then (gradients 1e3 x the median), which steered Adam at random
     robust_clip: NonNeg = 3.0  # 0: off
     temperature: NonNeg = 0.0  # J: 0 trains with the exact PC law (recommended, see the module docstring)
-    checkpoint_every: Annotated[int, Field(ge=1)] = 5
+    checkpoint_every: Annotated[int, Field(ge=1)] = 5  # iterations between checkpoints (a rerun resumes)
     segment: Annotated[int, Field(ge=1)] | None = None  # checkpointed-scan segment (default ~sqrt(steps))
     # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain (1.4-1.7x a forward
     # for one gain, 1.7-2.2x for three, a forward's memory); reverse mode 4-8x whatever the count of gains
     gradient: Literal["auto", "forward", "reverse"] = "auto"  # auto: forward up to FORWARD_MODE_MAX_GAINS gains
     # independent runs, run k on training scenarios drawn with train.seed + k (the held-out set is shared): the
     # spread of the tuned gains over them says how much the result depends on which scenarios were drawn
-    training_seeds: Annotated[int, Field(ge=1, le=64)] = 1
+    training_seeds: Annotated[int, Field(ge=1, le=64)] = 1  # independent runs; summary.json reports their spread
 
 
 class QuickTuneSpec(_Strict):
     """``tdpa-jax tune --quick``: a small variant (fewer scenarios, shorter windows, fewer iterations)."""
 
-    train_scenarios: Annotated[int, Field(ge=1)] | None = None
+    train_scenarios: Annotated[int, Field(ge=1)] | None = None  # --quick: fewer training scenarios
     holdout_scenarios: Annotated[int, Field(ge=1)] | None = None
-    train_duration: Pos | None = None
-    holdout_duration: Pos | None = None
-    steps: Annotated[int, Field(ge=1)] | None = None
+    train_duration: Pos | None = None  # s: shorter windows
+    holdout_duration: Pos | None = None  # s
+    steps: Annotated[int, Field(ge=1)] | None = None  # fewer iterations
 
 
 class TuneSpec(_Strict):
     name: str
     description: str = ""
-    train: dict
-    holdout: dict
-    tune: dict[str, float]
+    train: dict  # a sweep config (sweep.md): the training scenarios
+    holdout: dict  # a sweep config: the held-out scenarios, judged with the exact PC law
+    tune: dict[str, float]  # gain -> start value (the kind's tunable gains; K, k_R, K_T in (0, 2))
     objective: ObjectiveSpec = ObjectiveSpec()
     optimizer: OptimizerSpec = OptimizerSpec()
     quick: QuickTuneSpec = QuickTuneSpec()

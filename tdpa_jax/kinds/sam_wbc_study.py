@@ -29,16 +29,16 @@ from ..io.storage import package_versions
 class OctarotorSpec(_Strict):
     """Nominal geometry (see ``sam.thrust``); no public SAM propeller layout exists."""
 
-    radius: Pos = 0.55
-    tilt: Annotated[float, Field(ge=0.0, lt=1.5707963267948966)] = 0.5236
-    drag_ratio: NonNeg = 0.02
-    u_max: Pos = 150.0
+    radius: Pos = 0.55  # m: rotor distance from the platform centre
+    tilt: Annotated[float, Field(ge=0.0, lt=1.5707963267948966)] = 0.5236  # rad: alternating rotor tilt
+    drag_ratio: NonNeg = 0.02  # m: rotor drag torque / thrust
+    u_max: Pos = 150.0  # N: a rotor's largest thrust
 
 
 class WbcSimSpec(_Strict):
-    dt: Pos = 0.001
-    duration: Pos = 10.0
-    record_every: Annotated[int, Field(ge=1)] = 10
+    dt: Pos = 0.001  # s: the control and integration step
+    duration: Pos = 10.0  # s
+    record_every: Annotated[int, Field(ge=1)] = 10  # trajectory decimation for figures
     model: str | None = None  # MJCF path; default the packaged models/sam.xml (plant.DEFAULT_MODEL)
     octarotor: OctarotorSpec = OctarotorSpec()
 
@@ -52,15 +52,15 @@ class WbcGainsSpec(_Strict):
 
     projection: Literal["nullspace", "identity"] = "nullspace"  # N^T Z (4.8), or I_13 (controller no. 1)
     tau_mu: bool = True  # the decoupling torque (4.9)
-    k_v: Pos = 500.0  # Table 4.1
-    k_w: Pos = 300.0
+    k_v: Pos = 500.0  # N/m: Cartesian stiffness, Table 4.1
+    k_w: Pos = 300.0  # N m/rad
     K_D: Gain = [100.0, 100.0, 300.0, 230.0, 230.0, 230.0]  # on [omega; v]
     K_Pb: Gain = 100.0  # Table 4.2 (the thesis prints I_3 for the six base joints; used as 100 I_6)
     K_Db: Gain = 200.0
-    K_m: NonNeg = 0.2
-    K_d10: NonNeg = 2.0
+    K_m: NonNeg = 0.2  # manipulability ascent gain on q_10 (4.19)
+    K_d10: NonNeg = 2.0  # N m s/rad: its damping
     mass_scale: Pos = 1.0  # every body's mass and inertia
-    q0: list[float] | Literal["home"] = "home"
+    q0: list[float] | Literal["home"] = "home"  # initial joints (13), or the model's home key
 
 
 class WbcCaseSpec(WbcGainsSpec):

@@ -44,13 +44,13 @@ class MasterSpec(_Strict):
     """A simplified LWR-like haptic master: constant Cartesian inertia and damping on [omega; v] (NOMINAL)."""
 
     inertia: Six = [1.0, 1.0, 1.0, 10.0, 10.0, 10.0]  # [kg m^2] x3, [kg] x3
-    damping: Six = [1.0, 1.0, 1.0, 10.0, 10.0, 10.0]
+    damping: Six = [1.0, 1.0, 1.0, 10.0, 10.0, 10.0]  # [N m s/rad] x3, [N s/m] x3
 
 
 class PoseOperatorSpec(_Strict):
-    k_v: Pos = 300.0
-    k_w: Pos = 10.0
-    K_D: Gain = [1.0, 1.0, 1.0, 30.0, 30.0, 30.0]
+    k_v: Pos = 300.0  # [N/m]: the hand's translational stiffness to its reference pose
+    k_w: Pos = 10.0  # [N m/rad]: rotational
+    K_D: Gain = [1.0, 1.0, 1.0, 30.0, 30.0, 30.0]  # damping on [omega; v]
     reference: ReferenceSpec = ReferenceSpec(
         times=[0.0, 0.5, 2.5, 3.5, 5.5],
         translations=[[0, 0, 0], [0, 0, 0], [0.3, 0.1, -0.2], [0.3, 0.1, -0.2], [0, 0, 0]],
@@ -59,17 +59,17 @@ class PoseOperatorSpec(_Strict):
 
 class PlaneWallSpec(_Strict):
     point: Three = [0.0, 0.0, -0.1]  # relative to the initial tool position [m]
-    normal: Three = [0.0, 0.0, 1.0]
-    stiffness: NonNeg = 0.0  # 0: no wall
-    damping: NonNeg = 0.0
+    normal: Three = [0.0, 0.0, 1.0]  # the free side
+    stiffness: NonNeg = 0.0  # [N/m]; 0: no wall
+    damping: NonNeg = 0.0  # [N s/m]
 
 
 class MasterFilterSpec(_Strict):
     """The passive master filter: a proxy (inertia, damping) coupled to the device by an SE(3) spring-damper."""
 
-    enabled: bool = False
-    inertia: Six = [0.3, 0.3, 0.3, 3.0, 3.0, 3.0]
-    damping: Six = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    enabled: bool = False  # compiled into the loop (a sweep cannot vary it)
+    inertia: Six = [0.3, 0.3, 0.3, 3.0, 3.0, 3.0]  # the proxy's [kg m^2] x3, [kg] x3
+    damping: Six = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # [N m s/rad] x3, [N s/m] x3
     k_v: Pos = 3000.0  # [N/m]
     k_w: Pos = 100.0  # [N m/rad]
     K_D: Gain = [3.0, 3.0, 3.0, 60.0, 60.0, 60.0]
@@ -77,14 +77,14 @@ class MasterFilterSpec(_Strict):
 
 class SE3CaseSpec(_Strict):
     name: str = ""
-    rtt_ms: NonNeg = 700.0
-    compensator: Literal["none", "se3"] = "se3"
-    k_R: float = 0.02
-    K_T: float | list[float] | list[list[float]] = 0.02
-    pc: Literal["coupled", "concatenated"] = "coupled"
+    rtt_ms: NonNeg = 700.0  # ms: round-trip delay
+    compensator: Literal["none", "se3"] = "se3"  # the SE(3) drift compensator (3.39)-(3.40)
+    k_R: float = 0.02  # rotational gain, in (0, 2) (3.49)
+    K_T: float | list[float] | list[list[float]] = 0.02  # translational gain (scalar, diagonal, matrix): eig in (0, 2)
+    pc: Literal["coupled", "concatenated"] = "coupled"  # the PO-PC construction (compiled in)
     twist_feedforward: Prob = 0.0  # c: the slave PD damps V_tool - c V_sd; c > 0 makes the slave port active
     loss: Prob | None = None  # both directions (overrides channel.*.loss)
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Annotated[int, Field(ge=0)] = 0  # the channel's random draws (jitter, loss)
     channel: ChannelsSpec = ChannelsSpec()
     master: MasterSpec = MasterSpec()
     master_filter: MasterFilterSpec = MasterFilterSpec()
@@ -93,9 +93,9 @@ class SE3CaseSpec(_Strict):
 
 
 class SE3SimSpec(_Strict):
-    dt: Pos = 0.001
-    duration: Pos = 10.0
-    record_every: Annotated[int, Field(ge=1)] = 10
+    dt: Pos = 0.001  # s: the sample time of loop, channel and PCs
+    duration: Pos = 10.0  # s
+    record_every: Annotated[int, Field(ge=1)] = 10  # trajectory decimation for figures
     max_delay_ms: NonNeg | None = None  # channel buffer (one way); default: the largest delay a case can draw
 
     @property
