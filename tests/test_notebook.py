@@ -30,8 +30,10 @@ def test_gain_tuning_notebook_runs_in_a_small_configuration(tmp_path):
     params[0].source = SMALL.format(out=str(tmp_path / "out"))
     nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
                             resources={"metadata": {"path": str(ROOT)}}).execute()
-    errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
-    assert not errors
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not [o for o in outputs if o.output_type == "error"]
+    images = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert len(images) >= 4  # the tuning and before/after figures of both tunings are shown inline
     one = json.loads((tmp_path / "out" / "1dof" / "summary.json").read_text())
     assert one["iterations"] == 3 and 0.0 < one["tuned_gains"]["K"] < 2.0
     se3 = json.loads((tmp_path / "out" / "se3" / "summary.json").read_text())

@@ -265,7 +265,7 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
 
 def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress: bool, precision: str | None) -> dict:
     import pyarrow.parquet as pq
-    from tqdm import tqdm
+    from tqdm.auto import tqdm  # a widget in a notebook, text elsewhere
 
     prepare_out_dir(sweep, out_dir, precision)
     run_hash = results_hash(sweep, precision)

@@ -494,7 +494,7 @@ def _run_one(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool, prob
              stop_after: int | None):
     """One optimisation into out_dir: (summary.json's content or {"stopped_at": n}, its Problem, its history)."""
     import jax.numpy as jnp
-    from tqdm import tqdm
+    from tqdm.auto import tqdm  # a widget in a notebook, text elsewhere
 
     problem = problem or Problem(spec, train, holdout)
     opt = optimizer(spec.optimizer)
