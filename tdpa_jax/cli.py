@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import logging
 import os
 import sys
 from pathlib import Path
@@ -42,6 +43,8 @@ def _parser() -> argparse.ArgumentParser:
                              "else ~/.cache/tdpa-jax/xla)")
     common.add_argument("--no-compilation-cache", action="store_const", const="off", dest="compilation_cache",
                         help="compile everything afresh (same as --compilation-cache off)")
+    common.add_argument("-v", "--verbose", action="store_true", help="more detail: debug lines and each XLA compilation")
+    common.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only (no status lines, no bars)")
     p = argparse.ArgumentParser(prog="tdpa-jax", description="Time-delayed teleoperation with TDPA, in JAX.")
     p.add_argument("--version", action="version", version=f"tdpa-jax {__version__}")
     sub = p.add_subparsers(dest="command")
@@ -110,6 +113,8 @@ def main(argv=None) -> int:
     from .io.config import StudyError, parse_overrides
     from .kinds import builtin_studies, kind_of, resolve_study, with_duration
 
+    _logging(args)
+
     try:
         _compilation_cache(args.compilation_cache)
     except StudyError as err:
@@ -146,11 +151,42 @@ def main(argv=None) -> int:
         if args.duration is not None:
             study = with_duration(study, args.duration)
         out = args.out if args.out is not None else Path("tdpa-runs") / study.name
-        study_runner(study)(study, out, figures=not args.no_figures)  # checks --out before compiling
+        study_runner(study)(study, out, figures=not args.no_figures, progress=say)  # checks --out before compiling
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
     return 0
+
+
+LOG = logging.getLogger("tdpa_jax")
+
+
+class _PrintHandler(logging.Handler):
+    """Records as plain lines on the current sys.stdout (looked up at each line, as print does)."""
+
+    def emit(self, record):
+        print(record.getMessage(), flush=True)
+
+
+def say(message: str):
+    """The runners' progress lines as log records: "warning: ..." at WARNING, the rest at INFO."""
+    if message.startswith("warning:"):
+        LOG.warning(message)
+    else:
+        LOG.info(message)
+
+
+def _logging(args):
+    """-q: warnings only; -v: debug lines and JAX's log of every compilation (the application's choice)."""
+    level = logging.WARNING if args.quiet else (logging.DEBUG if args.verbose else logging.INFO)
+    if not LOG.handlers:
+        LOG.addHandler(_PrintHandler())
+        LOG.propagate = False
+    LOG.setLevel(level)
+    if args.verbose:
+        import jax
+
+        jax.config.update("jax_log_compiles", True)
 
 
 def builtin_configs() -> dict[str, Path]:
@@ -249,7 +285,7 @@ def _tune(args) -> int:
         spec, train, holdout = load_tune(args.config, quick=args.quick, overrides=parse_overrides(args.set))
         if train.study_kind().mjx:
             _unfused_cpu_compilation()  # nothing has been computed yet
-        result = run_tune(spec, train, holdout, args.out, progress=not args.no_progress)
+        result = run_tune(spec, train, holdout, args.out, progress=not (args.no_progress or args.quiet))
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
@@ -303,7 +339,7 @@ def _sweep_or_check(args) -> int:
             jax.distributed.initialize(*options) if options else jax.distributed.initialize()
         from .engines.sweep import run_sweep
 
-        summary = run_sweep(sweep, args.out, progress=not args.no_progress, precision=args.precision)
+        summary = run_sweep(sweep, args.out, progress=not (args.no_progress or args.quiet), precision=args.precision)
         if jax.process_index() != 0:
             print(f"process {jax.process_index()} of {jax.process_count()}: its chunks are written; process 0 merges them")
         if summary and "fraction_passive" in summary:

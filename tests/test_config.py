@@ -188,3 +188,14 @@ def test_the_config_reference_in_docs_is_current():
     rows = "\n".join(pages.values())
     for key in ("`rtt_ms`", "`channel.forward.loss`", "`slave.mass_scale`", "`K_Pb`", "`scenarios`", "`optimizer.steps`"):
         assert key in rows, key
+
+
+def test_quiet_keeps_only_warnings_and_verbose_adds_detail(tmp_path: Path):
+    (tmp_path / "idle.toml").write_text('name = "idle"\n[sim]\nduration = 0.05\n[[cases]]\nname = "a"\n')
+    quiet = run_cli("run", "idle.toml", "--out", "q", "--no-figures", "-q", cwd=tmp_path)
+    assert quiet.returncode == 0 and quiet.stdout.splitlines() == [
+        line for line in quiet.stdout.splitlines() if line.startswith("warning: the operator does not move")] != []
+    normal = run_cli("run", "idle.toml", "--out", "n", "--no-figures", cwd=tmp_path)
+    assert "study idle: 1 cases" in normal.stdout and "compiling" in normal.stdout
+    verbose = run_cli("run", "idle.toml", "--out", "v", "--no-figures", "-v", cwd=tmp_path)
+    assert "Compiling" in verbose.stdout + verbose.stderr and len(verbose.stdout + verbose.stderr) > len(normal.stdout)
