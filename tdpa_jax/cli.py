@@ -4,6 +4,7 @@
   tdpa-jax run STUDY [--out DIR] [--duration S] [--precision float32|float64] [--no-figures]
   tdpa-jax studies              list the built-in studies, sweeps and tuning configs
   tdpa-jax show NAME            print a built-in study, sweep or tuning config as TOML (to copy and edit)
+  tdpa-jax plot DIR [--format png|pdf|svg] [--out DIR2]   redraw the figures of a run, sweep or tuning from its files
   tdpa-jax sweep CONFIG --out DIR [--quick] [--precision ...] [--distributed [--coordinator-address HOST:PORT
                  --num-processes N --process-id I]] [--no-progress]
   tdpa-jax check CONFIG --baseline FILE [--update-baseline] [--quick]
@@ -65,6 +66,11 @@ def _parser() -> argparse.ArgumentParser:
     show = add("show", help="print a built-in study, sweep or tuning config as TOML, to copy: tdpa-jax show "
                             "ch3-1dof-wall > my-study.toml")
     show.add_argument("name", help="a name that `tdpa-jax studies` lists")
+    plot = add("plot", help="redraw every figure of a run, sweep or tuning from its files (nothing is recomputed): "
+                            "tdpa-jax plot runs/wall --format pdf")
+    plot.add_argument("dir", type=Path, help="the --out folder of a run, sweep or tune")
+    plot.add_argument("--format", default="png", help="png (default), pdf or svg")
+    plot.add_argument("--out", type=Path, default=None, help="where to write them (default: DIR itself)")
     sw = add_cfg("sweep", help="run (or resume) a Monte Carlo sweep into DIR")
     sw.add_argument("config", help="sweep TOML path or built-in sweep name")
     sw.add_argument("--out", type=Path, required=True)
@@ -120,7 +126,7 @@ def main(argv=None) -> int:
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
-    if args.command in ("run", "sweep", "check", "tune", "studies"):
+    if args.command in ("run", "sweep", "check", "tune", "studies", "plot"):
         _import_mjx_quietly()
     if args.command == "studies":
         for name, path in builtin_studies().items():
@@ -142,6 +148,16 @@ def main(argv=None) -> int:
         return 0
     if args.command == "show":
         return _show(args.name)
+    if args.command == "plot":
+        from .engines.replot import replot
+
+        try:
+            written = replot(args.dir, args.format, args.out)
+        except StudyError as err:
+            print(f"tdpa-jax: error: {err}", file=sys.stderr)
+            return 2
+        say(f"wrote {len(written)} figures to {args.out or args.dir}")
+        return 0
     if args.command in ("sweep", "check"):
         return _sweep_or_check(args)
     if args.command == "tune":

@@ -199,3 +199,20 @@ def test_quiet_keeps_only_warnings_and_verbose_adds_detail(tmp_path: Path):
     assert "study idle: 1 cases" in normal.stdout and "compiling" in normal.stdout
     verbose = run_cli("run", "idle.toml", "--out", "v", "--no-figures", "-v", cwd=tmp_path)
     assert "Compiling" in verbose.stdout + verbose.stderr and len(verbose.stdout + verbose.stderr) > len(normal.stdout)
+
+
+def test_plot_redraws_a_runs_figures_from_its_files_alone(tmp_path: Path):
+    import tdpa_jax
+
+    study = tdpa_jax.resolve_study("ch3-3dof", config.parse_overrides(["sim.duration=0.3"]))
+    tdpa_jax.run_study(study, tmp_path / "run", progress=lambda _: None)
+    pngs = {p.name: p.read_bytes() for p in (tmp_path / "run").glob("*.png")}
+    res = run_cli("plot", "run", "--out", "redrawn", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert {p.name: p.read_bytes() for p in (tmp_path / "redrawn").glob("*.png")} == pngs and pngs
+    res = run_cli("plot", "run", "--format", "pdf", "--out", "pdf", cwd=tmp_path)
+    assert res.returncode == 0 and {p.stem for p in (tmp_path / "pdf").glob("*.pdf")} == {n[:-4] for n in pngs}
+    for args, needle in ((("plot", "run", "--format", "jpg"), "allowed png, pdf, svg"),
+                         (("plot", "nowhere"), "not a directory"), (("plot", "."), "neither a study run")):
+        res = run_cli(*args, cwd=tmp_path)
+        assert res.returncode == 2 and needle in res.stderr, res.stderr

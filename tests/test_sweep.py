@@ -131,6 +131,11 @@ def test_reference_outputs(reference_run):
     assert {"config_hash", "versions", "git_commit", "devices"} <= set(manifest)
     for png in ("drift_force_map.png", "passivity_margin_hist.png"):
         assert (d / "ref" / png).stat().st_size > 5000
+    from tdpa_jax.engines.replot import replot
+
+    redrawn = replot(d / "ref", "png", d / "redrawn")  # from results.parquet and the manifest alone
+    assert {p.name: p.read_bytes() for p in redrawn} == {p.name: (d / "ref" / p.name).read_bytes() for p in redrawn}
+    assert {p.name for p in redrawn} == {"drift_force_map.png", "passivity_margin_hist.png"}
 
 
 def test_four_devices_give_identical_results(reference_run):

@@ -76,6 +76,11 @@ def test_tuning_lowers_the_objective_and_beats_the_start_on_held_out_scenarios(u
     assert json.loads((out / "summary.json").read_text())["tuned_gains"] == result["tuned_gains"]
     assert result["gradient_mode"] == "forward"  # auto, one gain
     assert result["timing"]["iterations_timed"] == result["iterations"] and result["timing"]["evaluation_s"] > 0
+    from tdpa_jax.engines.replot import replot
+
+    redrawn = replot(out, "png", out / "redrawn")  # from history.csv, summary.json and before_after.npz alone
+    assert sorted(p.name for p in redrawn) == ["before_after.png", "tuning.png"]
+    assert all(p.read_bytes() == (out / p.name).read_bytes() for p in redrawn)
 
 
 def test_killed_run_resumes_to_the_same_result(problem, uninterrupted, tmp_path):

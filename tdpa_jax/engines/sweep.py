@@ -363,6 +363,6 @@ def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
         timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
     summary["timing"] = timing
     atomic_write(out_dir / "summary.json", strict_json(summary))
-    for name, png in plots.sweep_figures(df, sweep.axes, sweep.study_kind().sweep.report.maps).items():
-        atomic_write(out_dir / name, png)
+    for name, fig in plots.sweep_figures(df, sweep.axes, sweep.study_kind().sweep.report.maps).items():
+        atomic_write(out_dir / name, plots.encode(fig))
     return summary

@@ -468,7 +468,7 @@ def _combine_seeds(spec: TuneSpec, train, results: list, histories: list, proble
     rows = _evaluate(problem, theta_start, theta_median)
     holdout_objectives = [r["evaluation"]["tuned_holdout"]["objective"] for r in results]
     summary = {
-        **{k: results[0][k] for k in ("name", "description", "config_hash", "precision", "initial_gains", "iterations",
+        **{k: results[0][k] for k in ("name", "kind", "description", "config_hash", "precision", "initial_gains", "iterations",
                                       "gradient_mode", "versions")},
         "training_seeds": [train.seed + k for k in range(len(results))],
         "tuned_gains": median,
@@ -483,8 +483,9 @@ def _combine_seeds(spec: TuneSpec, train, results: list, histories: list, proble
     from ..io import plots
 
     labelled = {f"seed {train.seed + k}": history for k, history in enumerate(histories)}
-    files = {"summary.json": strict_json(summary) + b"\n", "tuning.png": plots.tuning_figure(labelled, sorted(median)),
-             "before_after.png": _before_after(spec, problem, theta_start, theta_median)}
+    files = {"summary.json": strict_json(summary) + b"\n",
+             "tuning.png": plots.encode(plots.tuning_figure(labelled, sorted(median))),
+             **_before_after(spec, problem, theta_start, theta_median)}
     for name, data in files.items():
         atomic_write(out_dir / name, data)
     return summary
@@ -545,7 +546,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
     evaluation_s = time.perf_counter() - t0
     tuned = {k: float(v) for k, v in constrain(theta).items()}
     result = {
-        "name": spec.name, "description": spec.description, "config_hash": spec.config_hash(),
+        "name": spec.name, "kind": problem.kind.name, "description": spec.description, "config_hash": spec.config_hash(),
         "precision": resolved_precision(None),
         "initial_gains": dict(spec.tune), "tuned_gains": tuned, "iterations": len(history),
         "gradient_mode": problem.gradient_mode,
@@ -559,8 +560,8 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
     files = {"summary.json": strict_json(result) + b"\n", "history.csv": _history_csv(history)}
     from ..io import plots
 
-    files["tuning.png"] = plots.tuning_figure(history, sorted(tuned))
-    files["before_after.png"] = _before_after(spec, problem, theta_start, theta)
+    files["tuning.png"] = plots.encode(plots.tuning_figure(history, sorted(tuned)))
+    files.update(_before_after(spec, problem, theta_start, theta))
     for name, data in files.items():
         atomic_write(Path(out_dir) / name, data)
     return result
@@ -585,12 +586,25 @@ def _history_csv(history: list[dict]) -> bytes:
     return buf.getvalue().encode()
 
 
-def _before_after(spec, problem: Problem, theta_start, theta) -> bytes:
-    """Held-out scenario 0 with the initial and the tuned gains (exact law), the kind's figure."""
+BEFORE_AFTER = "before_after.npz"  # the traces of before_after.png, "initial/<field>" and "tuned/<field>"
+
+
+def _before_after(spec, problem: Problem, theta_start, theta) -> dict[str, bytes]:
+    """Held-out scenario 0 with the initial and the tuned gains (exact law): the kind's figure and its
+    traces (``tdpa-jax plot`` redraws the figure from them)."""
     import jax
+
+    from ..io import plots
 
     loop = problem.holdout_loop._replace(config=problem.holdout_config._replace(record_every=10))
     first = jax.tree.map(lambda x: x[0], problem.holdout_params)
     traces = {label: problem.support.trajectory(loop, first, constrain(th))
               for label, th in (("initial", theta_start), ("tuned", theta))}
-    return problem.support.figure(traces, f"{spec.name}: held-out scenario 0")
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{f"{label}/{k}": v for label, trace in traces.items() for k, v in trace.items()})
+    return {"before_after.png": plots.encode(problem.support.figure(traces, before_after_title(spec.name))),
+            BEFORE_AFTER: buf.getvalue()}
+
+
+def before_after_title(name: str) -> str:
+    return f"{name}: held-out scenario 0"

@@ -1,7 +1,8 @@
 """Figures in the style of the thesis (Figs. 3.7-3.22): positions, forces/torques, energies per side.
 
-Figures are ``matplotlib.figure.Figure`` objects drawn without pyplot, so the library never switches
-the global backend (a notebook's inline plots keep working) and needs no display; each is returned as PNG.
+Every function returns a ``matplotlib.figure.Figure`` drawn without pyplot, so the library never
+switches the global backend (a notebook shows the returned figure inline) and needs no display;
+``encode(fig, "png" | "pdf" | "svg")`` gives the file's bytes.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ def _subplots(*args, figsize=None, **kwargs):
     return fig, fig.subplots(*args, **kwargs)
 
 
-def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> bytes:
+def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> "Figure":
     """Four panels per axis as in Figs. 3.7-3.15: (a) positions, (b) forces, (c) energies at the
     master (E_in^S received vs E_out^M), (d) energies at the slave (E_in^M vs E_out^S, E_ad)."""
     t = traj["t"]
@@ -52,10 +53,10 @@ def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> bytes:
             axes[0, i].set_title("xyz"[i])
     fig.suptitle(title)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def wbc_case_figure(traj: dict, title: str) -> bytes:
+def wbc_case_figure(traj: dict, title: str) -> "Figure":
     """Figs. 4.4-4.7 for one controller: (a) tool positions and (b) RPY orientations, desired
     dashed; (c) torque norms |tau_x|, |tau_n|, |tau_mu|; (d) ||q_1-6||^2 and manipulability w(q);
     (e) the eight propeller thrusts of the allocation."""
@@ -88,10 +89,10 @@ def wbc_case_figure(traj: dict, title: str) -> bytes:
         ax.legend(loc="upper left", fontsize=7)
     fig.suptitle(title + " (dashed: desired)")
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def se3_teleop_figure(traj: dict, title: str) -> bytes:
+def se3_teleop_figure(traj: dict, title: str) -> "Figure":
     """Figs. 5.1-5.5 for one case: (a) master and slave positions, (b) RPY orientations, (c) tool-frame
     forces and (d) torques (master F_m, slave F_s), (e) energies: slave side E_in^M vs E_out^S - E_PC^S,
     master side E_in^S vs E_out^M - E_PC^M; (f) position and rotation drift |p_E|, |phi_E|."""
@@ -124,10 +125,10 @@ def se3_teleop_figure(traj: dict, title: str) -> bytes:
         ax.legend(loc="upper left", fontsize=6, ncol=3)
     fig.suptitle(title + " (dashed: slave)")
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def spectrum_figure(freqs, spectra, names: list[str], title: str) -> bytes:
+def spectrum_figure(freqs, spectra, names: list[str], title: str) -> "Figure":
     """Amplitude spectra (one line per case, log scale), e.g. of the master force: the impedance PC's
     high-frequency oscillations show as the tail above a few Hz."""
     fig, ax = _subplots(figsize=(8, 4))
@@ -139,10 +140,10 @@ def spectrum_figure(freqs, spectra, names: list[str], title: str) -> bytes:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def tuning_figure(history, names: list[str]) -> bytes:
+def tuning_figure(history, names: list[str]) -> "Figure":
     """(a) training loss per iteration, (b) each tuned gain per iteration (log scale); ``history`` one run's
     rows, or {label: rows} of several runs (the training seeds)."""
     fig, axes = _subplots(2, 1, figsize=(7, 6), sharex=True)
@@ -162,18 +163,18 @@ def tuning_figure(history, names: list[str]) -> bytes:
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def before_after_figure(traces: dict, title: str) -> bytes:
+def before_after_figure(traces: dict, title: str) -> "Figure":
     """Master/slave positions and slave forces of one scenario, for each labelled run (first DoF)."""
     fig, axes = _subplots(3, 1, figsize=(8, 8), sharex=True)
-    for label, tr in traces.items():
-        t = tr.t
-        line, = axes[0].plot(t, tr.x_slave[:, 0], label=f"slave ({label})")
-        axes[0].plot(t, tr.x_master[:, 0], ":", color=line.get_color(), lw=0.8, label=f"master ({label})")
-        axes[1].plot(t, tr.drift[:, 0], label=label)
-        axes[2].plot(t, tr.force_slave[:, 0], lw=0.8, label=label)
+    for label, tr in traces.items():  # tr: field name -> recorded array
+        t = tr["t"]
+        line, = axes[0].plot(t, tr["x_slave"][:, 0], label=f"slave ({label})")
+        axes[0].plot(t, tr["x_master"][:, 0], ":", color=line.get_color(), lw=0.8, label=f"master ({label})")
+        axes[1].plot(t, tr["drift"][:, 0], label=label)
+        axes[2].plot(t, tr["force_slave"][:, 0], lw=0.8, label=label)
     axes[0].set_ylabel("(a) position [m]")
     axes[1].set_ylabel("(b) drift x_err [m]")
     axes[2].set_ylabel("(c) slave force [N]")
@@ -183,10 +184,10 @@ def before_after_figure(traces: dict, title: str) -> bytes:
         ax.legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def se3_before_after_figure(traces: dict, title: str) -> bytes:
+def se3_before_after_figure(traces: dict, title: str) -> "Figure":
     """SE(3) tuning: slave and master x positions, position and rotation drift, slave force norm of one
     scenario, for each labelled run (``se3_teleop.Output`` fields as numpy)."""
     fig, axes = _subplots(4, 1, figsize=(8, 10), sharex=True)
@@ -204,10 +205,10 @@ def se3_before_after_figure(traces: dict, title: str) -> bytes:
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(title)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def delay_figure(rows: list[dict]) -> bytes:
+def delay_figure(rows: list[dict]) -> "Figure":
     """Final position drift and peak slave force against RTT, one line per (compensator, loss)."""
     fig, axes = _subplots(1, 2, figsize=(11, 4))
     groups = sorted({(r["compensator"], r["loss"]) for r in rows})
@@ -224,10 +225,10 @@ def delay_figure(rows: list[dict]) -> bytes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def overview_figure(traj: dict, rows: list[dict]) -> bytes:
+def overview_figure(traj: dict, rows: list[dict]) -> "Figure":
     """Drift |x_err| over time for every case, and peak slave force / final drift per case."""
     fig, (ax0, ax1) = _subplots(2, 1, figsize=(10, 8))
     for i, row in enumerate(rows):
@@ -248,14 +249,18 @@ def overview_figure(traj: dict, rows: list[dict]) -> bytes:
     ax1.legend(loc="upper left")
     ax2.legend(loc="upper right")
     fig.tight_layout()
-    return _png(fig)
+    return fig
 
 
-def _png(fig) -> bytes:
+FORMATS = ("png", "pdf", "svg")
+
+
+def encode(fig, fmt: str = "png") -> bytes:
+    """A figure as the bytes of a ``fmt`` file (png at 90 dpi, or pdf / svg)."""
     import io
 
     buf = io.BytesIO()
-    fig.savefig(buf, dpi=90, format="png")
+    fig.savefig(buf, dpi=90, format=fmt)
     return buf.getvalue()
 
 
@@ -276,7 +281,7 @@ def _binned_mean(ax, fig, x, y, z, bins, label, vmin, vmax):
     fig.colorbar(mesh, ax=ax, label=f"mean {label}")
 
 
-def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") -> dict[str, bytes]:
+def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") -> "dict[str, Figure]":
     """Sweep plots: per entry of ``maps`` ({file name: ((column, label), ...)}, the kind's
     ``SweepReport.maps``; default the Euclidean drift RMS and peak slave force) those metrics against
     the config's two axes (binned-mean heatmaps for two numeric axes, one row per value of ``facet``
@@ -319,7 +324,7 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
                 ax.set_title(label)
                 ax.legend(fontsize=7, markerscale=3)
         fig.tight_layout()
-        figs[figure_name] = _png(fig)
+        figs[figure_name] = fig
     if "min_passivity_margin" not in df:
         return figs
     fig, ax = _subplots(figsize=(7, 4))
@@ -331,5 +336,5 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
     ax.set_title(f"passive: {100 * df['passive'].mean():.2f} % of {len(df)}")
     ax.legend()
     fig.tight_layout()
-    figs["passivity_margin_hist.png"] = _png(fig)
+    figs["passivity_margin_hist.png"] = fig
     return figs

@@ -68,8 +68,8 @@ class TuneSupport(NamedTuple):
     ``tunables``: name -> "convergent" (a compensator gain, 2 sigmoid(theta) in (0, 2), (3.49)) or
     "positive" (softplus(theta)); ``objective(loop, params, gains, weights, segment) -> (J, terms)``:
     one scenario with the gains set, differentiable (a checkpointed scan), ``weights`` the config's
-    ``[objective]``; ``trajectory(loop, params, gains)``: one scenario's recorded rollout with the exact
-    law; ``figure({label: trajectory}, title) -> PNG``; ``relaxation``: the loop has a smooth PC relaxation
+    ``[objective]``; ``trajectory(loop, params, gains)``: one scenario's recorded rollout (field -> array) with the exact
+    law; ``figure({label: trajectory}, title) -> matplotlib Figure``; ``relaxation``: the loop has a smooth PC relaxation
     (``optimizer.temperature``); ``rotation``: the objective has rotational drift terms."""
 
     tunables: Mapping[str, str]
@@ -126,6 +126,7 @@ class StudyKind:
     sweep: SweepSupport | None = None
     tune: TuneSupport | None = None
     mjx: bool = False
+    figures: Callable | None = None  # (study, summary rows, trajectories) -> {file name: Figure}: `tdpa-jax plot`
 
     def case_fields(self) -> list[str]:
         """The dotted case fields a sweep may set (not the name, nor the seed: a sweep draws the keys)."""

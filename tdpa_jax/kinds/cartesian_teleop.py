@@ -24,6 +24,7 @@ KIND = StudyKind(
     name="cartesian-teleop",
     summary="SE(3) teleoperation of a Cartesian device: LWR-like master and slave, plane wall (section 3.6.3)",
     parse=device_study.parse_device_study, run=_run, case_model=device_study.DeviceCaseSpec, sim_model=SE3SimSpec,
+    figures=device_study.figures_of_study,
     # the device slave has no actuator check: its thrust-feasibility column would always read 1
     sweep=se3_common.sweep_support(lambda study: (device_study.case_params, None), _make_slave, SLAVE_LEAF_FIELDS,
                                    metrics=tuple(m for m in se3_common.SUMMARY_METRICS if m != "slave_feasible_fraction")),

@@ -103,15 +103,18 @@ def master_spectra(traj: dict) -> tuple[np.ndarray, np.ndarray]:
     return np.fft.rfftfreq(force.shape[-1], d=float(t[1] - t[0])), spectrum
 
 
-def _extra_files(study, rows, traj, figures: bool) -> dict[str, bytes]:
-    files = {"comparison.md": comparison_table(rows).encode()}
-    if figures:
-        from ..io import plots
+def _extra_files(study, rows) -> dict[str, bytes]:
+    return {"comparison.md": comparison_table(rows).encode()}
 
-        freqs, spectra = master_spectra(traj)
-        files["master_spectrum.png"] = plots.spectrum_figure(freqs, spectra, [c.name for c in study.cases],
-                                                             "|F_m| amplitude spectrum (master force)")
-    return files
+
+def figures_of_study(study, rows: list[dict], traj: dict) -> dict:
+    """The SE(3) loop's figures and the master force's spectrum (the high-frequency oscillation of 3.6.3)."""
+    from ..io import plots
+
+    freqs, spectra = master_spectra(traj)
+    return {**se3_study.figures_of_study(study, rows, traj),
+            "master_spectrum.png": plots.spectrum_figure(freqs, spectra, [c.name for c in study.cases],
+                                                         "|F_m| amplitude spectrum (master force)")}
 
 
 def build_with_slave(study: DeviceStudySpec):
@@ -124,4 +127,4 @@ def build_with_slave(study: DeviceStudySpec):
 def run_device_study(study: DeviceStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):
     """Run every case (one batch per PO-PC construction and filter setting); write results to ``out_dir``."""
     return se3_study.run(study, out_dir, build_with_slave, False, figures, progress, return_arrays,
-                         extra_files=_extra_files)
+                         extra_files=_extra_files, figures_of=figures_of_study)

@@ -118,6 +118,29 @@ def compile_and_run(fn, params, batch: int, steps: int, progress=None, note: str
     return outputs, timing
 
 
+TRAJECTORIES = "trajectories.npz"  # every case's recorded trajectory (decimated by sim.record_every)
+
+
+def trajectory_files(study, rows: list[dict], traj: dict, figures=None) -> dict[str, bytes]:
+    """trajectories.npz, and with ``figures`` (a kind's ``figures(study, rows, traj)``) its PNGs: what
+    ``tdpa-jax plot`` redraws from the files alone."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **traj)
+    files = {TRAJECTORIES: buf.getvalue()}
+    if figures is not None:
+        files.update({name: plots.encode(fig) for name, fig in figures(study, rows, traj).items()})
+    return files
+
+
+def figures_of_study(study: StudySpec, rows: list[dict], traj: dict) -> dict:
+    """The Euclidean study's figures: one per case (Figs. 3.7-3.15) and the overview."""
+    figs = {f"case-{case.name}.png": plots.euclidean_case_figure({k: v[i] for k, v in traj.items()},
+                                                                   f"{study.name}: {case.name}", rotary=study.sim.dof == 1)
+            for i, case in enumerate(study.cases)}
+    figs["overview.png"] = plots.overview_figure(traj, rows)
+    return figs
+
+
 def table_files(result: dict, rows: list[dict]) -> dict[str, bytes]:
     """summary.json and metrics.csv (one row a case)."""
     buf = io.StringIO()
@@ -159,12 +182,9 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     if out_dir is None:
         return result
     files = table_files(result, rows)
-    if figures and trajectory is not None:
+    if trajectory is not None:
         traj = {k: np.asarray(v) for k, v in trajectory._asdict().items()}
-        for i, case in enumerate(study.cases):
-            files[f"case-{case.name}.png"] = plots.euclidean_case_figure(
-                {k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}", rotary=cfg.dof == 1)
-        files["overview.png"] = plots.overview_figure(traj, rows)
+        files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None))
     write_all(out_dir, files, study)
     progress(f"wrote {len(files)} files to {out_dir}")
     return result

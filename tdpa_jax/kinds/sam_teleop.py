@@ -3,7 +3,7 @@ slave of the SE(3) P-F loop, chapter 5 (ch5-sam-teleop). Spec and runner: ``sam_
 from __future__ import annotations
 
 from . import sam_teleop_study
-from . import se3_common
+from . import se3_common, se3_study
 from .base import StudyKind, SweepReport
 
 REPORT = SweepReport(
@@ -33,7 +33,7 @@ KIND = StudyKind(
     name="sam-teleop",
     summary="SE(3) teleoperation of the SAM (MJX) under its whole-body controller (chapter 5)",
     parse=sam_teleop_study.parse_teleop_study, run=_run, case_model=sam_teleop_study.TeleopCaseSpec,
-    sim_model=sam_teleop_study.TeleopSimSpec, mjx=True,
+    sim_model=sam_teleop_study.TeleopSimSpec, mjx=True, figures=se3_study.figures_of_study,
     sweep=se3_common.sweep_support(sam_teleop_study.case_builder, sam_teleop_study.make_slave, SLAVE_LEAF_FIELDS, report=REPORT),
     tune=se3_common.tune_support({**se3_common.LEAF_FIELDS, **SLAVE_LEAF_FIELDS},
                                  ("slave.k_v", "slave.k_w", "slave.K_m", "slave.K_d10")),

@@ -116,5 +116,5 @@ KIND = StudyKind(
     name="sam-wbc",
     summary="whole-body control of the SAM (MJX) on a scripted tool-pose reference (section 4.5)",
     parse=sam_wbc_study.parse_wbc_study, run=_run, case_model=sam_wbc_study.WbcCaseSpec, sim_model=sam_wbc_study.WbcSimSpec, mjx=True,
-    sweep=SWEEP,
+    sweep=SWEEP, figures=sam_wbc_study.figures_of_study,
 )

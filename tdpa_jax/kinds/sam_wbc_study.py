@@ -232,13 +232,21 @@ def markdown_table(rows: list[dict]) -> str:
     return head + body
 
 
+def figures_of_study(study: WbcStudySpec, rows: list[dict], traj: dict) -> dict:
+    """One figure per case in the style of Figs. 4.4-4.15."""
+    from ..io import plots
+
+    return {f"case-{case.name}.png": plots.wbc_case_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
+            for i, case in enumerate(study.cases)}
+
+
 def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = True, progress=print) -> dict:
     """Run every case as one batch; write results to ``out_dir`` (if given)."""
     if out_dir is not None:
         check_run_dir(Path(out_dir), study.name)
     model, config, params, in_axes, ratios = build(study)
     from .base import MJX_COMPILE_NOTE
-    from .euclidean_study import compile_and_run, table_files, write_all
+    from .euclidean_study import compile_and_run, table_files, trajectory_files, write_all
     from ..slaves.sam import plant, simulate
 
     mx, sites = plant.put(model)
@@ -253,12 +261,8 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     if out_dir is None:
         return result
     files = {**table_files(result, rows), "table.md": markdown_table(rows).encode()}
-    if figures:
-        from ..io import plots
-
-        traj = {k: np.asarray(v) for k, v in records._asdict().items()}
-        for i, case in enumerate(study.cases):
-            files[f"case-{case.name}.png"] = plots.wbc_case_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
+    traj = {k: np.asarray(v) for k, v in records._asdict().items()}
+    files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None))
     write_all(out_dir, files, study)
     progress(f"wrote {len(files)} files to {out_dir}")
     return result

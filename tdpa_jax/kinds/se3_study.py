@@ -272,9 +272,21 @@ def case_rows(study, summary, thrust_check: bool) -> list[dict]:
     return rows
 
 
+def figures_of_study(study, rows: list[dict], traj: dict) -> dict:
+    """The SE(3) loop's figures: one per case and, over three or more delays, the delay figure."""
+    from ..io import plots
+
+    figs = {f"case-{case.name}.png": plots.se3_teleop_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
+            for i, case in enumerate(study.cases)}
+    if len({r["rtt_ms"] for r in rows}) > 2:
+        figs["delay.png"] = plots.delay_figure(rows)
+    return figs
+
+
 def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, progress=print,
-        return_arrays=False, extra_files=None):
-    """``build(study) -> (groups, make_slave, description)``; compile each group, run, write the outputs."""
+        return_arrays=False, extra_files=None, figures_of=figures_of_study):
+    """``build(study) -> (groups, make_slave, description)``; compile each group, run, write the outputs
+    (``figures_of(study, rows, traj)``: the kind's figures; ``extra_files(study, rows)``: its other files)."""
     if out_dir is not None:
         check_run_dir(Path(out_dir), study.name)
     batches, make_slave, what = build(study)
@@ -283,7 +295,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     from ..loops import se3_teleop
     from ..io import sizes
     from .base import MJX_COMPILE_NOTE
-    from .euclidean_study import compile_and_run, table_files, verdict_counts, write_all
+    from .euclidean_study import compile_and_run, table_files, trajectory_files, verdict_counts, write_all
 
     for indices, params, _, cfg in batches.values():
         energy_dim = 1 if cfg.coupled else 6
@@ -316,15 +328,9 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     if out_dir is not None:
         files = table_files(result, rows)
         traj = {k: np.asarray(v) for k, v in records._asdict().items() if k not in ("drift_prev", "drift_now")}
-        if figures:
-            from ..io import plots
-
-            for i, case in enumerate(study.cases):
-                files[f"case-{case.name}.png"] = plots.se3_teleop_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
-            if len({r["rtt_ms"] for r in rows}) > 2:
-                files["delay.png"] = plots.delay_figure(rows)
+        files.update(trajectory_files(study, rows, traj, figures_of if figures else None))
         if extra_files is not None:
-            files.update(extra_files(study, rows, traj, figures))
+            files.update(extra_files(study, rows))
         write_all(out_dir, files, study)
         progress(f"wrote {len(files)} files to {out_dir}")
     if return_arrays:

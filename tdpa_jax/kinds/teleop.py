@@ -149,7 +149,14 @@ def _trajectory(loop, params, gains):
     from ..loops import teleop
 
     params = apply_gains(params, gains, loop.config.dof)
-    return jax.tree.map(np.asarray, jax.jit(teleop.rollout, static_argnums=0)(loop.config, params)[2])
+    out = jax.jit(teleop.rollout, static_argnums=0)(loop.config, params)[2]
+    return {k: np.asarray(v) for k, v in out._asdict().items()}
+
+
+def _study_figures(study, rows, traj):
+    from .euclidean_study import figures_of_study
+
+    return figures_of_study(study, rows, traj)
 
 
 def _figure(traces, title):
@@ -167,7 +174,7 @@ SUMMARY_METRICS = (
 KIND = StudyKind(
     name="teleop",
     summary="Euclidean P-F teleoperation: 1-DoF rotary or 3-DoF translational devices, wall (chapter 3)",
-    parse=_parse, run=_run, case_model=CaseSpec, sim_model=SimSpec,
+    parse=_parse, run=_run, case_model=CaseSpec, sim_model=SimSpec, figures=_study_figures,
     sweep=SweepSupport(
         program=_program, metrics=SUMMARY_METRICS,
         check_metrics=("drift_final", "drift_max", "drift_rms", "tracking_rms", "peak_slave_force", "peak_master_force",

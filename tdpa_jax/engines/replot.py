@@ -1,0 +1,104 @@
+"""``tdpa-jax plot DIR``: redraw every figure of a study run, a sweep or a tuning from its files alone.
+
+- a study run (``run.json``): the resolved config, ``summary.json``'s case rows and ``trajectories.npz``
+  through the kind's ``figures(study, rows, traj)``;
+- a sweep (``manifest.json``): ``results.parquet`` through ``plots.sweep_figures`` with the config's axes
+  and the kind's maps;
+- a tuning (``history.csv`` or ``seed-K/history.csv``): the training history and ``before_after.npz``.
+
+Nothing is recomputed; the figures are written (atomically) into DIR, or ``out_dir``, as png, pdf or svg.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..io import plots
+from ..io.config import RUN_RECORD, StudyError, check_out_dir
+from ..io.storage import atomic_write
+from ..kinds import get_kind, parse_any_study
+
+
+def _json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise StudyError(f"{path}: cannot be read ({err})") from None
+
+
+def _npz(path: Path) -> dict:
+    if not path.exists():
+        raise StudyError(f"{path.parent}: has no {path.name} (written by runs of this version; rerun to get it)")
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
+
+
+def study_figures(folder: Path) -> dict:
+    config = _json(folder / RUN_RECORD)["config"]
+    study = parse_any_study({k: config[k] for k in ("name", "description", "kind", "sim", "cases") if k in config})
+    kind = get_kind(getattr(study, "kind", "teleop"))
+    rows = _json(folder / "summary.json")["cases"]
+    return kind.figures(study, rows, _npz(folder / "trajectories.npz"))
+
+
+def sweep_figures(folder: Path) -> dict:
+    import pandas as pd
+
+    config = _json(folder / "manifest.json")["config"]
+    if not (folder / "results.parquet").exists():
+        raise StudyError(f"{folder}: has no results.parquet (the sweep has not finished: rerun it to resume)")
+    df = pd.read_parquet(folder / "results.parquet")
+    return plots.sweep_figures(df, config["axes"], get_kind(config["kind"]).sweep.report.maps)
+
+
+def _history(path: Path) -> list[dict]:
+    with path.open() as f:
+        return [{k: (int(v) if k == "iteration" else float(v)) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def tune_figures(folder: Path) -> dict:
+    from .tune import BEFORE_AFTER, before_after_title
+
+    summary = _json(folder / "summary.json")
+    runs = sorted(folder.glob("seed-*/history.csv"))
+    histories = ({f"seed {run['seed']}": _history(folder / f"seed-{k}" / "history.csv")
+                  for k, run in enumerate(summary["runs"])} if runs else _history(folder / "history.csv"))
+    names = sorted(summary["tuned_gains"])
+    figs = {"tuning.png": plots.tuning_figure(histories, names)}
+    flat = _npz(folder / BEFORE_AFTER)
+    traces = {}
+    for key, value in flat.items():
+        label, field = key.split("/", 1)
+        traces.setdefault(label, {})[field] = value
+    figs["before_after.png"] = get_kind(summary["kind"]).tune.figure(traces, before_after_title(summary["name"]))
+    return figs
+
+
+def replot(folder: Path, fmt: str = "png", out_dir: Path | None = None) -> list[Path]:
+    """Redraw the figures of ``folder`` (a run, sweep or tuning output) into ``out_dir`` (default the folder)."""
+    folder = Path(folder)
+    if fmt not in plots.FORMATS:
+        raise StudyError(f"--format {fmt!r}: allowed {', '.join(plots.FORMATS)}")
+    if not folder.is_dir():
+        raise StudyError(f"plot {folder}: not a directory")
+    if (folder / RUN_RECORD).exists():
+        figs = study_figures(folder)
+    elif (folder / "manifest.json").exists():
+        figs = sweep_figures(folder)
+    elif (folder / "history.csv").exists() or any(folder.glob("seed-*/history.csv")):
+        figs = tune_figures(folder)
+    else:
+        raise StudyError(f"plot {folder}: neither a study run (run.json), a sweep (manifest.json) nor a tuning "
+                         f"(history.csv)")
+    target = Path(out_dir) if out_dir is not None else folder
+    check_out_dir(target)
+    target.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, fig in figs.items():
+        path = target / Path(name).with_suffix(f".{fmt}").name
+        atomic_write(path, plots.encode(fig, fmt))
+        written.append(path)
+    return written
