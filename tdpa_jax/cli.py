@@ -56,12 +56,14 @@ def _parser() -> argparse.ArgumentParser:
                                   "(TOML keys and values: --set sim.duration=5 --set defaults.rtt_ms=200 "
                                   "--set 'params.\"channel.forward.loss\"={dist=\"uniform\", low=0.0, high=0.1}')")
     add_cfg = lambda name, **kw: sub.add_parser(name, parents=[common, overridable], **kw)
-    run = add_cfg("run", help="run a study (built-in name or TOML path)")
-    run.add_argument("study")
+    run = add_cfg("run", help="run a study (built-in name or TOML path): tdpa-jax run ch3-3dof --out runs/3dof",
+                  epilog="example: tdpa-jax run ch3-1dof-wall --set defaults.slave_pd.damping=0.1 --out runs/wall")
+    run.add_argument("study", help="a built-in study (tdpa-jax studies) or a study TOML path")
     run.add_argument("--out", type=Path, default=None, help="output directory (default ./tdpa-runs/STUDY)")
     run.add_argument("--duration", type=float, default=None, help="override sim.duration [s]")
-    run.add_argument("--precision", choices=["float64", "float32"], default="float64")
-    run.add_argument("--no-figures", action="store_true")
+    run.add_argument("--precision", choices=["float64", "float32"], default="float64",
+                     help="the float type of the whole run (float32: faster on GPUs; the verdicts allow for its rounding)")
+    run.add_argument("--no-figures", action="store_true", help="write the tables and trajectories, no PNGs")
     add("studies", help="list the built-in studies and sweeps")
     show = add("show", help="print a built-in study, sweep or tuning config as TOML, to copy: tdpa-jax show "
                             "ch3-1dof-wall > my-study.toml")
@@ -71,11 +73,13 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("dir", type=Path, help="the --out folder of a run, sweep or tune")
     plot.add_argument("--format", default="png", help="png (default), pdf or svg")
     plot.add_argument("--out", type=Path, default=None, help="where to write them (default: DIR itself)")
-    sw = add_cfg("sweep", help="run (or resume) a Monte Carlo sweep into DIR")
+    sw = add_cfg("sweep", help="run (or resume) a Monte Carlo sweep into DIR",
+                 epilog="example: tdpa-jax sweep mc-1dof-stability --out runs/mc --precision float32 (rerun to resume)")
     sw.add_argument("config", help="sweep TOML path or built-in sweep name")
-    sw.add_argument("--out", type=Path, required=True)
+    sw.add_argument("--out", type=Path, required=True, help="the sweep's folder: chunks, results.parquet, summary, maps")
     sw.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
-    sw.add_argument("--precision", choices=["float64", "float32"], default="float64")
+    sw.add_argument("--precision", choices=["float64", "float32"], default="float64",
+                    help="the rollouts' float type (the draws are float64 either way)")
     sw.add_argument("--distributed", action="store_true",
                     help="one process of a multi-process sweep: jax.distributed.initialize() with the three options "
                          "below, or auto-detected on a managed cluster (SLURM, ...) when none is given")
@@ -85,19 +89,22 @@ def _parser() -> argparse.ArgumentParser:
                     help="how many processes share the sweep (default: $JAX_NUM_PROCESSES)")
     sw.add_argument("--process-id", type=int, default=_env_int("JAX_PROCESS_ID"), metavar="I",
                     help="this process, 0 .. N-1 (default: $JAX_PROCESS_ID)")
-    sw.add_argument("--no-progress", action="store_true")
-    ck = add_cfg("check", help="regression check of a sweep's scenario set against a baseline")
-    ck.add_argument("config")
-    ck.add_argument("--baseline", type=Path, required=True)
-    ck.add_argument("--update-baseline", action="store_true")
-    ck.add_argument("--quick", action="store_true")
-    tu = add_cfg("tune", help="tune gains by gradient over training scenarios (optax); rerun to resume")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ck = add_cfg("check", help="regression check of a sweep's scenario set against a baseline",
+                 epilog="example: tdpa-jax check studies/ci-check.toml --baseline studies/ci-baseline.json; "
+                        "exit 0 when every metric is within the config's [check] tolerances, 1 otherwise")
+    ck.add_argument("config", help="sweep TOML path or built-in sweep name: its scenarios are the check set")
+    ck.add_argument("--baseline", type=Path, required=True, help="the baseline JSON (written by --update-baseline)")
+    ck.add_argument("--update-baseline", action="store_true", help="write the baseline from this run instead of comparing")
+    ck.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
+    tu = add_cfg("tune", help="tune gains by gradient over training scenarios (optax); rerun to resume",
+                 epilog="example: tdpa-jax tune tune-1dof-wall --out runs/tune (tune-6dof-hug, tune-sam-teleop; --quick)")
     tu.add_argument("config", help="tuning TOML path or built-in name")
-    tu.add_argument("--out", type=Path, required=True)
+    tu.add_argument("--out", type=Path, required=True, help="the tuning's folder: checkpoint, history, summary, figures")
     tu.add_argument("--precision", choices=["float64", "float32"], default="float64",
                     help="the rollouts' float type (float32 with x64 off: draws and gradients in float32 too)")
     tu.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
-    tu.add_argument("--no-progress", action="store_true")
+    tu.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
