@@ -1,4 +1,4 @@
-"""The mutation sample of issues 17 and 18 (rows "kinds: ...", "layers: ..."): apply plausible one-line mutations of the numerics and the hard
+"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ...") and 21 ("package: ...", "cli: ...", "plot: ..."): apply plausible one-line mutations of the numerics and the hard
 edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
 (the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
 on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
@@ -54,6 +54,16 @@ MUTATIONS = [
     ("kinds: verdict fractions dropped", "tdpa_jax/engines/sweep.py", 'for name in support.verdicts()[1] if df[name].dtype == bool}', 'for name in support.verdicts()[1] if False}', ["tests/test_kinds.py::test_wbc_sweep_samples_into_the_controller_and_plant_and_checks_against_a_baseline"]),
     ("kinds: a metric named as a case field", "tdpa_jax/kinds/sam_wbc.py", "    mean_tau_mu: Any", "    tau_mu: Any", ["tests/test_kinds.py::test_each_kind_declares_its_loops_summary"]),
     ("layers: a loop imports a slave", "tdpa_jax/loops/teleop.py", "from ..core.scanning import recorded_scan\n", "from ..core.scanning import recorded_scan\nfrom ..slaves.sam import plant  # noqa: F401\n", ["tests/test_kinds.py::test_every_kind_is_registered_and_no_import_runs_up_a_layer"]),
+    ("package: model not package data", "pyproject.toml", '"slaves/sam/models/*.xml",', '', ["tests/test_packaging.py"]),
+    ("package: model from the source tree", "tdpa_jax/slaves/sam/plant.py", 'DEFAULT_MODEL = Path(str(files("tdpa_jax.slaves.sam").joinpath("models", "sam.xml")))', 'DEFAULT_MODEL = Path(__file__).resolve().parents[3] / "tdpa_jax" / "slaves" / "sam" / "models" / "sam.xml"', ["tests/test_packaging.py::test_an_installed_wheel_loads_the_sam_model_and_every_builtin_from_its_own_files"]),
+    ("cli: --set keeps only the last", "tdpa_jax/io/config.py", "        merged = _deep_merge(merged, table)", "        merged = table", ["tests/test_config.py::test_set_overrides_are_toml_keys_and_values_validated_like_the_file"]),
+    ("cli: another study's --out accepted", "tdpa_jax/io/config.py", "        if previous is not None and previous != study_name:", "        if False:", ["tests/test_config.py::test_a_run_records_its_provenance_and_never_mixes_with_another_runs_files"]),
+    ("cli: stale files kept", "tdpa_jax/kinds/euclidean_study.py", "    for name in previous - set(files):", "    for name in set():", ["tests/test_config.py::test_a_run_records_its_provenance_and_never_mixes_with_another_runs_files"]),
+    ("cli: idle operator not warned", "tdpa_jax/io/config.py", "    return bool(constant and np.all(target == np.asarray(case.x0, float)))", "    return False", ["tests/test_config.py::test_the_readme_study_runs_with_nonzero_metrics_and_an_idle_operator_is_warned_about"]),
+    ("cli: base merged the wrong way", "tdpa_jax/kinds/registry.py", "    return _deep_merge(study_table(base_path, _seen + (path.resolve(),)), raw)", "    return _deep_merge(raw, study_table(base_path, _seen + (path.resolve(),)))", ["tests/test_config.py::test_a_study_inherits_from_its_base"]),
+    ("cli: -q keeps info", "tdpa_jax/cli.py", "    level = logging.WARNING if args.quiet else", "    level = logging.INFO if args.quiet else", ["tests/test_config.py::test_quiet_keeps_only_warnings_and_verbose_adds_detail"]),
+    ("plot: trajectories not saved", "tdpa_jax/kinds/euclidean_study.py", "    np.savez_compressed(buf, **traj)", "    np.savez_compressed(buf)", ["tests/test_config.py::test_plot_redraws_a_runs_figures_from_its_files_alone"]),
+    ("plot: the library switches the backend", "tdpa_jax/io/plots.py", "    fig = Figure(figsize=figsize)", "    import matplotlib; matplotlib.use(\"Agg\"); fig = Figure(figsize=figsize)", ["tests/test_packaging.py::test_figures_leave_the_users_matplotlib_backend_and_pyplot_alone"]),
 ]
 only = sys.argv[1:]
 results = []

@@ -20,6 +20,20 @@ import jax  # noqa: E402
 # Tests run in float64 (DESIGN section 4); the library itself never touches jax.config.
 jax.config.update("jax_enable_x64", True)
 
+import pytest  # noqa: E402
+
+# The quick tier (`pytest -m "not slow"`, README) leaves out every test that takes more than ~5 s on the
+# 2-core CI machine: those marked @pytest.mark.slow, and every test that uses one of these module
+# fixtures, which compile MJX programs, whole studies or tunings (the first user pays for them).
+SLOW_FIXTURES = {"runs", "every_step", "problem", "uninterrupted", "audited", "sweep_dirs", "reference_run",
+                 "sam_runner", "wbc_runner", "drift_jvp", "rollout_jvp", "sam", "mjx_dynamics", "wheel"}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if SLOW_FIXTURES & set(item.fixturenames):
+            item.add_marker(pytest.mark.slow)
+
 
 def run_cli(*args, cwd, env_extra=None, popen=False, timeout=900):
     """Run ``python -m tdpa_jax ARGS`` in a subprocess on the CPU (as a user's shell would)."""

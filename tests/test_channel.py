@@ -4,6 +4,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from tdpa_jax.core import channel
 
@@ -86,6 +87,7 @@ def test_delay_trace_and_gilbert_elliott_burst_loss():
     assert runs.mean() > 2.0  # losses come in bursts (Bernoulli at 20 % gives runs ~1.25)
 
 
+@pytest.mark.slow
 def test_state_structure_is_stable_and_vmappable():
     state = channel.init(3, 1, 8)
     params = _params(delay=2)

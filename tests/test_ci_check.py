@@ -2,6 +2,8 @@
 import json
 from pathlib import Path
 
+import pytest
+
 from conftest import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -13,6 +15,7 @@ def test_project_regression_check_against_committed_baseline():
     assert "all metrics within tolerance" in res.stdout
 
 
+@pytest.mark.slow
 def test_mc_1dof_stability_quick_is_passive(tmp_path):
     res = run_cli("sweep", "mc-1dof-stability", "--quick", "--out", str(tmp_path / "mc"), "--no-progress", cwd=tmp_path)
     assert res.returncode == 0, res.stderr

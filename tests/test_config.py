@@ -77,6 +77,7 @@ def test_valid_grid_expands():
     assert [c.name for c in study.cases] == ["rtt0-none", "rtt0-gain", "rtt100-none", "rtt100-gain"]
 
 
+@pytest.mark.slow
 def test_cli_runs_and_failed_run_keeps_outputs(tmp_path: Path):
     study = tmp_path / "tiny.toml"
     study.write_text(BASE + '[grid]\ncompensator = ["none", "gain"]\n')
@@ -119,6 +120,7 @@ def test_set_overrides_are_toml_keys_and_values_validated_like_the_file(tmp_path
     assert res.returncode == 2 and "max_delay_ms" in res.stderr and not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_a_run_records_its_provenance_and_never_mixes_with_another_runs_files(tmp_path: Path):
     import tdpa_jax
 

@@ -30,6 +30,7 @@ def runs(tmp_path_factory):
     return rows, summary, records, out
 
 
+@pytest.mark.slow
 def test_outputs_have_the_ch5_keys_and_the_comparison(runs):
     rows, _, _, out = runs
     summary = json.loads((out / "summary.json").read_text())
@@ -124,6 +125,7 @@ def every_step():
     return study, result, summary, records
 
 
+@pytest.mark.slow
 def test_se3_network_absorbs_energy_at_every_step(every_step):
     """The independent audit of the SE(3) loop: dT sum[(-F_port) . V_m - F_s . V_sd] >= 0 at every step,
     from the applied port variables (master port: the device or the filter's proxy; slave port in D)."""

@@ -129,6 +129,7 @@ def test_bad_sam_sweeps_name_the_field(tmp_path, old, new, needle):
     assert needle in str(err.value)
 
 
+@pytest.mark.slow
 def test_bad_kind_and_unswept_kind_exit_2_naming_the_field(tmp_path):
     (tmp_path / "study.toml").write_text('name = "x"\nkind = "quadrotor"\n')
     (tmp_path / "s.toml").write_text('name = "s"\nbase = "study.toml"\nscenarios = 4\n')
@@ -146,6 +147,7 @@ def wbc_runner():
     return sweep.ChunkRunner(sampling.load_sweep("mc-sam-wbc", quick=True))
 
 
+@pytest.mark.slow
 def test_wbc_sweep_samples_into_the_controller_and_plant_and_checks_against_a_baseline(wbc_runner, tmp_path):
     spec = wbc_runner.sweep
     params, values = wbc_runner.params(np.arange(4))
@@ -196,6 +198,7 @@ class _Killed(Exception):
     pass
 
 
+@pytest.mark.slow
 def test_sam_sweep_killed_after_a_chunk_resumes_to_the_same_table(sam_runner, tmp_path):
     spec = sam_runner.sweep
     reference = sweep.run_sweep(spec, tmp_path / "ref", progress=False, runner=sam_runner)
@@ -239,6 +242,7 @@ def test_sam_check_passes_the_committed_baseline_and_catches_a_planted_regressio
     assert "REGRESSION" in row and " 2 " in row
 
 
+@pytest.mark.slow
 def test_device_check_passes_the_committed_baseline():
     res = run_cli("check", DEVICE_CHECK, "--baseline", ROOT / "studies" / "ci-baseline-6dof.json", cwd=ROOT)
     assert res.returncode == 0, res.stdout + res.stderr
@@ -269,6 +273,7 @@ compensator = { dist = "choice", values = ["none", "accumulator", "gain"] }
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["teleop", "cartesian-teleop"])
 def test_two_processes_through_the_cli_write_the_one_process_table(tmp_path, kind):
     """Two local processes (coordinator on 127.0.0.1), each running its share of the chunks into one
@@ -342,6 +347,7 @@ def test_vectorised_chunk_parameters_equal_the_case_by_case_ones(tmp_path, monke
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=jax.tree_util.keystr(where))
 
 
+@pytest.mark.slow
 def test_tune_6dof_hug_quick_lowers_its_training_objective_and_reports_the_holdout(tmp_path):
     res = run_cli("tune", "tune-6dof-hug", "--quick", "--out", "t", "--no-progress", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
@@ -394,6 +400,7 @@ def test_tune_train_and_holdout_of_different_kinds_are_refused(tmp_path):
         tune.load_tune(str(tmp_path / "t.toml"))
 
 
+@pytest.mark.slow
 def test_se3_force_rate_term_is_the_smooth_peak_of_the_recorded_force_rate():
     """The SE(3) tuning objective's terms against the same quantities computed from the recorded
     trajectory of the exact rollout (every step recorded)."""

@@ -30,6 +30,7 @@ def test_hat_vee_cross():
     np.testing.assert_allclose(lie.se3_vee(lie.se3_hat(V)), V)
 
 
+@pytest.mark.slow
 def test_exp_is_rotation_and_matches_expm():
     phi = _rotvecs(20)
     R = lie.so3_exp(phi)
@@ -43,6 +44,7 @@ def test_exp_is_rotation_and_matches_expm():
     np.testing.assert_allclose(lie.to_matrix(g), ref, atol=1e-11)
 
 
+@pytest.mark.slow
 def test_exp_log_roundtrip_so3_and_se3():
     phi = _rotvecs(30)
     R = lie.so3_exp(phi)
@@ -81,6 +83,7 @@ def test_adjoint_consistency():
     np.testing.assert_allclose(a.p, b.p, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_compose_inverse_and_batch_shapes():
     g = _poses(4)
     g2 = jax.tree_util.tree_map(lambda x: x.reshape((3, 4) + x.shape[1:]), g)  # batch shape (3, 4)
@@ -91,6 +94,7 @@ def test_compose_inverse_and_batch_shapes():
     assert lie.so3_distance(g2.R).shape == (3, 4)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.5, np.pi - 1e-6, np.pi])
 def test_gradients_finite_at_singular_points(angle):
     axis = jnp.array([0.3, -0.5, 0.81])
@@ -107,6 +111,7 @@ def test_gradients_finite_at_singular_points(angle):
         assert np.all(np.isfinite(jax.jacfwd(f)(R))), f.__name__
 
 
+@pytest.mark.slow
 def test_log_gradient_matches_finite_differences():
     phi = jnp.array([0.4, -1.1, 0.7])
     f = lambda x: lie.so3_log(lie.so3_exp(x))

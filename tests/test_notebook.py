@@ -23,6 +23,7 @@ OUT = {out!r}
 """
 
 
+@pytest.mark.slow
 def test_gain_tuning_notebook_runs_in_a_small_configuration(tmp_path):
     nb = nbformat.read(ROOT / "studies" / "gain_tuning.ipynb", as_version=4)
     params = [c for c in nb.cells if "parameters" in c.get("metadata", {}).get("tags", [])]

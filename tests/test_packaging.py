@@ -79,7 +79,7 @@ import sys, matplotlib
 matplotlib.use("svg")  # the user's choice
 from tdpa_jax.io import plots
 rows = [{"iteration": 0, "loss": 1.0, "K": 0.1}, {"iteration": 1, "loss": 0.5, "K": 0.2}]
-assert plots.tuning_figure(rows, ["K"])[:8] == b"\\x89PNG\\r\\n\\x1a\\n"
+assert plots.encode(plots.tuning_figure(rows, ["K"]))[:8] == b"\\x89PNG\\r\\n\\x1a\\n"
 assert matplotlib.get_backend() == "svg" and "matplotlib.pyplot" not in sys.modules
 """
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=tmp_path)
@@ -103,6 +103,7 @@ def test_show_prints_every_builtin_as_a_toml_that_loads_to_the_same_config(tmp_p
     assert cli._show("ch3-1dof-wal") == 2 and "closest: ch3-1dof-wall" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_top_level_api_resolves_lazily_and_runs_a_study(tmp_path):
     res = subprocess.run([sys.executable, "-c", "import sys, tdpa_jax; assert 'jax' not in sys.modules; "
                           "[getattr(tdpa_jax, n) for n in tdpa_jax.__all__]; assert 'jax' in sys.modules"],

@@ -40,6 +40,7 @@ def test_model_compiles_with_13_dof_and_positive_definite_inertias(model):
         assert np.all(np.linalg.eigvalsh(M) > 0)
 
 
+@pytest.mark.slow
 def test_mjx_matches_mujoco_c(model, mjx_dynamics):
     f, site = mjx_dynamics
     d = mujoco.MjData(model)

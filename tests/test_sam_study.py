@@ -27,6 +27,7 @@ def parsed(**changes):
     return kinds.parse_any_study(raw)
 
 
+@pytest.mark.slow
 def test_ch4_wbc_study_runs_from_the_cli(tmp_path):
     out = tmp_path / "wbc"
     res = run_cli("run", "ch4-wbc", "--duration", "0.6", "--out", out, cwd=tmp_path)

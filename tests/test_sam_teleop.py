@@ -46,6 +46,7 @@ def runs(tmp_path_factory):
     return summary, records, result, out
 
 
+@pytest.mark.slow
 def test_study_outputs(runs):
     _, _, result, out = runs
     summary = json.loads((out / "summary.json").read_text())
@@ -102,6 +103,7 @@ def test_delay_causes_drift_and_the_compensator_reduces_it(runs):
     assert summary.rot_drift_final[comp] < 0.5 * summary.rot_drift_final[none]
 
 
+@pytest.mark.slow
 def test_se3_drift_contraction_where_the_compensator_acts_unhindered(runs):
     """Where the admittance PC is inactive, g_E(k) = exp(-V~ dT) exp((V~ + V_ad) dT) g_E(k-1): with
     V~ = 0 this is (3.46)/(3.48) exactly (phi_E scaled by 1 - k_R, p_E by exp(omega_ad dT)(I - K_T))."""
@@ -170,6 +172,7 @@ def drift_jvp():
     return jax.jit(lambda theta, direction: jax.jvp(cost, (theta,), (direction, ))[::1])
 
 
+@pytest.mark.slow
 def test_drift_derivatives_in_k_R_and_K_T_match_finite_differences(drift_jvp):
     theta = np.array([0.02, 0.02])
     (value, pc_fraction), (derivative, _) = drift_jvp(theta, np.array([1.0, 0.0]))

@@ -65,6 +65,7 @@ def random_state(model, rng):
 
 
 # ---------------------------------------------------------------- null space and Lambda
+@pytest.mark.slow
 def test_nullspace_basis_and_block_diagonal_inertia(sam):
     model, _, _, whole_body = sam
     rng = np.random.default_rng(4)
@@ -269,6 +270,7 @@ def rollout_jvp(sam):
     return jax.jit(lambda theta, direction: jax.jvp(cost, (theta,), (direction,)))
 
 
+@pytest.mark.slow
 def test_rollout_derivatives_match_finite_differences(rollout_jvp):
     theta = np.array([1.0, 100.0, 200.0, 0.2, 2.0])
     scale = np.array([0.2, 20.0, 40.0, 0.05, 0.5])

@@ -49,6 +49,7 @@ def _parse(text):
     return sampling.parse_sweep(tomllib.loads(text))
 
 
+@pytest.mark.slow
 def test_draws_depend_on_seed_and_id_only():
     sweep = _parse(_sweep_text())
     all_values, all_keys = sampling.sample(sweep, np.arange(96))
@@ -100,6 +101,7 @@ def test_sampled_parameters_are_the_values_the_rollout_used():
     assert np.all(gain[comp == "none"] == 0) and np.all(gain[comp == "accumulator"] == 1)
 
 
+@pytest.mark.slow
 def test_chunk_size_does_not_change_results():
     sweep = _parse(_sweep_text(scenarios=130, chunk=64))
     ids = np.arange(130)
@@ -122,6 +124,7 @@ def reference_run(tmp_path_factory):
     return d, pd.read_parquet(d / "ref" / "results.parquet")
 
 
+@pytest.mark.slow
 def test_reference_outputs(reference_run):
     d, df = reference_run
     assert len(df) == 192 and list(df["scenario"]) == list(range(192))
@@ -138,6 +141,7 @@ def test_reference_outputs(reference_run):
     assert {p.name for p in redrawn} == {"drift_force_map.png", "passivity_margin_hist.png"}
 
 
+@pytest.mark.slow
 def test_four_devices_give_identical_results(reference_run):
     d, ref = reference_run
     res = run_cli("sweep", "sweep.toml", "--out", "dev4", "--no-progress", cwd=d,
@@ -148,6 +152,7 @@ def test_four_devices_give_identical_results(reference_run):
     pd.testing.assert_frame_equal(pd.read_parquet(d / "dev4" / "results.parquet"), ref)
 
 
+@pytest.mark.slow
 def test_sigkill_mid_chunk_then_resume_is_identical(reference_run):
     d, ref = reference_run
     proc = run_cli("sweep", "sweep.toml", "--out", "killed", "--no-progress", cwd=d, popen=True)
@@ -169,6 +174,7 @@ def test_sigkill_mid_chunk_then_resume_is_identical(reference_run):
     assert res.returncode == 2 and "another configuration" in res.stderr
 
 
+@pytest.mark.slow
 def test_check_passes_on_baseline_and_fails_on_planted_regression(tmp_path):
     (tmp_path / "c.toml").write_text(_sweep_text(scenarios=12, chunk=12, duration=0.5))
     res = run_cli("check", "c.toml", "--baseline", "base.json", "--update-baseline", cwd=tmp_path)

@@ -97,6 +97,7 @@ WALL_CASE = {
 }
 
 
+@pytest.mark.slow
 def test_transparency_at_zero_delay():
     """Zero delay, no loss, a passive slave (with the wall): the POs read exactly zero; PCs never act."""
     cases = [dict(WALL_CASE, name=f"c{c}", compensator=c) for c in ("none", "gain")]
@@ -122,6 +123,7 @@ def test_drift_contracts_in_the_loop_where_pc_is_inactive():
         np.testing.assert_allclose(drift[i, 1:][free], (1 - K) * drift[i, :-1][free], rtol=1e-9, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_coupled_equals_concatenated_in_1dof_loop():
     cases = [dict(WALL_CASE, name=f"c{c}", compensator=c, rtt_ms=200, channel={"forward": {"loss": 0.1, "jitter_ms": 10}})
              for c in ("none", "accumulator", "gain")]
@@ -131,6 +133,7 @@ def test_coupled_equals_concatenated_in_1dof_loop():
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-9, atol=1e-12, err_msg=name)
 
 
+@pytest.mark.slow
 def test_deterministic_channel_path_is_the_random_path_without_draws():
     """With no loss and no jitter the rollout skips the per-packet draws (LoopConfig.random_channel): the
     results are bit for bit those of the random path; any loss or jitter, in a case or swept, keeps the draws."""
@@ -153,6 +156,7 @@ def test_deterministic_channel_path_is_the_random_path_without_draws():
     assert sweep_loop_config(sweep, sweep_study(sweep)).random_channel  # the base is lossless, the sweep is not
 
 
+@pytest.mark.slow
 def test_every_summary_metric_has_a_finite_derivative_at_rest():
     """d(summary)/dK is finite for every metric, also where the drift and the forces are exactly 0 (zero
     delay: the norms and square roots of the metrics sit at 0, where jnp.linalg.norm's derivative is 0/0),

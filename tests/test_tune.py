@@ -42,6 +42,7 @@ def uninterrupted(problem, tmp_path_factory):
     return tune.run_tune(spec, train, holdout, out, progress=False, problem=prob), out
 
 
+@pytest.mark.slow
 def test_exact_law_gradient_matches_central_differences(problem):
     *_, prob = problem
     theta = {"K": jnp.asarray(tune.to_unconstrained({"K": 0.0025})["K"])}
@@ -54,6 +55,7 @@ def test_exact_law_gradient_matches_central_differences(problem):
     np.testing.assert_allclose(float(grad["K"]), (plus - minus) / (2 * h), rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_forward_and_reverse_mode_give_the_same_gradient(problem):
     *_, prob = problem
     theta = {"K": jnp.asarray(tune.to_unconstrained({"K": 0.0025})["K"])}
@@ -64,6 +66,7 @@ def test_forward_and_reverse_mode_give_the_same_gradient(problem):
     np.testing.assert_allclose(float(g_fwd["K"]), float(g_rev["K"]), rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_tuning_lowers_the_objective_and_beats_the_start_on_held_out_scenarios(uninterrupted):
     result, out = uninterrupted
     assert result["training_loss_last"] < result["training_loss_first"]
@@ -114,6 +117,7 @@ def test_history_stays_in_range(uninterrupted):
     assert np.all((ks > 0) & (ks < 2)) and len(ks) == result["iterations"]
 
 
+@pytest.mark.slow
 def test_gradients_are_finite_at_zero_delay_and_at_rest():
     from tdpa_jax.kinds.teleop import sweep_loop_config
     from tdpa_jax.engines.sampling import sweep_study
@@ -150,6 +154,7 @@ def test_bad_tuning_input_is_named(change, message):
         tune.parse_tune(raw, ROOT)
 
 
+@pytest.mark.slow
 def test_cli_tune_runs_and_names_bad_input(tmp_path):
     text = (ROOT / "tdpa_jax" / "studies" / "tune" / "tune-1dof-wall.toml").read_text()
     text = text.replace("scenarios = 64", "scenarios = 2").replace("duration = 2.0", "duration = 0.3")
@@ -163,6 +168,7 @@ def test_cli_tune_runs_and_names_bad_input(tmp_path):
     assert res.returncode == 2 and "tune.K" in res.stderr and not (tmp_path / "bad").exists()
 
 
+@pytest.mark.slow
 def test_float32_gradients_are_finite_and_follow_float64():
     """The float32 defect (issue 22): a PC acting at forces of ~1e-9 N divided by dT |F|^2 < 5e-20,
     whose inverse square in the quotient's derivative overflowed float32 (NaN gradients in forward and
@@ -189,6 +195,7 @@ def test_float32_gradients_are_finite_and_follow_float64():
     assert np.mean(np.sign(grads["f32"]) == np.sign(grads["f64"])) >= 0.75, (grads["f32"], grads["f64"])
 
 
+@pytest.mark.slow
 def test_several_training_seeds_report_every_run_and_the_spread(tmp_path):
     """optimizer.training_seeds = 2: two independent runs on differently drawn training scenarios, each in
     its own folder; summary.json has both, the median gain and its spread, evaluated on the held-out set."""

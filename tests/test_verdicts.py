@@ -64,6 +64,7 @@ def audited():
     return runs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", [(1, "coupled"), (3, "coupled"), (3, "concatenated")])
 def test_network_absorbs_energy_at_every_step(audited, key):
     study, params, summary, traj = audited[key]
