@@ -205,16 +205,18 @@ def test_quiet_keeps_only_warnings_and_verbose_adds_detail(tmp_path: Path):
 
 def test_plot_redraws_a_runs_figures_from_its_files_alone(tmp_path: Path):
     import tdpa_jax
+    from tdpa_jax.engines.replot import replot
 
     study = tdpa_jax.resolve_study("ch3-3dof", config.parse_overrides(["sim.duration=0.3"]))
     tdpa_jax.run_study(study, tmp_path / "run", progress=lambda _: None)
     pngs = {p.name: p.read_bytes() for p in (tmp_path / "run").glob("*.png")}
-    res = run_cli("plot", "run", "--out", "redrawn", cwd=tmp_path)
-    assert res.returncode == 0, res.stderr
-    assert {p.name: p.read_bytes() for p in (tmp_path / "redrawn").glob("*.png")} == pngs and pngs
-    res = run_cli("plot", "run", "--format", "pdf", "--out", "pdf", cwd=tmp_path)
-    assert res.returncode == 0 and {p.stem for p in (tmp_path / "pdf").glob("*.pdf")} == {n[:-4] for n in pngs}
-    for args, needle in ((("plot", "run", "--format", "jpg"), "allowed png, pdf, svg"),
-                         (("plot", "nowhere"), "not a directory"), (("plot", "."), "neither a study run")):
-        res = run_cli(*args, cwd=tmp_path)
-        assert res.returncode == 2 and needle in res.stderr, res.stderr
+    redrawn = replot(tmp_path / "run", "png", tmp_path / "redrawn")
+    assert {p.name: p.read_bytes() for p in redrawn} == pngs and pngs
+    assert {p.stem for p in replot(tmp_path / "run", "pdf", tmp_path / "pdf")} == {n[:-4] for n in pngs}
+    for folder, fmt, needle in (("run", "jpg", "allowed png, pdf, svg"), ("nowhere", "png", "not a directory"),
+                                (".", "png", "neither a study run")):
+        with pytest.raises(config.StudyError, match=needle):
+            replot(tmp_path / folder, fmt)
+    res = run_cli("plot", "run", "--format", "svg", "--out", "svg", cwd=tmp_path)  # the command itself
+    assert res.returncode == 0 and {p.stem for p in (tmp_path / "svg").glob("*.svg")} == {n[:-4] for n in pngs}
+    assert run_cli("plot", "nowhere", cwd=tmp_path).returncode == 2
