@@ -136,7 +136,7 @@ def test_a_run_records_its_provenance_and_never_mixes_with_another_runs_files(tm
     assert res.returncode == 2 and "holds the results of study 'ch3-1dof-wall'" in res.stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     tdpa_jax.run_study(study, out, figures=False, progress=quiet)  # the same study again: its old figures go
-    assert {p.name for p in out.iterdir()} == {"summary.json", "metrics.csv", "run.json"}
+    assert {p.name for p in out.iterdir()} == {"summary.json", "metrics.csv", "run.json", "trajectories.npz"}
 
 
 def _readme_study(tmp_path: Path) -> Path:
