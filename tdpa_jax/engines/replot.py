@@ -51,7 +51,10 @@ def sweep_figures(folder: Path) -> dict:
     if not (folder / "results.parquet").exists():
         raise StudyError(f"{folder}: has no results.parquet (the sweep has not finished: rerun it to resume)")
     df = pd.read_parquet(folder / "results.parquet")
-    return plots.sweep_figures(df, config["axes"], get_kind(config["kind"]).sweep.report.maps)
+    from .sampling import log_axes
+
+    return plots.sweep_figures(df, config["axes"], get_kind(config["kind"]).sweep.report.maps,
+                               log_axes=log_axes(config["axes"], config["params"]))
 
 
 def _history(path: Path) -> list[dict]:

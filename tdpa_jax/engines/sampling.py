@@ -137,6 +137,11 @@ class SweepSpec(_Strict):
 SWEEP_KEYS = set(SweepSpec.model_fields)
 
 
+def log_axes(axes: list[str], params: dict) -> list[str]:
+    """The configured axes whose parameter is drawn log-uniformly (the maps draw them on a log scale)."""
+    return [a for a in axes if isinstance(params.get(a), dict) and params[a].get("dist") == "log_uniform"]
+
+
 def parse_sweep(raw: dict, base_dir: Path | None = None, quick: bool = False) -> SweepSpec:
     """Validate a sweep (merging its base study); raises StudyError naming the key."""
     _reject_nonfinite(raw)

@@ -35,7 +35,7 @@ from ..io.config import StudyError, check_out_dir
 from ..io.storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
                           remove_stale_temp_files, strict_json)
 from ..kinds.base import MJX_COMPILE_NOTE
-from .sampling import SweepSpec, sample, sweep_study
+from .sampling import SweepSpec, log_axes, sample, sweep_study
 
 
 def metric_names(sweep: SweepSpec) -> list[str]:
@@ -363,6 +363,7 @@ def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
         timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
     summary["timing"] = timing
     atomic_write(out_dir / "summary.json", strict_json(summary))
-    for name, fig in plots.sweep_figures(df, sweep.axes, sweep.study_kind().sweep.report.maps).items():
+    maps = sweep.study_kind().sweep.report.maps
+    for name, fig in plots.sweep_figures(df, sweep.axes, maps, log_axes=log_axes(sweep.axes, sweep.params)).items():
         atomic_write(out_dir / name, plots.encode(fig))
     return summary

@@ -159,6 +159,9 @@ def tuning_figure(history, names: list[str]) -> "Figure":
         axes[0].legend(fontsize=8)
     axes[1].set_ylabel("(b) gain")
     axes[1].set_xlabel("iteration")
+    from matplotlib.ticker import MaxNLocator
+
+    axes[1].xaxis.set_major_locator(MaxNLocator(integer=True))  # iterations are whole numbers
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
@@ -175,9 +178,11 @@ def before_after_figure(traces: dict, title: str) -> "Figure":
         axes[0].plot(t, tr["x_master"][:, 0], ":", color=line.get_color(), lw=0.8, label=f"master ({label})")
         axes[1].plot(t, tr["drift"][:, 0], label=label)
         axes[2].plot(t, tr["force_slave"][:, 0], lw=0.8, label=label)
-    axes[0].set_ylabel("(a) position [m]")
-    axes[1].set_ylabel("(b) drift x_err [m]")
-    axes[2].set_ylabel("(c) slave force [N]")
+    rotary = next(iter(traces.values()))["x_master"].shape[-1] == 1  # the 1-DoF task is rotary (config.SimSpec.dof)
+    unit_x, unit_f, force = ("rad", "N m", "torque") if rotary else ("m", "N", "force")
+    axes[0].set_ylabel(f"(a) position [{unit_x}]")
+    axes[1].set_ylabel(f"(b) drift x_err [{unit_x}]")
+    axes[2].set_ylabel(f"(c) slave {force} [{unit_f}]")
     axes[2].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -281,12 +286,21 @@ def _binned_mean(ax, fig, x, y, z, bins, label, vmin, vmax):
     fig.colorbar(mesh, ax=ax, label=f"mean {label}")
 
 
-def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") -> "dict[str, Figure]":
+def _edges(values: np.ndarray, log: bool) -> np.ndarray:
+    """20 bins over the values: log-spaced for a log-distributed parameter (positive values)."""
+    low, high = values.min(), values.max()
+    if log and low > 0:
+        return np.geomspace(low, high * (1 + 1e-12), 21)
+    return np.linspace(low, high + 1e-12, 21)
+
+
+def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", log_axes=()) -> "dict[str, Figure]":
     """Sweep plots: per entry of ``maps`` ({file name: ((column, label), ...)}, the kind's
     ``SweepReport.maps``; default the Euclidean drift RMS and peak slave force) those metrics against
     the config's two axes (binned-mean heatmaps for two numeric axes, one row per value of ``facet``
     when it was swept; a scatter coloured by category otherwise), and the passivity-margin histogram
-    where the kind has a passivity margin."""
+    where the kind has a passivity margin. Axes in ``log_axes`` (log-uniform parameters) are drawn on a
+    log scale."""
     figs = {}
     if maps is None:
         maps = {"drift_force_map.png": (("drift_rms", "drift RMS"), ("peak_slave_force", "peak slave force"))}
@@ -297,7 +311,7 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
         if a1 is not None and _is_numeric(df[a0]) and _is_numeric(df[a1]):
             groups = list(df.groupby(facet)) if facet in df and df[facet].nunique() > 1 and facet not in axes else [("all", df)]
             x_all, y_all = df[a0].to_numpy(float), df[a1].to_numpy(float)
-            bins = [np.linspace(x_all.min(), x_all.max() + 1e-12, 21), np.linspace(y_all.min(), y_all.max() + 1e-12, 21)]
+            bins = [_edges(x_all, a0 in log_axes), _edges(y_all, a1 in log_axes)]
             fig, panels = _subplots(len(groups), len(metrics), figsize=(width, 4.5 * len(groups)), squeeze=False)
             for row, (key, sub) in zip(panels, groups):
                 for ax, (col, label) in zip(row, metrics):
@@ -307,6 +321,8 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
                                  bins, label, low, high)
                     ax.set_xlabel(a0)
                     ax.set_ylabel(a1)
+                    ax.set_xscale("log" if a0 in log_axes and x_all.min() > 0 else "linear")
+                    ax.set_yscale("log" if a1 in log_axes and y_all.min() > 0 else "linear")
                     ax.set_title(f"{label}" + (f" ({facet} = {key})" if key != "all" else ""))
         else:
             numeric = a0 if _is_numeric(df[a0]) else a1
@@ -319,6 +335,8 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator") ->
                     ax.scatter(sub[numeric], sub[col], s=4, alpha=0.5, label=str(key))
                 if (df[col] > 0).all():
                     ax.set_yscale("log")
+                if numeric in log_axes and (df[numeric] > 0).all():
+                    ax.set_xscale("log")
                 ax.set_xlabel(numeric)
                 ax.set_ylabel(label)
                 ax.set_title(label)

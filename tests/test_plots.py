@@ -1,0 +1,34 @@
+"""Figures say what the metrics say: units, scales and ticks (the plotting functions return Figures)."""
+import numpy as np
+import pandas as pd
+
+from tdpa_jax.engines.sampling import log_axes
+from tdpa_jax.io import plots
+
+
+def test_sweep_maps_draw_log_distributed_axes_on_a_log_scale():
+    rng = np.random.default_rng(0)
+    n = 200
+    df = pd.DataFrame({"K": 10 ** rng.uniform(-3, 0, n), "rtt_ms": rng.uniform(0, 500, n),
+                       "drift_rms": rng.uniform(0.1, 1, n), "peak_slave_force": rng.uniform(1, 2, n),
+                       "min_passivity_margin": rng.uniform(0, 1, n), "passive": np.ones(n, bool)})
+    params = {"K": {"dist": "log_uniform", "low": 1e-3, "high": 1.0}, "rtt_ms": {"dist": "uniform", "low": 0, "high": 500}}
+    assert log_axes(["K", "rtt_ms"], params) == ["K"]
+    fig = plots.sweep_figures(df, ["K", "rtt_ms"], log_axes=log_axes(["K", "rtt_ms"], params))["drift_force_map.png"]
+    ax = fig.axes[0]
+    assert (ax.get_xscale(), ax.get_yscale(), ax.get_xlabel()) == ("log", "linear", "K")
+    linear = plots.sweep_figures(df, ["K", "rtt_ms"])["drift_force_map.png"]
+    assert linear.axes[0].get_xscale() == "linear"
+
+
+def test_the_rotary_before_after_is_labelled_in_rad_and_n_m_and_iterations_are_whole():
+    t = np.linspace(0, 1, 11)
+    trace = {"t": t, **{k: np.zeros((11, 1)) for k in ("x_master", "x_slave", "drift", "force_slave")}}
+    fig = plots.before_after_figure({"initial": trace, "tuned": trace}, "x")
+    assert "[rad]" in fig.axes[0].get_ylabel() and "[N m]" in fig.axes[2].get_ylabel()
+    translational = {k: (np.zeros((11, 3)) if k != "t" else t) for k in trace}
+    assert "[N]" in plots.before_after_figure({"a": translational}, "x").axes[2].get_ylabel()
+    rows = [{"iteration": i, "loss": 1.0 / (i + 1), "K": 0.1} for i in range(3)]
+    fig = plots.tuning_figure(rows, ["K"])
+    ticks = fig.axes[1].get_xticks()
+    assert np.allclose(ticks, np.round(ticks))
