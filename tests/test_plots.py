@@ -32,3 +32,15 @@ def test_the_rotary_before_after_is_labelled_in_rad_and_n_m_and_iterations_are_w
     fig = plots.tuning_figure(rows, ["K"])
     ticks = fig.axes[1].get_xticks()
     assert np.allclose(ticks, np.round(ticks))
+
+
+def test_the_passivity_histogram_shows_every_scenario_on_a_symlog_axis():
+    margin = np.array([-2.5e-10, -2.4e-10, 0.0, 1e-6, 3e-3, 12.0])
+    df = pd.DataFrame({"min_passivity_margin": margin, "passive": np.ones(6, bool)})
+    fig = plots.sweep_figures(df, [])["passivity_margin_hist.png"]
+    ax = fig.axes[0]
+    assert ax.get_xscale() == "symlog"
+    heights = [bar.get_height() for container in ax.containers for bar in container]
+    assert sum(heights) == len(margin)
+    # margins decades apart land in different bars (60 linear bins put the five smallest in one)
+    assert sum(h > 0 for h in heights) >= 4

@@ -234,23 +234,28 @@ def delay_figure(rows: list[dict]) -> "Figure":
 
 
 def overview_figure(traj: dict, rows: list[dict]) -> "Figure":
-    """Drift |x_err| over time for every case, and peak slave force / final drift per case."""
+    """Drift |x_err| over time for every case, and peak slave force and drift RMS per case (markers on
+    linear axes: a bar on a log axis starts nowhere, so 1.31 against 1.33 looked like zero against full)."""
+    rotary = traj["drift"].shape[-1] == 1  # the 1-DoF task is rotary (config.SimSpec.dof)
+    unit_x, unit_f = ("rad", "N m") if rotary else ("m", "N")
     fig, (ax0, ax1) = _subplots(2, 1, figsize=(10, 8))
     for i, row in enumerate(rows):
         ax0.plot(traj["t"][i], np.linalg.norm(traj["drift"][i], axis=-1), label=row["name"], lw=1)
     ax0.set_xlabel("time [s]")
-    ax0.set_ylabel(r"drift $|x_{err}|$")
+    ax0.set_ylabel(rf"drift $|x_{{err}}|$ [{unit_x}]")
     ax0.grid(alpha=0.3)
     ax0.legend(fontsize=7, ncol=2)
     names = [r["name"] for r in rows]
     x = np.arange(len(rows))
-    ax1.bar(x - 0.2, [r["peak_slave_force"] for r in rows], 0.4, label="peak slave force")
-    ax1.set_yscale("log")
-    ax1.set_ylabel("peak slave force / torque")
+    ax1.plot(x - 0.1, [r["peak_slave_force"] for r in rows], "o", label=f"peak slave {'torque' if rotary else 'force'}")
+    ax1.set_ylabel(f"peak slave {'torque' if rotary else 'force'} [{unit_f}]")
+    ax1.set_ylim(0, 1.25 * max(max(r["peak_slave_force"] for r in rows), 1e-12))  # room for the legend
     ax2 = ax1.twinx()
-    ax2.bar(x + 0.2, [r["drift_rms"] for r in rows], 0.4, color="C1", label="drift RMS")
-    ax2.set_ylabel("drift RMS")
+    ax2.plot(x + 0.1, [r["drift_rms"] for r in rows], "s", color="C1", label="drift RMS")
+    ax2.set_ylabel(f"drift RMS [{unit_x}]")
+    ax2.set_ylim(0, 1.25 * max(max(r["drift_rms"] for r in rows), 1e-12))
     ax1.set_xticks(x, names, rotation=30, ha="right", fontsize=7)
+    ax1.grid(alpha=0.3)
     ax1.legend(loc="upper left")
     ax2.legend(loc="upper right")
     fig.tight_layout()
@@ -294,6 +299,18 @@ def _edges(values: np.ndarray, log: bool) -> np.ndarray:
     return np.linspace(low, high + 1e-12, 21)
 
 
+MARGIN_LINEAR = 1e-12  # J: the histogram's linear range around 0
+
+
+def _margin_bins(margin: np.ndarray) -> np.ndarray:
+    """Bins that show every decade of the margins: log-spaced on each side of a linear band at 0."""
+    finite = margin[np.isfinite(margin)]
+    high = max(float(finite.max()) if finite.size else 1.0, 10 * MARGIN_LINEAR)
+    positive = np.geomspace(MARGIN_LINEAR, high * 1.0001, 40)
+    negative = -np.geomspace(1e-6, MARGIN_LINEAR, 12)
+    return np.concatenate([negative, [0.0], positive])
+
+
 def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", log_axes=()) -> "dict[str, Figure]":
     """Sweep plots: per entry of ``maps`` ({file name: ((column, label), ...)}, the kind's
     ``SweepReport.maps``; default the Euclidean drift RMS and peak slave force) those metrics against
@@ -306,6 +323,8 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", lo
         maps = {"drift_force_map.png": (("drift_rms", "drift RMS"), ("peak_slave_force", "peak slave force"))}
     for figure_name, metrics in (maps.items() if axes else []):
         metrics = [(col, label) for col, label in metrics if col in df]
+        if not metrics:
+            continue
         a0, a1 = axes[0], (axes[1] if len(axes) > 1 else None)
         width = 6.5 * len(metrics)
         if a1 is not None and _is_numeric(df[a0]) and _is_numeric(df[a1]):
@@ -347,9 +366,11 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", lo
         return figs
     fig, ax = _subplots(figsize=(7, 4))
     margin = df["min_passivity_margin"].to_numpy(float)
-    ax.hist(np.clip(margin, -1e-6, None), bins=60)
-    ax.axvline(-1e-9, color="r", ls="--", label="-1e-9 J")
-    ax.set_xlabel("min passivity margin [J] (clipped at -1e-6)")
+    ax.hist(np.clip(margin, -1e-6, None), bins=_margin_bins(margin))
+    ax.set_xscale("symlog", linthresh=MARGIN_LINEAR)  # margins span decades: 1e-12 J .. the energies handled
+    ax.axvspan(-1e-9, 0.0, color="r", alpha=0.15, label="tolerance: -1e-9 J")
+    ax.axvline(-1e-9, color="r", ls="--")
+    ax.set_xlabel("min passivity margin [J] (symlog; clipped at -1e-6)")
     ax.set_ylabel("scenarios")
     ax.set_title(f"passive: {100 * df['passive'].mean():.2f} % of {len(df)}")
     ax.legend()
