@@ -44,3 +44,17 @@ def test_the_passivity_histogram_shows_every_scenario_on_a_symlog_axis():
     assert sum(heights) == len(margin)
     # margins decades apart land in different bars (60 linear bins put the five smallest in one)
     assert sum(h > 0 for h in heights) >= 4
+
+
+def test_totals_over_the_axes_are_drawn_once_in_the_3dof_case_figure():
+    T, n = 11, 3
+    traj = {"t": np.linspace(0, 1, T), **{k: np.ones((T, n)) for k in ("x_master", "x_slave", "x_delayed", "force_master",
+                                                                         "force_slave")},
+            **{k: np.ones((T, 1)) for k in ("energy_in_slave", "energy_out_master", "energy_pc_master", "energy_in_master",
+                                            "energy_out_slave", "energy_pc_slave")},
+            "energy_drift_comp": np.linspace(0, 1, T)}
+    fig = plots.euclidean_case_figure(traj, "x", rotary=False)
+    grid = np.array(fig.axes).reshape(4, n)
+    labels = [[line.get_label() for line in ax.lines] for ax in grid[3]]
+    assert sum("$E_{ad}$" in label for column in labels for label in column) == 1  # once, not per axis
+    assert all(not ax.lines for ax in grid[2:, 1:].ravel())  # the coupled totals only in the first column

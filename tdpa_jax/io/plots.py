@@ -34,21 +34,28 @@ def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> "Figure":
         ax.plot(t, traj["force_master"][:, i], label="master $F_m$")
         ax.plot(t, traj["force_slave"][:, i], label="slave $F_s$")
         ax.set_ylabel(f"(b) {'torque' if rotary else 'force'} [{unit_f}]")
-        j = i if traj["energy_in_slave"].shape[-1] > 1 else 0
-        ax = axes[2, i]
-        ax.plot(t, traj["energy_in_slave"][:, j], label=r"$E_{in}^S$")
-        ax.plot(t, traj["energy_out_master"][:, j] - traj["energy_pc_master"][:, j], label=r"$E_{out}^M - E_{PC}^M$")
-        ax.set_ylabel("(c) master side [J]")
-        ax = axes[3, i]
-        ax.plot(t, traj["energy_in_master"][:, j], label=r"$E_{in}^M$")
-        ax.plot(t, traj["energy_out_slave"][:, j] - traj["energy_pc_slave"][:, j], label=r"$E_{out}^S - E_{PC}^S$")
-        if np.any(traj["energy_drift_comp"] > 0):
-            ax.plot(t, traj["energy_drift_comp"], label=r"$E_{ad}$")
-        ax.set_ylabel("(d) slave side [J]")
+        # the coupled PC observes one energy for all axes, the concatenated one per axis: a total is drawn
+        # once (in the first column) and labelled so, not repeated in every axis's panels
+        per_axis = traj["energy_in_slave"].shape[-1] > 1
+        j = i if per_axis else 0
+        total = "" if per_axis or n == 1 else " (all axes)"
+        if per_axis or i == 0:
+            ax = axes[2, i]
+            ax.plot(t, traj["energy_in_slave"][:, j], label=r"$E_{in}^S$" + total)
+            ax.plot(t, traj["energy_out_master"][:, j] - traj["energy_pc_master"][:, j],
+                    label=r"$E_{out}^M - E_{PC}^M$" + total)
+            ax = axes[3, i]
+            ax.plot(t, traj["energy_in_master"][:, j], label=r"$E_{in}^M$" + total)
+            ax.plot(t, traj["energy_out_slave"][:, j] - traj["energy_pc_slave"][:, j], label=r"$E_{out}^S - E_{PC}^S$" + total)
+        if i == 0 and np.any(traj["energy_drift_comp"] > 0):  # E_ad is the compensator's total over the axes
+            axes[3, i].plot(t, traj["energy_drift_comp"], label=r"$E_{ad}$" + (" (all axes)" if n > 1 else ""))
+        axes[2, i].set_ylabel("(c) master side [J]")
+        axes[3, i].set_ylabel("(d) slave side [J]")
         ax.set_xlabel("time [s]")
         for ax in axes[:, i]:
             ax.grid(alpha=0.3)
-            ax.legend(loc="upper left", fontsize=7)
+            if ax.lines:
+                ax.legend(loc="upper left", fontsize=7)
         if n > 1:
             axes[0, i].set_title("xyz"[i])
     fig.suptitle(title)
