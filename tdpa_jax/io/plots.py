@@ -135,14 +135,14 @@ def se3_teleop_figure(traj: dict, title: str) -> "Figure":
     return fig
 
 
-def spectrum_figure(freqs, spectra, names: list[str], title: str) -> "Figure":
-    """Amplitude spectra (one line per case, log scale), e.g. of the master force: the impedance PC's
-    high-frequency oscillations show as the tail above a few Hz."""
+def spectrum_figure(freqs, spectra, names: list[str], title: str, unit: str = "PSD") -> "Figure":
+    """Spectra (one line style per case, log scale), e.g. the master force's PSD: the impedance PC's
+    high-frequency oscillations show as the band above a few Hz."""
     fig, ax = _subplots(figsize=(8, 4))
-    for spectrum, name in zip(spectra, names):
-        ax.semilogy(freqs[1:], spectrum[1:] + 1e-12, lw=0.7, label=name)
+    for k, (spectrum, name) in enumerate(zip(spectra, names)):
+        ax.semilogy(freqs[1:], spectrum[1:] + 1e-30, ["-", "--", ":", "-."][k % 4], lw=1.0, label=name)
     ax.set_xlabel("frequency [Hz]")
-    ax.set_ylabel("amplitude [N]")
+    ax.set_ylabel(unit)
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)

@@ -95,12 +95,14 @@ def comparison_table(rows: list[dict]) -> str:
 
 
 def master_spectra(traj: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(frequencies [Hz], amplitude spectra (cases, f)) of |force part of F_m| at the recording rate."""
+    """(frequencies [Hz], power spectral densities (cases, f) [N^2/Hz]) of |force part of F_m| at the
+    recording rate: Welch's estimate (Hann segments of up to 256 samples, half overlapping), whose
+    averaging shows the PC's high-frequency chatter as a band, not as a raw periodogram's noise."""
+    from scipy.signal import welch
+
     t = traj["t"][0]
     force = np.linalg.norm(traj["wrench_master"][..., 3:], axis=-1)
-    force = force - force.mean(axis=-1, keepdims=True)
-    spectrum = np.abs(np.fft.rfft(force * np.hanning(force.shape[-1]), axis=-1)) * 2 / force.shape[-1]
-    return np.fft.rfftfreq(force.shape[-1], d=float(t[1] - t[0])), spectrum
+    return welch(force, fs=1.0 / float(t[1] - t[0]), nperseg=min(256, force.shape[-1]), detrend="constant", axis=-1)
 
 
 def _extra_files(study, rows) -> dict[str, bytes]:
@@ -114,7 +116,8 @@ def figures_of_study(study, rows: list[dict], traj: dict) -> dict:
     freqs, spectra = master_spectra(traj)
     return {**se3_study.figures_of_study(study, rows, traj),
             "master_spectrum.png": plots.spectrum_figure(freqs, spectra, [c.name for c in study.cases],
-                                                         "|F_m| amplitude spectrum (master force)")}
+                                                         "master force |F_m|: power spectral density (Welch)",
+                                                         "PSD [N$^2$/Hz]")}
 
 
 def build_with_slave(study: DeviceStudySpec):
