@@ -37,9 +37,8 @@ import jax.numpy as jnp
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from ..io.config import StudyError, _deep_merge, _dotted, _format, _reject_nonfinite
+from ..io.config import StudyError, _deep_merge, _dotted, _format, _reject_nonfinite, load_config
 from ..kinds import BUILTIN_DIR, DEFAULT_KIND, KINDS, get_kind, load_study, resolve_study
-from ..io.storage import read_toml
 
 
 MAX_SCENARIOS = 2**31 - 1
@@ -197,13 +196,8 @@ def builtin_sweeps() -> dict[str, Path]:
 def load_sweep(path_or_name: str, quick: bool = False, overrides: dict | None = None) -> SweepSpec:
     """A sweep TOML path, or a built-in sweep name (listed by ``tdpa-jax studies``); ``overrides``
     (``config.parse_overrides``: the CLI's ``--set``) are merged over its table before validation."""
-    builtins = builtin_sweeps()
-    path = builtins.get(path_or_name, Path(path_or_name))
-    raw = _deep_merge(read_toml(path, f"sweep config (built-ins: {', '.join(builtins)})", StudyError), overrides or {})
-    try:
-        return parse_sweep(raw, path.parent, quick)
-    except StudyError as err:
-        raise StudyError(f"{path}: {err}") from None
+    return load_config(path_or_name, builtin_sweeps(), "sweep config",
+                       lambda raw, folder: parse_sweep(raw, folder, quick), overrides)
 
 
 def _validate_params(sweep: SweepSpec):

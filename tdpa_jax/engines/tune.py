@@ -49,10 +49,10 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, ValidationError
 
-from ..io.config import NonNeg, Pos, StudyError, _deep_merge, _format, _Strict, check_out_dir
+from ..io.config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir, load_config
 from ..kinds import KINDS
 from ..kinds.teleop import apply_gains, objective  # noqa: F401  (the 1-DoF/3-DoF objective, as before kinds)
-from ..io.storage import atomic_write, package_versions, read_toml, strict_json
+from ..io.storage import atomic_write, package_versions, strict_json
 
 BUILTIN_DIR = Path(__file__).resolve().parent.parent / "studies" / "tune"
 THETA_LIMIT = 30.0  # |theta| clip: K stays in [2 sigmoid(-30), 2 sigmoid(30)], strictly inside (0, 2)
@@ -206,13 +206,8 @@ def builtin_tunes() -> dict[str, Path]:
 def load_tune(path_or_name: str, quick: bool = False, overrides: dict | None = None):
     """(spec, train, holdout) of a tuning TOML path or built-in name; ``overrides`` (the CLI's ``--set``,
     ``config.parse_overrides``) are merged over its table before validation."""
-    builtins = builtin_tunes()
-    path = builtins.get(path_or_name, Path(path_or_name))
-    raw = _deep_merge(read_toml(path, f"tuning config (built-ins: {', '.join(builtins)})", StudyError), overrides or {})
-    try:
-        return parse_tune(raw, path.parent, quick)
-    except StudyError as err:
-        raise StudyError(f"{path}: {err}") from None
+    return load_config(path_or_name, builtin_tunes(), "tuning config",
+                       lambda raw, folder: parse_tune(raw, folder, quick), overrides)
 
 
 # ------------------------------------------------------------------ parameters and objective

@@ -255,6 +255,19 @@ def parse_overrides(items: list[str]) -> dict:
     return merged
 
 
+def load_config(path_or_name: str, builtins: dict, what: str, parse, overrides: dict | None = None):
+    """A built-in config by name or a TOML path, ``overrides`` (``parse_overrides``) merged over its table,
+    validated by ``parse(raw, folder)``; every failure is a StudyError naming the file."""
+    from .storage import read_toml
+
+    path = builtins.get(path_or_name, Path(path_or_name))
+    raw = _deep_merge(read_toml(path, f"{what} (built-ins: {', '.join(builtins)})", StudyError), overrides or {})
+    try:
+        return parse(raw, path.parent)
+    except StudyError as err:
+        raise StudyError(f"{path}: {err}") from None
+
+
 def _toml_string(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
