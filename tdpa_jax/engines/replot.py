@@ -19,7 +19,9 @@ import numpy as np
 from ..io import plots
 from ..io.config import RUN_RECORD, StudyError, check_out_dir
 from ..io.storage import atomic_write
-from ..kinds import get_kind, parse_any_study
+from ..kinds import get_kind, kind_of
+from ..kinds.euclidean_study import TRAJECTORIES
+from ..kinds.registry import study_from_dump
 
 
 def _json(path: Path) -> dict:
@@ -37,11 +39,9 @@ def _npz(path: Path) -> dict:
 
 
 def study_figures(folder: Path) -> dict:
-    config = _json(folder / RUN_RECORD)["config"]
-    study = parse_any_study({k: config[k] for k in ("name", "description", "kind", "sim", "cases") if k in config})
-    kind = get_kind(getattr(study, "kind", "teleop"))
+    study = study_from_dump(_json(folder / RUN_RECORD)["config"])
     rows = _json(folder / "summary.json")["cases"]
-    return kind.figures(study, rows, _npz(folder / "trajectories.npz"))
+    return kind_of(study).figures(study, rows, _npz(folder / TRAJECTORIES))
 
 
 def sweep_figures(folder: Path) -> dict:

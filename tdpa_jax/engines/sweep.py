@@ -34,7 +34,7 @@ from ..kinds import scenario
 from ..io.config import StudyError, check_out_dir
 from ..io.storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
                           remove_stale_temp_files, strict_json)
-from ..kinds.base import MJX_COMPILE_NOTE
+from ..kinds.base import compiling_line
 from .sampling import SweepSpec, log_axes, sample, sweep_study
 
 
@@ -280,9 +280,7 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
                desc=sweep.name, disable=not progress, smoothing=0.1)
     t_start, ran = time.perf_counter(), 0
     if todo and runner.compiled is None and progress:
-        mjx = MJX_COMPILE_NOTE if sweep.study_kind().mjx else ""
-        tqdm.write(f"compiling the chunk program ({mjx}kept in the compilation cache: a rerun skips most of it)...",
-                   file=sys.stderr)
+        tqdm.write(compiling_line(sweep.study_kind().mjx, " the chunk program"), file=sys.stderr)
 
     def write(c, pending):
         nonlocal ran

@@ -22,8 +22,10 @@ from typing import Any, Callable, Mapping, NamedTuple
 from ..io.config import StudyError
 
 
-# what to expect while an MJX kind compiles (the progress line before a compilation)
-MJX_COMPILE_NOTE = "MJX: 1-3 min on a CPU, about 1 min on a GPU; "
+def compiling_line(mjx: bool, what: str = "") -> str:
+    """The progress line before a compilation: what to expect (an MJX kind compiles for minutes on a CPU)."""
+    expect = "MJX: 1-3 min on a CPU, about 1 min on a GPU; " if mjx else ""
+    return f"compiling{what} ({expect}kept in the compilation cache: a rerun skips most of it)..."
 
 
 def dotted_leaves(d: dict, prefix: str = ""):

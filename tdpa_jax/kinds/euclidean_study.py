@@ -19,6 +19,7 @@ from ..io.config import RUN_RECORD, StudyError, StudySpec, check_run_dir, operat
 from ..io.storage import atomic_write, git_commit, package_versions, strict_json
 from ..loops import teleop
 from . import scenario
+from .base import compiling_line
 
 
 def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
@@ -98,16 +99,18 @@ def _recorded_files(root: Path) -> set[str]:
 
 def run_record(study, files: list[str]) -> dict:
     """run.json: what a run's results were computed from, so that they can be redone and checked."""
-    return {"study": study.name, "kind": getattr(study, "kind", "teleop"), "config": study.model_dump(mode="json"),
+    from .registry import kind_of
+
+    return {"study": study.name, "kind": kind_of(study).name, "config": study.model_dump(mode="json"),
             "precision": str(jnp.dtype(jnp.result_type(float))), "devices": [str(d) for d in jax.devices()],
             "git_commit": git_commit(), "versions": package_versions(), "files": files + [RUN_RECORD]}
 
 
-def compile_and_run(fn, params, batch: int, steps: int, progress=None, note: str = ""):
+def compile_and_run(fn, params, batch: int, steps: int, progress=None, mjx: bool = False):
     """AOT-compile ``fn(params)``, run it once; (outputs, timing dict). Shared by every study kind.
-    ``progress`` gets a line before the compilation (``note``: what to expect, ``base.MJX_COMPILE_NOTE``)."""
+    ``progress`` gets a line before the compilation (``base.compiling_line``; ``mjx``: an MJX program)."""
     if progress is not None:
-        progress(f"compiling ({note}kept in the compilation cache: a rerun skips most of it)...")
+        progress(compiling_line(mjx))
     t0 = time.perf_counter()
     compiled = fn.lower(params).compile()
     t1 = time.perf_counter()

@@ -84,8 +84,13 @@ def run_study(study, out_dir=None, figures: bool = True, progress=print) -> dict
     return kind_of(study).run(study, out_dir, figures=figures, progress=progress)
 
 
+def study_from_dump(dump: dict):
+    """A study of any kind from its ``model_dump()`` (run.json's config), validated again."""
+    return parse_any_study({key: dump[key] for key in ("name", "description", "kind", "sim", "cases") if key in dump})
+
+
 def with_duration(study, duration: float):
     """The same study (any kind) with sim.duration replaced, validated again (delays, ranges)."""
     raw = study.model_dump()
     raw["sim"]["duration"] = duration
-    return parse_any_study({key: raw[key] for key in ("name", "description", "kind", "sim", "cases") if key in raw})
+    return study_from_dump(raw)

@@ -245,14 +245,13 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     if out_dir is not None:
         check_run_dir(Path(out_dir), study.name)
     model, config, params, in_axes, ratios = build(study)
-    from .base import MJX_COMPILE_NOTE
     from .euclidean_study import compile_and_run, table_files, trajectory_files, write_all
     from ..slaves.sam import plant, simulate
 
     mx, sites = plant.put(model)
     progress(f"study {study.name}: {len(study.cases)} cases x {config.steps} steps (SAM whole-body control, MJX)")
     (summary, records), timing = compile_and_run(simulate.batched_rollout(mx, sites, config, in_axes), params,
-                                                 len(study.cases), config.steps, progress, MJX_COMPILE_NOTE)
+                                                 len(study.cases), config.steps, progress, mjx=True)
     rows = case_rows(study, summary, ratios)
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows,
               "timing": timing, "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))}

@@ -294,7 +294,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
 
     from ..loops import se3_teleop
     from ..io import sizes
-    from .base import MJX_COMPILE_NOTE
+    from .registry import kind_of
     from .euclidean_study import compile_and_run, table_files, trajectory_files, verdict_counts, write_all
 
     for indices, params, _, cfg in batches.values():
@@ -310,7 +310,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
         if all(axis is None for axis in jax.tree.leaves(in_axes, is_leaf=lambda x: x is None)):  # a batch of one
             params, in_axes = jax.tree.map(lambda x: np.asarray(x)[None], params), jax.tree.map(lambda _: 0, params)
         (summary, rec), t = compile_and_run(se3_teleop.batched_rollout(make_slave, cfg, in_axes), params, len(indices),
-                                            cfg.steps, progress, MJX_COMPILE_NOTE if "MJX" in what else "")
+                                            cfg.steps, progress, mjx=kind_of(study).mjx)
         order += indices
         summaries.append(summary)
         records.append(rec)
