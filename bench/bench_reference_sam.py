@@ -49,12 +49,14 @@ import numpy as np  # noqa: E402
 
 from tdpa_jax import kinds
 from tdpa_jax.loops import se3_teleop  # noqa: E402
-from tdpa_jax.slaves.sam import plant, teleop
+from tdpa_jax.slaves.sam import physics, plant, teleop
 from tdpa_jax.kinds import sam_teleop_study  # noqa: E402
 
 study = kinds.resolve_study("ch5-sam-teleop")
-study = study.model_copy(update={"sim": study.sim.model_copy(update={"duration": args.seconds})})
-batches, model = sam_teleop_study.build(study)
+# the reference integrates the controller's model with mj_step: the controller-model plant
+study = study.model_copy(update={"sim": study.sim.model_copy(update={"duration": args.seconds, "plant": "controller-model"})})
+batches, models = sam_teleop_study.build(study)
+model = models.controller
 assert len(batches) == 1, "all ch5-sam-teleop cases are one coupled group"
 _, base, base_axes, cfg = next(iter(batches.values()))
 cfg = cfg._replace(record_every=1)
@@ -406,7 +408,7 @@ if args.components:
 
 
 def tdpa(params):
-    state, summary, records = se3_teleop.rollout(teleop.make_slave(*plant.put(model))(params), cfg, params)
+    state, summary, records = se3_teleop.rollout(teleop.make_slave(physics.put(models))(params), cfg, params)
     return state.slave.q, summary.slave_feasible_fraction, records
 
 

@@ -2,6 +2,8 @@
 # GPU measurements of the study kinds in the engines (issue 18), as run through the device tool:
 #   run(command="bash bench/gpu_kinds.sh sweep", carry=[".whl"])   # mc-sam-wbc, chunked vs in memory
 #   run(command="bash bench/gpu_kinds.sh tune", carry=[".whl"])    # tune-sam-teleop: seconds an iteration
+#   run(command="bash bench/gpu_kinds.sh plant", carry=[".whl"])   # issue 19: MuJoCo plant vs raw mjx.step
+#   run(command="bash bench/gpu_kinds.sh studies19", carry=[".whl"])  # issue 19: the SAM studies on both plants
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic and their dependencies).
 # Results go to $OUT (the device tool's output folder) and are copied into bench/results/ by hand.
 set -euo pipefail
@@ -34,5 +36,23 @@ tune)
         echo "tune-sam-teleop (2 iterations, $precision) wall: $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
         cp "/tmp/tune-$precision/summary.json" "$OUT/${card}_tune_sam_teleop_2it_${precision}.json"
     done
+    ;;
+plant)
+    # the SAM teleoperation step on the MuJoCo plant and on the controller-model plant beside raw mjx.step (issue 19)
+    python3 bench/bench_wbc.py --loop teleop --batches 16384,65536 --steps 200 --precision float32 \
+        --json "$OUT/${card}_bench_teleop_plants_f32.json"
+    ;;
+studies19)
+    # ch4-wbc and ch5-sam-teleop on both plants, and sam-robustness (float64, as the CLI's default)
+    for study in ch4-wbc ch5-sam-teleop; do
+        for plant in mujoco controller-model; do
+            python3 -m tdpa_jax run "$study" --out "/tmp/$study-$plant" --set "sim.plant=$plant" -q
+            mkdir -p "$OUT/$study-$plant"
+            cp /tmp/$study-$plant/summary.json /tmp/$study-$plant/*.md /tmp/$study-$plant/*.png "$OUT/$study-$plant/" 2>/dev/null || true
+        done
+    done
+    python3 -m tdpa_jax run sam-robustness --out /tmp/sam-robustness -q
+    mkdir -p "$OUT/sam-robustness"
+    cp /tmp/sam-robustness/summary.json /tmp/sam-robustness/delay.png "$OUT/sam-robustness/" 2>/dev/null || true
     ;;
 esac

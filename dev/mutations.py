@@ -1,4 +1,4 @@
-"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ...") and 21 ("package: ...", "cli: ...", "plot: ..."): apply plausible one-line mutations of the numerics and the hard
+"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ..."): apply plausible one-line mutations of the numerics and the hard
 edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
 (the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
 on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
@@ -64,6 +64,14 @@ MUTATIONS = [
     ("cli: -q keeps info", "tdpa_jax/cli.py", "    level = logging.WARNING if args.quiet else", "    level = logging.INFO if args.quiet else", ["tests/test_config.py::test_quiet_keeps_only_warnings_and_verbose_adds_detail"]),
     ("plot: trajectories not saved", "tdpa_jax/kinds/euclidean_study.py", "    np.savez_compressed(buf, **traj)", "    np.savez_compressed(buf)", ["tests/test_config.py::test_plot_redraws_a_runs_figures_from_its_files_alone"]),
     ("plot: the library switches the backend", "tdpa_jax/io/plots.py", "    fig = Figure(figsize=figsize)", "    import matplotlib; matplotlib.use(\"Agg\"); fig = Figure(figsize=figsize)", ["tests/test_packaging.py::test_figures_leave_the_users_matplotlib_backend_and_pyplot_alone"]),
+    ("physics: rotors not clamped", "tdpa_jax/slaves/sam/physics.py", "        rotor.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE", "        rotor.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE", ["tests/test_sam_physics.py::test_no_actuator_is_ever_driven_beyond_its_limit"]),
+    ("physics: cable force not compensated", "tdpa_jax/slaves/sam/physics.py", "    command = tau - state.suspension_force", "    command = tau", ["tests/test_sam_physics.py::test_cables_carry_the_weight_at_rest"]),
+    ("physics: rotor drag sign", "tdpa_jax/slaves/sam/physics.py", "        rotor.gear = [0.0, 0.0, 1.0, 0.0, 0.0, signs[k] * g.drag_ratio]", "        rotor.gear = [0.0, 0.0, 1.0, 0.0, 0.0, g.drag_ratio]", ["tests/test_sam_physics.py::test_mujoco_and_controller_model_plants_agree_without_mismatch"]),
+    ("physics: payload not applied", "tdpa_jax/slaves/sam/physics.py", "    mass = (mx.body_mass * scale).at[h.payload].set(p.payload_mass)", "    mass = (mx.body_mass * scale).at[h.payload].set(0.0)", ["tests/test_sam_physics.py::test_a_payload_raises_the_tracking_error"]),
+    ("physics: contact wrench in the world frame", "tdpa_jax/slaves/sam/physics.py", "jnp.concatenate([R.T @ torque, R.T @ f[:3]])", "jnp.concatenate([torque, f[:3]])", ["tests/test_sam_physics.py::test_static_press_contact_force_matches_mujoco_c"]),
+    ("physics: cable rest length unstretched", "tdpa_jax/slaves/sam/physics.py", "    return lengths - tensions / stiffness, tensions", "    return lengths, tensions", ["tests/test_sam_physics.py::test_cable_rest_lengths_balance_the_weight"]),
+    ("physics: the loop's wall instead of MuJoCo's contact", "tdpa_jax/loops/se3_teleop.py", "    wrench_env = report.wrench_env", "    wrench_env = wrench_wall", ["tests/test_sam_teleop.py::test_mujoco_plant_drift_derivatives_in_k_R_and_K_T_match_finite_differences"]),
+    ("physics: plant error accepted on the controller-model plant", "tdpa_jax/kinds/sam_wbc_study.py", '    if sim is not None and sim.plant == "controller-model":', "    if False:", ["tests/test_sam_physics.py::test_plant_errors_need_the_mujoco_plant"]),
 ]
 only = sys.argv[1:]
 results = []

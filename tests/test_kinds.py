@@ -99,9 +99,10 @@ def test_sampled_values_are_the_values_in_the_rollout_parameters(path):
         np.testing.assert_array_equal(np.asarray(params.forward.loss_bad), np.where(gilbert, 1.0, values["channel.forward.loss"]))
     if "slave.k_v" in values:
         np.testing.assert_array_equal(np.asarray(params.slave_pd.k_v), values["slave.k_v"])
-    if "slave.mass_scale" in values:
-        np.testing.assert_array_equal(np.asarray(params.slave.plant.mass_scale), values["slave.mass_scale"][:, None]
-                                      * np.ones_like(np.asarray(params.slave.plant.mass_scale)))
+    if "slave.mass_scale" in values:  # the MuJoCo plant's bodies (platform, links 1-7; the controller keeps its model)
+        bodies = np.asarray(params.slave.physics.mass_scale)[:, 1:9]
+        np.testing.assert_allclose(bodies, values["slave.mass_scale"][:, None] * np.ones_like(bodies), rtol=1e-7)
+        np.testing.assert_array_equal(np.asarray(params.slave.plant.mass_scale), 1.0)
     again, _ = runner.params(ids[3:5])  # a scenario's parameters depend on (seed, id) alone
     np.testing.assert_array_equal(np.asarray(again.forward.key), np.asarray(params.forward.key)[3:5])
 
@@ -158,7 +159,7 @@ def test_wbc_sweep_samples_into_the_controller_and_plant_and_checks_against_a_ba
         np.testing.assert_allclose(np.asarray(getattr(gains, name)), values[name][:, None, None] * np.eye(6), rtol=1e-7)
     for name in ("K_m", "K_d10", "k_v", "k_w"):
         np.testing.assert_allclose(np.asarray(getattr(gains, name)), values[name], rtol=1e-7)
-    mass_scale = np.asarray(params.plant.mass_scale)  # (scenario, body)
+    mass_scale = np.asarray(params.physics.mass_scale)[:, 1:9]  # (scenario, body): the MuJoCo plant's platform and links
     np.testing.assert_allclose(mass_scale, values["mass_scale"][:, None] * np.ones_like(mass_scale), rtol=1e-7)
     assert len(set(values["projection"])) == 2 and len(set(values["tau_mu"])) == 2  # both structures in one program
 

@@ -1,6 +1,8 @@
 """The SE(3) P-F loop with the SAM as slave through the ch5-sam-teleop study (shortened): one compiled batch
-of five cases, zero delay (compensator on), 700 ms RTT without and with the SE(3) compensator, a jittery
-lossy channel, and a wall contact (float64); and forward-mode derivatives of the drift in k_R, K_T."""
+of five cases on the controller-model plant (the thesis's free-flying runs, the loop's plane wall), zero
+delay (compensator on), 700 ms RTT without and with the SE(3) compensator, a jittery lossy channel, and a
+wall contact (float64); and on the MuJoCo plant, forward-mode derivatives of the drift in k_R, K_T with
+a payload pressing a MuJoCo contact wall and a cable-suspended case in the same batch."""
 import copy
 import json
 import tomllib
@@ -14,7 +16,8 @@ import pytest
 from tdpa_jax.io import config
 from tdpa_jax import kinds
 from tdpa_jax.core import lie
-from tdpa_jax.slaves.sam import plant, teleop
+from tdpa_jax.loops import se3_teleop
+from tdpa_jax.slaves.sam import physics, teleop
 from tdpa_jax.kinds import sam_teleop_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,7 +28,7 @@ K_COMP = 0.02
 def study_with(**sim):
     """ch5-sam-teleop shortened to 5 s (the operator's motion compressed), plus a jittery lossy case and a wall."""
     raw = copy.deepcopy(RAW)
-    raw["sim"].update(sim)
+    raw["sim"].update(plant="controller-model", **sim)
     raw["defaults"]["operator"] = {"reference": {
         "times": [0.0, 0.3, 2.0, 2.5, 3.5],
         "translations": [[0, 0, 0], [0, 0, 0], [0.3, 0.1, -0.2], [0.3, 0.1, -0.2], [0.1, 0.0, -0.1]],
@@ -54,7 +57,8 @@ def test_study_outputs(runs):
                                                      "jitter-loss", "wall"]
     required = {"name", "rtt_ms", "compensator", "pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drift_max",
                 "peak_force_master", "peak_torque_master", "peak_force_slave", "peak_torque_slave",
-                "min_passivity_margin", "passive", "thrust_feasible_fraction"}
+                "min_passivity_margin", "passive", "thrust_feasible_fraction", "plant", "suspension", "payload_kg",
+                "thrust_saturated_fraction", "torque_saturated_fraction"}
     for case in summary["cases"]:
         assert required <= set(case) and case["passive"] and case["finite"]
         assert (out / f"case-{case['name']}.png").stat().st_size > 10_000
@@ -150,38 +154,59 @@ def test_wall_contact_is_felt_on_the_master_and_stops_the_tool(runs):
 
 @pytest.fixture(scope="module")
 def drift_jvp():
-    """Final position + rotation drift of a 0.5 s rollout (100 ms RTT, the operator moving from t = 0) as a
-    function of theta = (k_R, K_T scale), with its directional derivative (forward mode, exact PC law)."""
+    """On the MuJoCo plant, final position + rotation drift of 0.5 s rollouts (100 ms RTT, the operator moving
+    from t = 0) as a function of theta = (k_R, K_T scale), with its directional derivative (forward mode, exact
+    PC law), and every case's Summary: 0 free-flying, 1 with a 3 kg payload pressing a MuJoCo contact wall
+    (the tool reaches it after ~1 cm), 2 cable-suspended. One batch, one compilation."""
     raw = copy.deepcopy(RAW)
-    raw["sim"].update(duration=0.5)
+    raw["sim"].update(duration=0.5, plant="mujoco")
     raw["defaults"].update(rtt_ms=100.0, operator={"reference": {
         "times": [0.0, 0.5], "translations": [[0, 0, 0], [0.1, 0.05, -0.05]], "rotations": [[0, 0, 0], [0.0, 0.1, 0.1]]}})
-    raw["cases"] = [{"name": "gradient", "compensator": "se3"}]
+    raw["cases"] = [{"name": "gradient", "compensator": "se3"},
+                    {"name": "contact", "compensator": "se3", "slave": {"payload_kg": 3.0},
+                     "wall": {"point": [0.0, 0.0, -0.04], "normal": [0.0, 0.0, 1.0], "stiffness": 1.0}},
+                    {"name": "cables", "compensator": "se3", "slave": {"suspension": "cables"}}]
     study = kinds.parse_any_study(raw)
-    batches, model = sam_teleop_study.build(study)
+    batches, models = sam_teleop_study.build(study)
     (_, params, in_axes, cfg), = batches.values()
-    params = jax.tree.map(lambda x, axis: x[0] if axis == 0 else x, params, in_axes)  # the one case, unbatched
     cfg = cfg._replace(record_every=0)
-    mx, sites = plant.put(model)
+    slave_of = teleop.make_slave(physics.put(models))
+    axes = in_axes._replace(k_rot=0, K_trans=0)
+    n = len(study.cases)
 
     def cost(theta):
-        p = params._replace(k_rot=theta[0], K_trans=theta[1] * jnp.eye(3))
-        summary = teleop.rollout(mx, sites, cfg, p)[1]
-        return summary.pos_drift_final + summary.rot_drift_final, summary.pc_fraction_slave
+        p = params._replace(k_rot=jnp.full(n, theta[0]), K_trans=theta[1] * jnp.broadcast_to(jnp.eye(3), (n, 3, 3)))
+        summary = jax.vmap(lambda q: se3_teleop.rollout(slave_of(q), cfg, q)[1], in_axes=(axes,))(p)
+        return summary.pos_drift_final + summary.rot_drift_final, summary
 
-    return jax.jit(lambda theta, direction: jax.jvp(cost, (theta,), (direction, ))[::1])
+    return jax.jit(lambda theta, direction: jax.jvp(cost, (theta,), (direction,)))
 
 
 @pytest.mark.slow
-def test_drift_derivatives_in_k_R_and_K_T_match_finite_differences(drift_jvp):
+def test_mujoco_plant_drift_derivatives_in_k_R_and_K_T_match_finite_differences(drift_jvp):
+    """Case 0 (no contact): the jvp against central differences; the contact and cable cases: finite."""
     theta = np.array([0.02, 0.02])
-    (value, pc_fraction), (derivative, _) = drift_jvp(theta, np.array([1.0, 0.0]))
-    assert pc_fraction > 0.01  # the PC switches inside the horizon: the exact law is differentiated
+    (value, summary), (derivative, _) = drift_jvp(theta, np.array([1.0, 0.0]))
+    assert summary.pc_fraction_slave[0] > 0.01  # the PC switches inside the horizon: the exact law is differentiated
+    assert summary.peak_force_env[0] == 0.0 and summary.peak_force_env[1] > 5.0  # case 1 touches the wall
     for direction in (np.array([1.0, 0.0]), np.array([0.0, 1.0]), np.array([0.6, -0.8])):
         (value, _), (derivative, _) = drift_jvp(theta, direction)
         h = 1e-6
-        plus = float(drift_jvp(theta + h * direction, direction)[0][0])
-        minus = float(drift_jvp(theta - h * direction, direction)[0][0])
+        plus = float(drift_jvp(theta + h * direction, direction)[0][0][0])
+        minus = float(drift_jvp(theta - h * direction, direction)[0][0][0])
         fd = (plus - minus) / (2 * h)
-        assert np.isfinite(float(value)) and np.isfinite(float(derivative))
-        np.testing.assert_allclose(float(derivative), fd, rtol=1e-3, atol=1e-9)
+        assert np.all(np.isfinite(np.asarray(value))) and np.all(np.isfinite(np.asarray(derivative)))
+        assert abs(float(derivative[0])) > 0
+        np.testing.assert_allclose(float(derivative[0]), fd, rtol=1e-3, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_mujoco_plant_stays_passive_with_payload_contact_and_cables(drift_jvp):
+    """Mismatch (payload), MuJoCo contact and the cables: the PCs keep every case passive, nothing is applied
+    beyond an actuator's range, and the cables leave the rotors saturating at zero thrust (they only stabilise)."""
+    _, summary = drift_jvp(np.array([0.02, 0.02]), np.array([1.0, 0.0]))[0]
+    assert np.all(np.asarray(summary.finite))
+    assert np.all(np.asarray(summary.min_passivity_margin) >= -1e-9)
+    assert np.all(np.asarray(summary.actuator_limit_excess) == 0.0)
+    assert summary.slave_feasible_fraction[0] == 1.0  # free-flying: the allocation stays in [0, u_max]
+    assert summary.thrust_saturated_fraction[2] > 0.0  # suspended: small stabilising demands dip below zero

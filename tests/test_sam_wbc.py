@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tdpa_jax.core import trajectory
-from tdpa_jax.slaves.sam import plant, simulate, thrust, wbc
+from tdpa_jax.slaves.sam import physics, plant, simulate, thrust, wbc
 
 TABLE_4_1 = dict(k_v=500.0, k_w=300.0, K_D=np.diag([100.0, 100, 300, 230, 230, 230]))
 
@@ -262,9 +262,10 @@ def rollout_jvp(sam):
 
     def cost(theta):
         g = gains(K_Pb=theta[1], K_Db=theta[2], K_m=theta[3], K_d10=theta[4])._replace(K_D=theta[0] * TABLE_4_1["K_D"])
-        params = simulate.TrackingParams(g, ref, plant.nominal_params(model), np.asarray(model.key_qpos[0]), np.zeros(13),
-                                         np.linalg.pinv(B), 150.0, np.full(13, np.inf))
-        s = simulate.rollout(mx, sites, config, params)[1]
+        params = simulate.TrackingParams(g, ref, plant.nominal_params(model), physics.nominal_physics(model, 150.0),
+                                         np.asarray(model.key_qpos[0]), np.zeros(13), np.linalg.pinv(B), 150.0,
+                                         np.full(13, np.inf))
+        s = simulate.rollout(physics.OnDevice(mx, sites, None, None), config, params)[1]  # the controller-model plant
         return jnp.sum(s.mean_abs_position_error) + jnp.sum(s.mean_abs_rpy_error) + 1e-3 * s.mean_base_sq
 
     return jax.jit(lambda theta, direction: jax.jvp(cost, (theta,), (direction,)))

@@ -37,22 +37,29 @@ class TeleopStudySpec(_Strict):
 
 def parse_teleop_study(raw: dict, file_names: bool = True) -> TeleopStudySpec:
     def check_slave(case, sim):
-        sam_wbc_study.check_gains(case.slave)
+        sam_wbc_study.check_gains(case.slave, sim, "slave.")
         se3_study.check_explicit_bounds(case, symmetric_gain("slave.K_D", case.slave.K_D, True), sim.dt)
 
     cases, sim = se3_study.parse_cases(raw, TeleopCaseSpec, TeleopSimSpec, check_slave, file_names)
+    sam_wbc_study.check_plant_sim(sim)
     return TeleopStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
 
 
 def case_builder(study: TeleopStudySpec):
-    """(per_case(i, case, forward, backward) -> SE3TeleopParams, model). The model-dependent parts of a
+    """(per_case(i, case, forward, backward) -> SE3TeleopParams, models). The model-dependent parts of a
     case (initial pose and its tool position, the damping bound, which call MuJoCo's C API) are computed
-    once per distinct (q0, K_D): a sweep chunk of 10^4 scenarios usually has one."""
+    once per distinct (q0, K_D): a sweep chunk of 10^4 scenarios usually has one.
+
+    With the MuJoCo plant a wall (``wall.stiffness`` > 0 in any case) is a MuJoCo contact plane
+    (``sim.contact``), so the loop's own plane spring is switched off (its stiffness 0)."""
     from ..slaves.sam import plant, teleop
 
-    model = sam_wbc_study.model_of(study)
+    mujoco_wall = study.sim.plant == "mujoco" and any(c.wall.stiffness > 0 for c in study.cases)
+    models = sam_wbc_study.sam_models(study, wall=mujoco_wall)
+    model = models.controller
     B_pinv = np.linalg.pinv(sam_wbc_study.allocation(study))
-    nominal = plant.nominal_params(model)
+    limits = sam_wbc_study.torque_limits(model)
+    u_max = study.sim.octarotor.u_max
     at_q0 = {}
 
     def model_parts(case):
@@ -68,14 +75,22 @@ def case_builder(study: TeleopStudySpec):
 
     def per_case(i, case, forward, backward):
         q0, K_D, tool_position = model_parts(case)
-        slave = teleop.SamSlaveParams(
-            wbc=sam_wbc_study.wbc_gains(case.slave),
-            plant=nominal._replace(mass_scale=np.full(model.nbody, case.slave.mass_scale)),
-            q0=q0, thrust_pinv=B_pinv, u_max=study.sim.octarotor.u_max)
+        own, physics_params = sam_wbc_study.plant_params(models, case.slave, u_max, study.sim, case.name)
+        if case.wall.stiffness > 0 and mujoco_wall:
+            physics_params = physics_params._replace(wall_point=tool_position + np.asarray(case.wall.point, float),
+                                                     wall_normal=np.asarray(case.wall.normal, float))
+        elif mujoco_wall:  # this case has no wall: the plane far behind the tool
+            physics_params = physics_params._replace(wall_point=tool_position - 100.0 * np.asarray(case.wall.normal, float),
+                                                     wall_normal=np.asarray(case.wall.normal, float))
+        slave = teleop.SamSlaveParams(wbc=sam_wbc_study.wbc_gains(case.slave), plant=own, physics=physics_params,
+                                      q0=q0, thrust_pinv=B_pinv, u_max=u_max, torque_limits=limits)
         pd = se3_study.slave_pd(case.slave.k_v, case.slave.k_w, K_D, case)
-        return se3_study.case_params(case, pd, slave, forward, backward, tool_position)
+        params = se3_study.case_params(case, pd, slave, forward, backward, tool_position)
+        if study.sim.plant == "mujoco":  # MuJoCo's contact is the environment
+            params = params._replace(wall=params.wall._replace(stiffness=np.zeros_like(np.asarray(params.wall.stiffness))))
+        return params
 
-    return per_case, model
+    return per_case, models
 
 
 def build(study: TeleopStudySpec):
@@ -84,11 +99,11 @@ def build(study: TeleopStudySpec):
     return se3_study.groups(study, per_case), model
 
 
-def make_slave(model):
-    """The SAM slave of ``se3_teleop`` on ``model`` (put on the device once)."""
-    from ..slaves.sam import plant, teleop
+def make_slave(models):
+    """The SAM slave of ``se3_teleop`` on ``models`` (``physics.SamModels``, put on the device once)."""
+    from ..slaves.sam import physics, teleop
 
-    return teleop.make_slave(*plant.put(model))
+    return teleop.make_slave(physics.put(models))
 
 
 def build_with_slave(study: TeleopStudySpec):

@@ -40,7 +40,10 @@ class WbcSweepSummary(NamedTuple):
     thrust_feasible_fraction: Any  # of the steps
     max_thrust: Any  # [N]
     min_thrust: Any
-    peak_torque_ratio: Any  # max |tau_i| / limit_i over the arm joints
+    peak_torque_ratio: Any  # max |tau_i| / limit_i over the arm joints (commanded)
+    thrust_saturated_fraction: Any  # steps with a commanded thrust outside [0, u_max]
+    torque_saturated_fraction: Any  # steps with a commanded arm torque beyond its limit
+    actuator_limit_excess: Any  # the largest applied actuator force outside its range (MuJoCo plant: 0)
     finite: Any
 
 
@@ -51,7 +54,8 @@ def flat_summary(summary) -> WbcSweepSummary:
         pos[..., 0], pos[..., 1], pos[..., 2], rpy[..., 0], rpy[..., 1], rpy[..., 2], summary.mean_base_sq,
         summary.mean_manipulability, summary.mean_tau_x, summary.mean_tau_n, summary.mean_tau_mu,
         summary.max_position_error, summary.max_rotation_error, summary.thrust_feasible_fraction,
-        summary.max_thrust, summary.min_thrust, summary.peak_torque_ratio, summary.finite)
+        summary.max_thrust, summary.min_thrust, summary.peak_torque_ratio, summary.thrust_saturated_fraction,
+        summary.torque_saturated_fraction, summary.actuator_limit_excess, summary.finite)
 
 
 VERDICTS = ("finite", "thrust_feasible", "within_torque_limits")
@@ -67,19 +71,19 @@ def wbc_verdicts(summary: WbcSweepSummary) -> dict:
 
 
 def _program(sweep, study) -> ChunkProgram:
-    from ..slaves.sam import plant, simulate
+    from ..slaves.sam import physics, simulate
     from .scenario import scenario_cases, stack
 
-    per_case, model = sam_wbc_study.case_builder(study)
+    per_case, models = sam_wbc_study.case_builder(study)
     config = sam_wbc_study.tracking_config(study, record_every=0)
-    mx, sites = plant.put(model)
+    on_device = physics.put(models)
 
     def params(values, keys):
         cases = scenario_cases(sam_wbc_study.WbcCaseSpec, sweep.defaults, values, len(keys[0]))
         return stack([per_case(case) for case in cases])
 
     def rollout(axes):
-        batched = simulate.batched_rollout(mx, sites, config, axes)
+        batched = simulate.batched_rollout(on_device, config, axes)
         return lambda p: flat_summary(batched(p)[0])
 
     def check_size(batch, itemsize):

@@ -7,9 +7,18 @@ tracking extremes, thrust feasibility and torque-limit use), ``metrics.csv``, ``
 Table 4.3 layout), and per case a figure in the style of Figs. 4.4-4.15 (positions, RPY, torque
 norms, base norm and manipulability, thrusts).
 
+The plant (``sim.plant``): ``"mujoco"`` (default) steps MuJoCo physics on a plant model built from the
+controller's MJCF (``slaves.sam.physics``: rotors as saturating unidirectional thrust actuators with an
+optional lag, arm motors with their torque limits, the case's model error - payload, mass scale, centre-
+of-mass offset, joint damping, friction, armature -, ``sim.suspension = "cables"``, contact); the
+controller always computes from the nominal MJCF (``sim.model``, or ``sim.controller_model`` where it
+differs). ``"controller-model"`` integrates the controller's own model (the thesis's free-flying runs:
+exact decoupling, nothing saturates; fast, for comparisons, tests and tuning).
+
 Checked before anything is compiled: ranges and shapes (naming the field), symmetric positive-
-definite K_D (positive semi-definite K_Pb, K_Db), a rank-6 octarotor allocation, the model file, and
-the explicit-damping stability bound dt * max eig(Lambda_x^-1 K_D) < 2 at the initial pose.
+definite K_D (positive semi-definite K_Pb, K_Db), a rank-6 octarotor allocation, the model file, plant
+fields that need the MuJoCo plant, and the explicit-damping stability bound dt * max eig(Lambda_x^-1 K_D)
+< 2 at the initial pose.
 """
 from __future__ import annotations
 
@@ -35,12 +44,39 @@ class OctarotorSpec(_Strict):
     u_max: Pos = 150.0  # N: a rotor's largest thrust
 
 
+class CableSpec(_Strict):
+    """The cable suspension (``slaves.sam.physics.CableGeometry``: NOMINAL values and their reasoning)."""
+
+    count: Annotated[int, Field(ge=3, le=8)] = 3  # cables from the hook, attached 360/count deg apart
+    anchor_height: Pos = 2.0  # m above the platform origin, over the total centre of mass at q0
+    attach_radius: Pos = 0.4  # m: attachment points on the platform, around its origin
+    attach_height: float = 0.2  # m: the platform's top face
+    stiffness: Pos = 5.0e4  # N/m per cable
+    damping: NonNeg = 100.0  # N s/m per cable
+    max_length: NonNeg = 0.0  # m: a length limit (a constraint); 0: none
+
+
+class ContactSpec(_Strict):
+    """MuJoCo soft contact of the tool sphere with the wall (the MuJoCo plant; its defaults)."""
+
+    solref: Annotated[list[float], Field(min_length=2, max_length=2)] = [0.02, 1.0]  # time constant [s], damping ratio
+    solimp: Annotated[list[float], Field(min_length=5, max_length=5)] = [0.9, 0.95, 0.001, 0.5, 2.0]  # MuJoCo impedance
+    friction: NonNeg = 0.5  # sliding friction coefficient (condim 3)
+    tool_radius: Pos = 0.03  # m: the contact sphere at the tool frame origin
+
+
 class WbcSimSpec(_Strict):
     dt: Pos = 0.001  # s: the control and integration step
     duration: Pos = 10.0  # s
     record_every: Annotated[int, Field(ge=1)] = 10  # trajectory decimation for figures
     model: str | None = None  # MJCF path; default the packaged models/sam.xml (plant.DEFAULT_MODEL)
     octarotor: OctarotorSpec = OctarotorSpec()
+    plant: Literal["mujoco", "controller-model"] = "mujoco"  # MuJoCo physics, or the controller's own model
+    controller_model: str | None = None  # MJCF the controller uses; default: sim.model
+    cables: CableSpec = CableSpec()  # the suspension of the cases with suspension = "cables"
+    rotor_time_constant: NonNeg = 0.0  # s: first-order rotor lag; 0: none
+    joint_friction: bool = False  # allocate the arm joints' friction rows (on when a case has joint_friction > 0)
+    contact: ContactSpec = ContactSpec()
 
     @property
     def steps(self) -> int:
@@ -59,7 +95,16 @@ class WbcGainsSpec(_Strict):
     K_Db: Gain = 200.0
     K_m: NonNeg = 0.2  # manipulability ascent gain on q_10 (4.19)
     K_d10: NonNeg = 2.0  # N m s/rad: its damping
-    mass_scale: Pos = 1.0  # every body's mass and inertia
+    mass_scale: Pos | list[Pos] = 1.0  # mass and inertia of every body, or of each (platform, links 1-7)
+    # the plant's model error (the MuJoCo plant; the controller keeps the nominal model):
+    payload_kg: Annotated[float, Field(ge=0.0, le=50.0)] = 0.0  # kg at the tool
+    payload_com: list[float] = [0.0, 0.0, 0.0]  # m: its centre of mass, tool frame
+    payload_inertia: list[NonNeg] = [0.0, 0.0, 0.0]  # kg m^2: principal, tool-frame axes
+    com_offset: list[float] = [0.0, 0.0, 0.0]  # m: added to every body's centre of mass (body frames)
+    joint_damping: NonNeg | None = None  # N m s/rad on the arm joints; default the model's
+    joint_friction: NonNeg = 0.0  # N m: dry friction of the arm joints (MuJoCo frictionloss)
+    armature_scale: Pos = 1.0  # the arm joints' armature against the model's
+    suspension: Literal["free", "cables"] = "free"  # the thesis's free-flying model, or hanging by cables (sim.cables)
     q0: list[float] | Literal["home"] = "home"  # initial joints (13), or the model's home key
 
 
@@ -76,7 +121,22 @@ class WbcStudySpec(_Strict):
     cases: list[WbcCaseSpec]
 
 
-def check_gains(case: WbcGainsSpec):
+MUJOCO_ONLY = ("payload_kg", "payload_com", "payload_inertia", "com_offset", "joint_friction", "suspension")
+
+
+def check_gains(case: WbcGainsSpec, sim: WbcSimSpec | None = None, prefix: str = ""):
+    """Shapes and definiteness of the gains; the plant fields against the study's plant (``sim``)."""
+    for name in ("payload_com", "payload_inertia", "com_offset"):
+        if len(getattr(case, name)) != 3:
+            raise StudyError(f"field '{prefix}{name}': needs 3 values, got {len(getattr(case, name))}")
+    if isinstance(case.mass_scale, list) and len(case.mass_scale) != 8:
+        raise StudyError(f"field '{prefix}mass_scale': one value, or 8 (platform, links 1-7); got {len(case.mass_scale)}")
+    if sim is not None and sim.plant == "controller-model":
+        nominal = WbcGainsSpec()
+        for name in MUJOCO_ONLY:
+            if getattr(case, name) != getattr(nominal, name):
+                raise StudyError(f"field '{prefix}{name}': a plant error needs sim.plant = \"mujoco\" (the "
+                                 "controller-model plant is the controller's own model)")
     symmetric_gain("K_D", case.K_D, definite=True)
     symmetric_gain("K_Pb", case.K_Pb, definite=False)
     symmetric_gain("K_Db", case.K_Db, definite=False)
@@ -90,13 +150,23 @@ def parse_wbc_study(raw: dict, file_names: bool = True) -> WbcStudySpec:
     cases, sim = expand_cases(raw, WbcCaseSpec, WbcSimSpec, file_names)
     for case in cases:
         try:
-            check_gains(case)
+            check_gains(case, sim)
             check_reference(case.reference)
         except StudyError as err:
             raise StudyError(f"case '{case.name}': {err}") from None
+    check_plant_sim(sim)
     study = WbcStudySpec(name=raw["name"], description=raw.get("description", ""), sim=sim, cases=cases)
     damping_step_ratios(study, model_of(study))
     return study
+
+
+def check_plant_sim(sim: WbcSimSpec):
+    if sim.plant == "controller-model":
+        if sim.rotor_time_constant > 0.0:
+            raise StudyError("field 'sim.rotor_time_constant': the rotor lag needs sim.plant = \"mujoco\"")
+    if not sim.contact.solref[0] >= 2 * sim.dt:
+        raise StudyError(f"field 'sim.contact.solref': time constant {sim.contact.solref[0]} s must be >= 2 sim.dt "
+                         f"= {2 * sim.dt} s (MuJoCo's soft contact is unstable below)")
 
 
 def damping_step_ratios(study: WbcStudySpec, model) -> list[float]:
@@ -112,12 +182,89 @@ def damping_step_ratios(study: WbcStudySpec, model) -> list[float]:
 
 
 def model_of(study):
+    """The controller's MuJoCo model (``sim.controller_model``, else ``sim.model``, else the packaged SAM)."""
     from ..slaves.sam import plant
 
+    field = "sim.controller_model" if study.sim.controller_model else "sim.model"
     try:
-        return plant.load_model(study.sim.model or plant.DEFAULT_MODEL)
+        return plant.load_model(study.sim.controller_model or study.sim.model or plant.DEFAULT_MODEL)
     except plant.ModelError as err:
-        raise StudyError(f"field 'sim.model': {err}") from None
+        raise StudyError(f"field '{field}': {err}") from None
+
+
+def plant_options(study, wall: bool = False):
+    """The MuJoCo plant's structure of a study (``physics.PlantOptions``)."""
+    from ..slaves.sam import physics, thrust
+
+    sim = study.sim
+    friction = sim.joint_friction or any(_gains(c).joint_friction > 0 for c in study.cases)
+    cables = any(_gains(c).suspension == "cables" for c in study.cases)
+    return physics.PlantOptions(
+        octarotor=thrust.OctarotorGeometry(**sim.octarotor.model_dump()), rotor_time_constant=sim.rotor_time_constant,
+        suspension="cables" if cables else "free", cables=physics.CableGeometry(**sim.cables.model_dump()), wall=wall,
+        contact=physics.ContactOptions(tuple(sim.contact.solref), tuple(sim.contact.solimp), sim.contact.friction,
+                                       sim.contact.tool_radius),
+        joint_friction=friction)
+
+
+def _gains(case) -> WbcGainsSpec:
+    """The whole-body controller and plant fields of a case (a sam-wbc case, or a sam-teleop case's ``slave``)."""
+    return getattr(case, "slave", case)
+
+
+def sam_models(study, wall: bool = False):
+    """``physics.SamModels`` of a study: the controller's model, and the plant model unless the plant is
+    the controller's model. The plant model has the cables when a case hangs by them (the free-flying
+    cases get zero cable stiffness); their rest lengths are set at the first such case's q0."""
+    from ..slaves.sam import physics, plant
+
+    controller = model_of(study)
+    if study.sim.plant == "controller-model":
+        return physics.SamModels(controller)
+    path = study.sim.model or plant.DEFAULT_MODEL
+    hanging = [c for c in study.cases if _gains(c).suspension == "cables"] or study.cases
+    q0 = initial_q(controller, _gains(hanging[0]))
+    try:
+        return physics.SamModels(controller, physics.build_model(path, plant_options(study, wall), q0, study.sim.dt))
+    except (plant.ModelError, ValueError) as err:
+        raise StudyError(f"field '{'sim.cables' if 'cable' in str(err) else 'sim.model'}': {err}") from None
+
+
+def plant_params(models, case: WbcGainsSpec, u_max: float, sim: WbcSimSpec | None = None, case_name: str = ""):
+    """(PlantParams of the controller-model plant, PhysicsParams of the MuJoCo plant) of one case."""
+    from ..slaves.sam import physics, plant
+
+    controller = models.controller
+    nominal = plant.nominal_params(controller)
+    scale = np.ones(controller.nbody)
+    scale[1:] = case.mass_scale
+    damping, armature = nominal.damping.copy(), nominal.armature.copy()
+    if case.joint_damping is not None:
+        damping[physics.N_BASE:] = case.joint_damping
+    armature[physics.N_BASE:] *= case.armature_scale
+    own = plant.PlantParams(scale, damping, armature)
+    if models.physics is None:
+        return own, physics.nominal_physics(controller, u_max)  # unused by this plant
+    if sim is not None and case.joint_friction > 0 and not models.physics.dof_frictionloss.any():
+        raise StudyError(f"case '{case_name}': field 'joint_friction': the plant has no friction rows; set "
+                         "sim.joint_friction = true")
+    model = models.physics
+    p = physics.nominal_physics(model, u_max)
+    plant_scale = np.ones(model.nbody)
+    plant_scale[:controller.nbody] = scale
+    offset = np.zeros((model.nbody, 3))
+    offset[1:controller.nbody] = case.com_offset
+    friction = np.zeros(model.nv)
+    friction[physics.N_BASE:] = case.joint_friction
+    physics_params = p._replace(mass_scale=plant_scale, com_offset=offset, damping=damping, armature=armature,
+                                frictionloss=friction, payload_mass=np.array(float(case.payload_kg)),
+                                payload_com=np.array(case.payload_com, float),
+                                payload_inertia=np.array(case.payload_inertia, float),
+                                torque_limits=torque_limits(controller)[physics.N_BASE:])
+    if case.suspension == "free":
+        physics_params = physics_params._replace(cable_stiffness=np.zeros_like(p.cable_stiffness),
+                                                 cable_damping=np.zeros_like(p.cable_damping))
+    return plant.PlantParams(np.ones(controller.nbody), nominal.damping, nominal.armature), physics_params
 
 
 def initial_q(model, case: WbcGainsSpec) -> np.ndarray:
@@ -136,22 +283,23 @@ def damping_step_ratio(model, q, K_D, dt) -> float:
 def case_builder(study: WbcStudySpec):
     """(per_case(case) -> TrackingParams, model) for the study's sim: every case of a batch, or every
     scenario of a sweep chunk (``kinds.sam_wbc``), becomes its parameters the same way."""
-    from ..slaves.sam import plant, simulate
+    from ..slaves.sam import simulate
     from .scenario import pose_waypoints
 
-    model = model_of(study)
+    models = sam_models(study)
+    model = models.controller
     thrust_pinv = np.linalg.pinv(allocation(study))
-    nominal = plant.nominal_params(model)
     limits = torque_limits(model)
+    u_max = study.sim.octarotor.u_max
 
     def per_case(case: WbcCaseSpec):
+        own, physics_params = plant_params(models, case, u_max, study.sim, case.name)
         return simulate.TrackingParams(
-            gains=wbc_gains(case), reference=pose_waypoints(case.reference),
-            plant=nominal._replace(mass_scale=nominal.mass_scale * case.mass_scale),
+            gains=wbc_gains(case), reference=pose_waypoints(case.reference), plant=own, physics=physics_params,
             q0=initial_q(model, case), qd0=np.zeros(model.nv), thrust_pinv=thrust_pinv,
-            u_max=study.sim.octarotor.u_max, torque_limits=limits)
+            u_max=u_max, torque_limits=limits)
 
-    return per_case, model
+    return per_case, models
 
 
 def tracking_config(study: WbcStudySpec, record_every: int | None = None):
@@ -162,13 +310,13 @@ def tracking_config(study: WbcStudySpec, record_every: int | None = None):
 
 
 def build(study: WbcStudySpec):
-    """(model, config, params, in_axes, stability ratios): everything checked, nothing compiled."""
+    """(models, config, params, in_axes, stability ratios): everything checked, nothing compiled."""
     from .scenario import stack_cases
 
-    per_case, model = case_builder(study)
-    ratios = damping_step_ratios(study, model)
+    per_case, models = case_builder(study)
+    ratios = damping_step_ratios(study, models.controller)
     params, in_axes = stack_cases([per_case(c) for c in study.cases])
-    return model, tracking_config(study), params, in_axes, ratios
+    return models, tracking_config(study), params, in_axes, ratios
 
 
 def wbc_gains(case: WbcGainsSpec):
@@ -217,6 +365,10 @@ def case_rows(study: WbcStudySpec, summary, ratios) -> list[dict]:
             "thrust_feasible_fraction": float(s["thrust_feasible_fraction"][i]),
             "max_thrust": float(s["max_thrust"][i]), "min_thrust": float(s["min_thrust"][i]),
             "peak_torque_ratio": float(s["peak_torque_ratio"][i]),
+            "plant": study.sim.plant, "suspension": case.suspension, "payload_kg": case.payload_kg,
+            "thrust_saturated_fraction": float(s["thrust_saturated_fraction"][i]),
+            "torque_saturated_fraction": float(s["torque_saturated_fraction"][i]),
+            "actuator_limit_excess": float(s["actuator_limit_excess"][i]),
             "damping_step_ratio": ratios[i],
             "finite": bool(s["finite"][i]),
         })
@@ -244,13 +396,13 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     """Run every case as one batch; write results to ``out_dir`` (if given)."""
     if out_dir is not None:
         check_run_dir(Path(out_dir), study.name)
-    model, config, params, in_axes, ratios = build(study)
+    models, config, params, in_axes, ratios = build(study)
     from .euclidean_study import compile_and_run, table_files, trajectory_files, write_all
-    from ..slaves.sam import plant, simulate
+    from ..slaves.sam import physics, simulate
 
-    mx, sites = plant.put(model)
-    progress(f"study {study.name}: {len(study.cases)} cases x {config.steps} steps (SAM whole-body control, MJX)")
-    (summary, records), timing = compile_and_run(simulate.batched_rollout(mx, sites, config, in_axes), params,
+    progress(f"study {study.name}: {len(study.cases)} cases x {config.steps} steps (SAM whole-body control, MJX, "
+             f"plant {study.sim.plant}, {study.sim.suspension})")
+    (summary, records), timing = compile_and_run(simulate.batched_rollout(physics.put(models), config, in_axes), params,
                                                  len(study.cases), config.steps, progress, mjx=True)
     rows = case_rows(study, summary, ratios)
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows,

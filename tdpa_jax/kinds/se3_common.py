@@ -249,8 +249,10 @@ def tune_support(leaf_fields: dict, slave_tunables: tuple[str, ...]) -> TuneSupp
                        objective=objective, trajectory=trajectory, figure=figure, rotation=True)
 
 
-def sweep_support(case_builder, make_slave, slave_leaf_fields: dict, metrics=SUMMARY_METRICS, report=REPORT) -> SweepSupport:
-    leaf_fields = {**LEAF_FIELDS, **slave_leaf_fields}
+def sweep_support(case_builder, make_slave, slave_leaf_fields: dict, metrics=SUMMARY_METRICS, report=REPORT,
+                  per_case_fields: tuple[str, ...] = ()) -> SweepSupport:
+    """``per_case_fields``: fields of LEAF_FIELDS that this kind converts case by case (they are not one leaf)."""
+    leaf_fields = {k: v for k, v in {**LEAF_FIELDS, **slave_leaf_fields}.items() if k not in per_case_fields}
     return SweepSupport(
         program=lambda sweep, study, vectorise=True: program(sweep, study, case_builder, make_slave, leaf_fields, vectorise),
         metrics=metrics, check_metrics=CHECK_METRICS, report=report,

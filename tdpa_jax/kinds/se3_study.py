@@ -250,7 +250,7 @@ def loop_config(study, pc: str, filtered: bool, random_channel: bool, **override
 SUMMARY_KEYS = ["pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drift_max", "peak_force_master",
                 "peak_torque_master", "peak_force_slave", "peak_torque_slave", "min_passivity_margin",
                 "pc_fraction_master", "pc_fraction_slave", "energy_throughput", "energy_pc_master", "energy_pc_slave",
-                "pc_onset_rate_master", "master_wrench_rate_rms"]
+                "pc_onset_rate_master", "master_wrench_rate_rms", "peak_force_env"]
 
 
 def case_rows(study, summary, thrust_check: bool) -> list[dict]:
@@ -267,6 +267,10 @@ def case_rows(study, summary, thrust_check: bool) -> list[dict]:
                "pc": case.pc, "compensator": case.compensator, "master_filter": case.master_filter.enabled}
         row.update({k: float(s[k][i]) for k in SUMMARY_KEYS})
         row["thrust_feasible_fraction"] = float(s["slave_feasible_fraction"][i]) if thrust_check else None
+        if thrust_check:  # the SAM: its plant and what saturated (slaves.sam.physics)
+            row.update(plant=study.sim.plant, suspension=case.slave.suspension, payload_kg=case.slave.payload_kg,
+                       **{k: float(s[k][i]) for k in ("thrust_saturated_fraction", "torque_saturated_fraction",
+                                                      "actuator_limit_excess")})
         row.update(audit_row(s, verdict, i))
         rows.append(row)
     return rows

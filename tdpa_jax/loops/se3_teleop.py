@@ -100,6 +100,22 @@ class SlaveSense(NamedTuple):
     cache: Any  # model-specific (the SAM's WholeBody), handed back to ``advance``
 
 
+class SlaveReport(NamedTuple):
+    """What a slave model reports of one step (``advance``)."""
+
+    feasible: jnp.ndarray  # bool: the slave's own check (the SAM: the allocation's thrusts in [0, u_max])
+    thrust_saturated: jnp.ndarray  # bool: an actuator of the first group saturated (the SAM: a rotor)
+    torque_saturated: jnp.ndarray  # bool: one of the second group (the SAM: an arm joint)
+    limit_excess: jnp.ndarray  # () the largest applied actuator force outside its range (0 where clamped)
+    wrench_env: jnp.ndarray  # (6,) the environment's wrench on the tool this step (body frame)
+
+
+def unlimited_report(wrench_env) -> SlaveReport:
+    """A slave without actuator limits (a device): always feasible, never saturated."""
+    false = jnp.array(False)
+    return SlaveReport(jnp.array(True), false, false, jnp.zeros((), wrench_env.dtype), wrench_env)
+
+
 class DeviceSlave(NamedTuple):
     """A Cartesian device as slave (``cartesian``): params are DeviceSlaveParams; built by ``make_device_slave``."""
 
@@ -112,7 +128,7 @@ class DeviceSlave(NamedTuple):
         return SlaveSense(state.pose, state.twist, self.inertia_inv, params.device.inertia, None)
 
     def advance(self, params, state, sense, wrench_control, wrench_env, dt):
-        return cartesian.cartesian_step(state, wrench_control + wrench_env, params.device, dt), jnp.array(True)
+        return cartesian.cartesian_step(state, wrench_control + wrench_env, params.device, dt), unlimited_report(wrench_env)
 
 
 class DeviceSlaveParams(NamedTuple):
@@ -138,6 +154,10 @@ class Metrics(NamedTuple):
     pc_onsets_master: jnp.ndarray  # steps where the master PC switches on: its activation rate
     master_wrench_rate_sq: jnp.ndarray  # sum |F_m(k) - F_m(k-1)|^2: high-frequency content of the master wrench
     slave_feasible_steps: jnp.ndarray  # the slave model's own check (the SAM: thrusts in range)
+    thrust_saturated_steps: jnp.ndarray  # SlaveReport's actuator groups
+    torque_saturated_steps: jnp.ndarray
+    limit_excess: jnp.ndarray
+    peak_force_env: jnp.ndarray  # |force part| of the environment's wrench on the tool [N]
     finite: jnp.ndarray
     audit: verdicts.EnergyAudit  # E_mech is ``stored_energy``
 
@@ -209,6 +229,10 @@ class Summary(NamedTuple):
     pc_onset_rate_master: jnp.ndarray  # master PC activations per second
     master_wrench_rate_rms: jnp.ndarray  # rms |dF_m/dt| [N/s (and N m/s)]
     slave_feasible_fraction: jnp.ndarray
+    thrust_saturated_fraction: jnp.ndarray  # steps with a saturated actuator of the slave's first group (SAM: rotors)
+    torque_saturated_fraction: jnp.ndarray  # of its second group (SAM: arm joints)
+    actuator_limit_excess: jnp.ndarray  # the largest applied actuator force outside its range
+    peak_force_env: jnp.ndarray
     energy_budget: jnp.ndarray  # E_mech(0) + the operator's work + spring_sampling_energy (``verdicts``)
     peak_stored_energy: jnp.ndarray
     slave_termination_margin: jnp.ndarray
@@ -255,7 +279,7 @@ def init(slave, config: SE3TeleopConfig, params: SE3TeleopParams) -> State:
         g_delayed=g0, forward=ch(), backward=ch(), port_master=port(), port_slave=port(), wrench_master=jnp.zeros(6, dtype),
         pc_active_master=jnp.array(False),
         metrics=Metrics(jnp.array(jnp.inf, dtype), zero, zero, zero, zero, zero, zero, izero, izero, izero, zero, izero,
-                        jnp.array(True), verdicts.init_audit(stored_energy(config, params, at_rest, at_rest, sense0, g0))),
+                        izero, izero, zero, zero, jnp.array(True), verdicts.init_audit(stored_energy(config, params, at_rest, at_rest, sense0, g0))),
     )
 
 
@@ -320,8 +344,9 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     master = cartesian.cartesian_step(state.master, wrench_operator + wrench_master, params.master, dt)
     if not config.master_filter:
         proxy = master
-    wrench_env = cartesian.plane_wall_wrench(sense.pose, sense.twist, params.wall)
-    slave_state, feasible = slave.advance(params.slave, state.slave, sense, force_slave, wrench_env, dt)
+    wrench_wall = cartesian.plane_wall_wrench(sense.pose, sense.twist, params.wall)
+    slave_state, report = slave.advance(params.slave, state.slave, sense, force_slave, wrench_wall, dt)
+    wrench_env = report.wrench_env
 
     pos_drift, rot_drift = safe_norm(g_drift_now.p), lie.so3_distance(g_drift_now.R)
     pc_on_m = jnp.any(pc_m.active)
@@ -342,7 +367,11 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
         pc_steps_slave=m.pc_steps_slave + jnp.any(pc_s.active).astype(jnp.int32),
         pc_onsets_master=m.pc_onsets_master + (pc_on_m & ~state.pc_active_master).astype(jnp.int32),
         master_wrench_rate_sq=m.master_wrench_rate_sq + jnp.sum((wrench_master - state.wrench_master) ** 2),
-        slave_feasible_steps=m.slave_feasible_steps + feasible.astype(jnp.int32),
+        slave_feasible_steps=m.slave_feasible_steps + report.feasible.astype(jnp.int32),
+        thrust_saturated_steps=m.thrust_saturated_steps + report.thrust_saturated.astype(jnp.int32),
+        torque_saturated_steps=m.torque_saturated_steps + report.torque_saturated.astype(jnp.int32),
+        limit_excess=jnp.maximum(m.limit_excess, report.limit_excess),
+        peak_force_env=jnp.maximum(m.peak_force_env, safe_norm(wrench_env[3:])),
         finite=m.finite & jnp.all(jnp.isfinite(sense.twist)) & jnp.all(jnp.isfinite(master.twist)),
         audit=audit,
     )
@@ -377,6 +406,8 @@ def summarize(state: State, config: SE3TeleopConfig) -> Summary:
         pc_onset_rate_master=m.pc_onsets_master / (n * config.dt),
         master_wrench_rate_rms=safe_sqrt(m.master_wrench_rate_sq / n) / config.dt,
         slave_feasible_fraction=m.slave_feasible_steps / n,
+        thrust_saturated_fraction=m.thrust_saturated_steps / n, torque_saturated_fraction=m.torque_saturated_steps / n,
+        actuator_limit_excess=m.limit_excess, peak_force_env=m.peak_force_env,
         **verdicts.audit_summary(m.audit), finite=m.finite,
     )
 

@@ -1,13 +1,14 @@
 """Closed-loop whole-body control of the SAM in MJX: tracking of a scripted tool pose (section 4.5).
 
 One control step: ``wbc.whole_body`` (one linearised MJX pass) -> Cartesian PD (4.16) -> secondary
-task (4.19) -> torques (4.6)-(4.9) -> thrust allocation (4.11) -> semi-implicit Euler at dt, from
-the same M and bias. Metrics are accumulated on the fly (means and extremes of Table 4.3's
+task (4.19) -> torques (4.6)-(4.9) -> the plant (``physics.advance``): thrust allocation (4.11) and
+either semi-implicit Euler from the same M and bias (the controller-model plant) or ``mjx.step`` of the
+MuJoCo plant with saturating rotors and motors and the scenario's model error. Metrics are accumulated on the fly (means and extremes of Table 4.3's
 quantities); a decimated trajectory is recorded for figures.
 
-``rollout(mx, sites, config, params)`` is one scenario; ``batched_rollout`` vmaps it over any
-leaves of ``TrackingParams`` (gains, reference, plant parameters, initial state), so the three
-controllers of Table 4.2 and randomised plants share one compilation.
+``rollout(models, config, params)`` is one scenario (``models``: ``physics.OnDevice``); ``batched_rollout``
+vmaps it over any leaves of ``TrackingParams`` (gains, reference, plant parameters, initial state), so
+the three controllers of Table 4.2 and randomised plants share one compilation.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ import jax.numpy as jnp
 from ...core import geometric_pd, lie, trajectory
 from ...core.numerics import safe_norm
 from ...core.scanning import recorded_scan
-from . import plant, thrust, wbc
+from . import physics, plant, thrust, wbc
 
 
 class TrackingConfig(NamedTuple):
@@ -34,7 +35,8 @@ class TrackingConfig(NamedTuple):
 class TrackingParams(NamedTuple):
     gains: wbc.WbcGains
     reference: trajectory.PoseWaypoints  # offsets from the initial tool pose
-    plant: plant.PlantParams
+    plant: plant.PlantParams  # the controller-model plant's parameters (its own model)
+    physics: physics.PhysicsParams  # the MuJoCo plant's (used when it is the plant)
     q0: jnp.ndarray  # (13,)
     qd0: jnp.ndarray  # (13,)
     thrust_pinv: jnp.ndarray  # (8, 6) B^+
@@ -51,6 +53,8 @@ class Sums(NamedTuple):
     tau_n: jnp.ndarray
     tau_mu: jnp.ndarray
     thrust_feasible: jnp.ndarray  # steps with 0 <= u <= u_max
+    thrust_saturated: jnp.ndarray  # steps with a commanded thrust outside [0, u_max]
+    torque_saturated: jnp.ndarray  # steps with a commanded arm torque beyond its limit
 
 
 class Extremes(NamedTuple):
@@ -58,13 +62,13 @@ class Extremes(NamedTuple):
     rotation_error: jnp.ndarray  # max geodesic angle of R_D^T R_T
     thrust_max: jnp.ndarray
     thrust_min_neg: jnp.ndarray  # max of -min(u): the most negative thrust, negated
-    torque_ratio: jnp.ndarray  # max |tau_i| / limit_i over the arm joints
+    torque_ratio: jnp.ndarray  # max |tau_i| / limit_i over the arm joints (commanded)
+    limit_excess: jnp.ndarray  # max applied actuator force outside its range (the MuJoCo plant: 0)
     finite: jnp.ndarray  # bool: every state finite so far
 
 
 class TrackingState(NamedTuple):
-    q: jnp.ndarray
-    qd: jnp.ndarray
+    plant: physics.SamPlantState
     k: jnp.ndarray  # step index
     g0: lie.SE3  # initial tool pose, the origin of the reference
     sums: Sums
@@ -82,7 +86,8 @@ class TrackingRecord(NamedTuple):
     tau_mu: jnp.ndarray
     base_sq: jnp.ndarray
     manipulability: jnp.ndarray
-    thrusts: jnp.ndarray  # (8,)
+    thrusts: jnp.ndarray  # (8,) commanded by the allocation
+    thrusts_applied: jnp.ndarray  # (8,) what the rotors gave (= commanded for the controller-model plant)
 
 
 class TrackingSummary(NamedTuple):
@@ -99,27 +104,38 @@ class TrackingSummary(NamedTuple):
     max_thrust: jnp.ndarray
     min_thrust: jnp.ndarray
     peak_torque_ratio: jnp.ndarray
+    thrust_saturated_fraction: jnp.ndarray
+    torque_saturated_fraction: jnp.ndarray
+    actuator_limit_excess: jnp.ndarray  # the largest applied actuator force outside its range (MuJoCo: 0)
     finite: jnp.ndarray
 
 
-def init(mx, sites: plant.Sites, params: TrackingParams) -> TrackingState:
-    """The initial state; ``mx`` has ``params.plant`` applied (as in ``step``)."""
-    d = plant.position_pass(mx, params.q0)
+def init(models: physics.OnDevice, params: TrackingParams) -> TrackingState:
+    """The initial state; ``models`` carry the scenario's parameters (``_with_params``, as in ``step``)."""
+    d = plant.position_pass(models.mx, params.q0)
     dtype = params.q0.dtype
     zero = jnp.zeros((), dtype)
     return TrackingState(
-        q=params.q0, qd=params.qd0, k=jnp.zeros((), jnp.int32),
-        g0=lie.SE3(d.site_xmat[sites.tool], d.site_xpos[sites.tool]),
-        sums=Sums(jnp.zeros(3, dtype), jnp.zeros(3, dtype), zero, zero, zero, zero, zero, zero),
-        extremes=Extremes(zero, zero, zero, zero, zero, jnp.array(True)),
+        plant=physics.init_plant(models.physics_mx, params.q0, params.qd0), k=jnp.zeros((), jnp.int32),
+        g0=lie.SE3(d.site_xmat[models.sites.tool], d.site_xpos[models.sites.tool]),
+        sums=Sums(jnp.zeros(3, dtype), jnp.zeros(3, dtype), *([zero] * 8)),
+        extremes=Extremes(zero, zero, jnp.array(-jnp.inf, dtype), jnp.array(-jnp.inf, dtype), zero, zero, jnp.array(True)),
     )
 
 
-def step(mx, sites: plant.Sites, config: TrackingConfig, params: TrackingParams, state: TrackingState):
+def _with_params(models: physics.OnDevice, params: TrackingParams) -> physics.OnDevice:
+    """The models with a scenario's parameters applied (once per rollout, outside the scan)."""
+    mx = plant.apply_params(models.mx, params.plant)
+    physics_mx = None if models.physics_mx is None else physics.apply_physics(models.physics_mx, models.handles, params.physics)
+    return models._replace(mx=mx, physics_mx=physics_mx)
+
+
+def step(models: physics.OnDevice, config: TrackingConfig, params: TrackingParams, state: TrackingState):
     """One 1 kHz control and integration step; returns (state, TrackingRecord).
 
-    ``mx`` must already carry ``params.plant`` (``rollout`` applies it once, outside the scan)."""
-    q, qd = state.q, state.qd
+    ``models`` must already carry the scenario's parameters (``rollout`` applies them once, outside the scan)."""
+    mx, sites = models.mx, models.sites
+    q, qd = state.plant.q, state.plant.qd
     t = state.k.astype(q.dtype) * config.dt
     wb = wbc.whole_body(mx, sites, q, qd)
     g_tool = lie.SE3(wb.R_world_tool, wb.p_world_tool)
@@ -128,15 +144,20 @@ def step(mx, sites: plant.Sites, config: TrackingConfig, params: TrackingParams,
     F_x = geometric_pd.pd_wrench(g_des, V_des, g_tool, wb.V, g.k_v, g.k_w, g.K_D)
     F_n = wbc.secondary_force(q, qd, wb.manipulability_gradient, g)
     tau = wbc.torques(wb, F_x, F_n, g)
-    u = thrust.thrusts(params.thrust_pinv, thrust.base_wrench(wb.J_platform, tau.tau))
-    q_next, qd_next, _ = plant.semi_implicit_euler(wb.M, wb.bias, params.plant.damping, q, qd, tau.tau, config.dt)
+    zero_wrench = jnp.zeros(6, q.dtype)
+    plant_state, actuation, _ = physics.advance(models.physics_mx, models.handles, state.plant, wb, tau.tau, zero_wrench,
+                                                params.plant.damping, params.thrust_pinv, params.u_max,
+                                                params.torque_limits, config.dt)
+    u = actuation.thrust_commanded
+    q_next, qd_next = plant_state.q, plant_state.qd
 
     position_error = wb.p_world_tool - g_des.p
     R_err = g_des.R.T @ wb.R_world_tool
     norms = [safe_norm(x) for x in (tau.tau_x, tau.tau_n, tau.tau_mu)]
     base_sq = jnp.sum(q[:6] ** 2)
     sums = Sums(jnp.abs(position_error), jnp.abs(lie.rpy(R_err)), base_sq, wb.manipulability, *norms,
-                thrust.feasible(u, params.u_max).astype(q.dtype))
+                thrust.feasible(u, params.u_max).astype(q.dtype), actuation.thrust_saturated.astype(q.dtype),
+                actuation.torque_saturated.astype(q.dtype))
     sums = jax.tree.map(jnp.add, state.sums, sums)
     e = state.extremes
     extremes = Extremes(
@@ -145,11 +166,12 @@ def step(mx, sites: plant.Sites, config: TrackingConfig, params: TrackingParams,
         thrust_max=jnp.maximum(e.thrust_max, jnp.max(u)),
         thrust_min_neg=jnp.maximum(e.thrust_min_neg, -jnp.min(u)),
         torque_ratio=jnp.maximum(e.torque_ratio, jnp.max(jnp.abs(tau.tau) / params.torque_limits)),
+        limit_excess=jnp.maximum(e.limit_excess, actuation.limit_excess),
         finite=e.finite & jnp.all(jnp.isfinite(q_next)) & jnp.all(jnp.isfinite(qd_next)),
     )
     record = TrackingRecord(t, wb.p_world_tool, g_des.p, lie.rpy(wb.R_world_tool), lie.rpy(g_des.R), *norms,
-                            base_sq, wb.manipulability, u)
-    return TrackingState(q_next, qd_next, state.k + 1, state.g0, sums, extremes), record
+                            base_sq, wb.manipulability, u, actuation.thrust_applied)
+    return TrackingState(plant_state, state.k + 1, state.g0, sums, extremes), record
 
 
 def summarize(state: TrackingState, steps: int) -> TrackingSummary:
@@ -160,22 +182,23 @@ def summarize(state: TrackingState, steps: int) -> TrackingSummary:
         mean_tau_x=s.tau_x / n, mean_tau_n=s.tau_n / n, mean_tau_mu=s.tau_mu / n,
         max_position_error=e.position_error, max_rotation_error=e.rotation_error,
         thrust_feasible_fraction=s.thrust_feasible / n, max_thrust=e.thrust_max, min_thrust=-e.thrust_min_neg,
-        peak_torque_ratio=e.torque_ratio, finite=e.finite,
+        peak_torque_ratio=e.torque_ratio, thrust_saturated_fraction=s.thrust_saturated / n,
+        torque_saturated_fraction=s.torque_saturated / n, actuator_limit_excess=e.limit_excess, finite=e.finite,
     )
 
 
-def rollout(mx, sites: plant.Sites, config: TrackingConfig, params: TrackingParams):
+def rollout(models: physics.OnDevice, config: TrackingConfig, params: TrackingParams):
     """(final state, TrackingSummary, TrackingRecord trajectory or None)."""
-    mx = plant.apply_params(mx, params.plant)
-    body = functools.partial(step, mx, sites, config, params)
-    state, records = recorded_scan(body, init(mx, sites, params), config.steps, config.record_every)
+    models = _with_params(models, params)
+    body = functools.partial(step, models, config, params)
+    state, records = recorded_scan(body, init(models, params), config.steps, config.record_every)
     return state, summarize(state, config.steps), records
 
 
-def batched_rollout(mx, sites: plant.Sites, config: TrackingConfig, in_axes: TrackingParams):
+def batched_rollout(models: physics.OnDevice, config: TrackingConfig, in_axes: TrackingParams):
     """A jitted function params -> (TrackingSummary, trajectory), vmapped over ``in_axes`` (0 / None leaves)."""
     def run(params):
-        _, summary, records = rollout(mx, sites, config, params)
+        _, summary, records = rollout(models, config, params)
         return summary, records
 
     return jax.jit(jax.vmap(run, in_axes=(in_axes,)))

@@ -1,12 +1,14 @@
 """The SAM as the slave of the SE(3) P-F loop (thesis chapter 5): ``se3_teleop`` with the whole-body
 controller of chapter 4 driving the tool.
 
-Per step the slave model computes everything of (4.1)-(4.9) from one linearised MJX pass
-(``wbc.whole_body``): the tool pose and twist, Lambda_x(q)^-1 for the coupled admittance PC (3.21),
-and, for the physics, tau = (4.6)-(4.9) with the loop's tool wrench F_s, the secondary task (4.19),
-the thrusts (4.11) (their feasibility is the slave's check), and semi-implicit Euler with
-tau + J^T F_env. The plant parameters are applied to the MJX model once per rollout (``make_slave``),
-not per step.
+Per step the slave model computes everything of (4.1)-(4.9) from one linearised MJX pass on the
+controller's model (``wbc.whole_body``): the tool pose and twist, Lambda_x(q)^-1 for the coupled
+admittance PC (3.21), and tau = (4.6)-(4.9) with the loop's tool wrench F_s and the secondary task
+(4.19). The plant (``physics.advance``) realises tau: the controller-model plant integrates
+semi-implicit Euler with tau + J^T F_env from the same pass (the loop's plane wall); the MuJoCo plant
+allocates the thrusts (4.11), saturates rotors and motors and steps ``mjx.step`` on the plant model,
+whose contact with the wall gives F_env. The scenario's parameters are applied to both models once per
+rollout (``make_slave``), not per step.
 """
 from __future__ import annotations
 
@@ -16,53 +18,56 @@ import jax.numpy as jnp
 
 from ...core import lie
 from ...loops import se3_teleop
-from . import plant, thrust, wbc
+from . import physics, plant, thrust, wbc
 
 
 class SamSlaveParams(NamedTuple):
     wbc: wbc.WbcGains
-    plant: plant.PlantParams
+    plant: plant.PlantParams  # the controller-model plant's (its own model)
+    physics: physics.PhysicsParams  # the MuJoCo plant's
     q0: jnp.ndarray  # (13,) the initial configuration; the master starts at its tool pose
     thrust_pinv: jnp.ndarray  # (8, 6)
     u_max: jnp.ndarray  # ()
-
-
-class SamSlaveState(NamedTuple):
-    q: jnp.ndarray
-    qd: jnp.ndarray
+    torque_limits: jnp.ndarray  # (13,) |tau_i| limits (inf for the base)
 
 
 class SamSlave(NamedTuple):
-    mx: Any  # the MJX model with the case's plant parameters applied
-    sites: plant.Sites
+    models: physics.OnDevice  # with the case's parameters applied
 
-    def init(self, params: SamSlaveParams) -> SamSlaveState:
-        return SamSlaveState(params.q0, jnp.zeros_like(params.q0))
+    def init(self, params: SamSlaveParams) -> physics.SamPlantState:
+        return physics.init_plant(self.models.physics_mx, params.q0, jnp.zeros_like(params.q0))
 
-    def sense(self, params: SamSlaveParams, state: SamSlaveState) -> se3_teleop.SlaveSense:
-        wb = wbc.whole_body(self.mx, self.sites, state.q, state.qd)
+    def sense(self, params: SamSlaveParams, state: physics.SamPlantState) -> se3_teleop.SlaveSense:
+        wb = wbc.whole_body(self.models.mx, self.models.sites, state.q, state.qd)
         return se3_teleop.SlaveSense(lie.SE3(wb.R_world_tool, wb.p_world_tool), wb.V, wb.Lambda_x_inv, wb.Lambda_x, wb)
 
-    def advance(self, params: SamSlaveParams, state: SamSlaveState, sense, wrench_control, wrench_env, dt):
+    def advance(self, params: SamSlaveParams, state: physics.SamPlantState, sense, wrench_control, wrench_env, dt):
         wb = sense.cache
         F_n = wbc.secondary_force(state.q, state.qd, wb.manipulability_gradient, params.wbc)
         tau = wbc.torques(wb, wrench_control, F_n, params.wbc).tau
-        u = thrust.thrusts(params.thrust_pinv, thrust.base_wrench(wb.J_platform, tau))
-        q, qd, _ = plant.semi_implicit_euler(wb.M, wb.bias, params.plant.damping, state.q, state.qd,
-                                             tau + wb.J_tool.T @ wrench_env, dt)
-        return SamSlaveState(q, qd), thrust.feasible(u, params.u_max)
+        m = self.models
+        state, act, wrench = physics.advance(m.physics_mx, m.handles, state, wb, tau, wrench_env, params.plant.damping,
+                                             params.thrust_pinv, params.u_max, params.torque_limits, dt)
+        report = se3_teleop.SlaveReport(thrust.feasible(act.thrust_commanded, params.u_max), act.thrust_saturated,
+                                        act.torque_saturated, act.limit_excess, wrench)
+        return state, report
 
 
-def make_slave(mx, sites):
-    """params -> SamSlave with the case's plant parameters applied (once, outside the scan)."""
-    return lambda params: SamSlave(plant.apply_params(mx, params.slave.plant), sites)
+def make_slave(models: physics.OnDevice):
+    """params -> SamSlave with the case's parameters applied to both models (once, outside the scan)."""
+    def slave(params):
+        p = params.slave
+        physics_mx = None if models.physics_mx is None else physics.apply_physics(models.physics_mx, models.handles, p.physics)
+        return SamSlave(models._replace(mx=plant.apply_params(models.mx, p.plant), physics_mx=physics_mx))
+
+    return slave
 
 
-def rollout(mx, sites, config: se3_teleop.SE3TeleopConfig, params: se3_teleop.SE3TeleopParams):
+def rollout(models: physics.OnDevice, config: se3_teleop.SE3TeleopConfig, params: se3_teleop.SE3TeleopParams):
     """(final state, se3_teleop.Summary, se3_teleop.Output trajectory or None)."""
-    return se3_teleop.rollout(make_slave(mx, sites)(params), config, params)
+    return se3_teleop.rollout(make_slave(models)(params), config, params)
 
 
-def batched_rollout(mx, sites, config: se3_teleop.SE3TeleopConfig, in_axes: se3_teleop.SE3TeleopParams):
+def batched_rollout(models: physics.OnDevice, config: se3_teleop.SE3TeleopConfig, in_axes: se3_teleop.SE3TeleopParams):
     """A jitted function params -> (Summary, trajectory), vmapped over ``in_axes`` (0 / None leaves)."""
-    return se3_teleop.batched_rollout(make_slave(mx, sites), config, in_axes)
+    return se3_teleop.batched_rollout(make_slave(models), config, in_axes)

@@ -190,7 +190,12 @@ class Torques(NamedTuple):
 
 
 def torques(wb: WholeBody, F_x, F_n, gains: WbcGains, arm_joint: int = MANIPULABILITY_JOINT) -> Torques:
-    """tau = tau_x + tau_n + tau_mu + G (4.6)-(4.9) for a tool-frame wrench F_x and a secondary force F_n."""
+    """tau = tau_x + tau_n + tau_mu + G (4.6)-(4.9) for a tool-frame wrench F_x and a secondary force F_n.
+
+    The joint damping of the model (0.2 N m s/rad nominal on the arm) is not in (4.10) and is not
+    compensated: it acts on the plant as a disturbance, so the closed loop decouples only up to it
+    (residuals of 3e-3..2e-2 in the task accelerations at the nominal damping, exact with
+    ``joint_damping = 0``)."""
     n = wb.M.shape[-1]
     J2 = jnp.asarray(secondary_selection(n, arm_joint), wb.M.dtype)
     joint_force = J2.T @ F_n
