@@ -16,15 +16,21 @@ REPORT = SweepReport(
 )
 
 
-# the whole-body controller's Cartesian stiffness is also the slave PD's (sam_teleop_study.case_builder);
-# the plant fields (mass scale, payload, ...) and the wall are converted case by case: where they land
-# depends on the study's plant (sam_wbc_study.plant_params; the MuJoCo plant's wall is a contact plane)
+# the whole-body controller's Cartesian stiffness is also the slave PD's (sam_teleop_study.case_builder)
 SLAVE_LEAF_FIELDS = {
     "slave.k_v": (("slave_pd", "k_v"), ("slave", "wbc", "k_v")),
     "slave.k_w": (("slave_pd", "k_w"), ("slave", "wbc", "k_w")),
     "slave.K_m": ("slave", "wbc", "K_m"), "slave.K_d10": ("slave", "wbc", "K_d10"),
 }
+# the MuJoCo plant's wall is a contact plane (sam_teleop_study.case_builder): converted case by case
 PER_CASE_FIELDS = ("wall.stiffness", "wall.damping")
+
+
+def slave_leaf_fields(study) -> dict:
+    """A scalar mass scale lands in the plant's bodies: the MuJoCo plant's (the controller keeps its
+    model), or the controller's own model on the controller-model plant (sam_wbc_study.plant_params)."""
+    plant = "physics" if study.sim.plant == "mujoco" else "plant"
+    return {**SLAVE_LEAF_FIELDS, "slave.mass_scale": ("slave", plant, "mass_scale")}
 
 
 def _run(study, out_dir, figures=True, progress=print):
@@ -36,7 +42,7 @@ KIND = StudyKind(
     summary="SE(3) teleoperation of the SAM (MJX) under its whole-body controller (chapter 5)",
     parse=sam_teleop_study.parse_teleop_study, run=_run, case_model=sam_teleop_study.TeleopCaseSpec,
     sim_model=sam_teleop_study.TeleopSimSpec, mjx=True, figures=se3_study.figures_of_study,
-    sweep=se3_common.sweep_support(sam_teleop_study.case_builder, sam_teleop_study.make_slave, SLAVE_LEAF_FIELDS, report=REPORT,
+    sweep=se3_common.sweep_support(sam_teleop_study.case_builder, sam_teleop_study.make_slave, slave_leaf_fields, report=REPORT,
                                   per_case_fields=PER_CASE_FIELDS),
     tune=se3_common.tune_support({**se3_common.LEAF_FIELDS, **SLAVE_LEAF_FIELDS},
                                  ("slave.k_v", "slave.k_w", "slave.K_m", "slave.K_d10")),

@@ -75,7 +75,7 @@ def case_builder(study: TeleopStudySpec):
 
     def per_case(i, case, forward, backward):
         q0, K_D, tool_position = model_parts(case)
-        own, physics_params = sam_wbc_study.plant_params(models, case.slave, u_max, study.sim, case.name)
+        own, physics_params = sam_wbc_study.plant_params(models, case.slave, u_max, study.sim, case.name, "slave.")
         if case.wall.stiffness > 0 and mujoco_wall:
             physics_params = physics_params._replace(wall_point=tool_position + np.asarray(case.wall.point, float),
                                                      wall_normal=np.asarray(case.wall.normal, float))

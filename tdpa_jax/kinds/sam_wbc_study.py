@@ -124,6 +124,15 @@ class WbcStudySpec(_Strict):
 MUJOCO_ONLY = ("payload_kg", "payload_com", "payload_inertia", "com_offset", "joint_friction", "suspension")
 
 
+def check_controller_model_case(case: WbcGainsSpec, prefix: str = ""):
+    """StudyError where a case asks for a plant error that only the MuJoCo plant has."""
+    nominal = WbcGainsSpec()
+    for name in MUJOCO_ONLY:
+        if getattr(case, name) != getattr(nominal, name):
+            raise StudyError(f"field '{prefix}{name}': a plant error needs sim.plant = \"mujoco\" (the "
+                             "controller-model plant is the controller's own model)")
+
+
 def check_gains(case: WbcGainsSpec, sim: WbcSimSpec | None = None, prefix: str = ""):
     """Shapes and definiteness of the gains; the plant fields against the study's plant (``sim``)."""
     for name in ("payload_com", "payload_inertia", "com_offset"):
@@ -132,11 +141,7 @@ def check_gains(case: WbcGainsSpec, sim: WbcSimSpec | None = None, prefix: str =
     if isinstance(case.mass_scale, list) and len(case.mass_scale) != 8:
         raise StudyError(f"field '{prefix}mass_scale': one value, or 8 (platform, links 1-7); got {len(case.mass_scale)}")
     if sim is not None and sim.plant == "controller-model":
-        nominal = WbcGainsSpec()
-        for name in MUJOCO_ONLY:
-            if getattr(case, name) != getattr(nominal, name):
-                raise StudyError(f"field '{prefix}{name}': a plant error needs sim.plant = \"mujoco\" (the "
-                                 "controller-model plant is the controller's own model)")
+        check_controller_model_case(case, prefix)
     symmetric_gain("K_D", case.K_D, definite=True)
     symmetric_gain("K_Pb", case.K_Pb, definite=False)
     symmetric_gain("K_Db", case.K_Db, definite=False)
@@ -230,28 +235,30 @@ def sam_models(study, wall: bool = False):
         raise StudyError(f"field '{'sim.cables' if 'cable' in str(err) else 'sim.model'}': {err}") from None
 
 
-def plant_params(models, case: WbcGainsSpec, u_max: float, sim: WbcSimSpec | None = None, case_name: str = ""):
-    """(PlantParams of the controller-model plant, PhysicsParams of the MuJoCo plant) of one case."""
+def plant_params(models, case: WbcGainsSpec, u_max: float, sim: WbcSimSpec | None = None, case_name: str = "",
+                 prefix: str = ""):
+    """(PlantParams of the controller-model plant, PhysicsParams of the MuJoCo plant) of one case
+    (``prefix``: where the fields sit in the case, for error messages: "slave." in a sam-teleop case)."""
     from ..slaves.sam import physics, plant
 
     controller = models.controller
     nominal = plant.nominal_params(controller)
-    scale = np.ones(controller.nbody)
-    scale[1:] = case.mass_scale
+    scale = np.full(controller.nbody, float(case.mass_scale)) if np.ndim(case.mass_scale) == 0 else np.r_[1.0, case.mass_scale]
     damping, armature = nominal.damping.copy(), nominal.armature.copy()
     if case.joint_damping is not None:
         damping[physics.N_BASE:] = case.joint_damping
     armature[physics.N_BASE:] *= case.armature_scale
     own = plant.PlantParams(scale, damping, armature)
-    if models.physics is None:
+    if models.physics is None:  # a sweep's scenario is checked here: it skips check_gains
+        check_controller_model_case(case, prefix)
         return own, physics.nominal_physics(controller, u_max)  # unused by this plant
     if sim is not None and case.joint_friction > 0 and not models.physics.dof_frictionloss.any():
-        raise StudyError(f"case '{case_name}': field 'joint_friction': the plant has no friction rows; set "
+        raise StudyError(f"case '{case_name}': field '{prefix}joint_friction': the plant has no friction rows; set "
                          "sim.joint_friction = true")
     model = models.physics
     p = physics.nominal_physics(model, u_max)
-    plant_scale = np.ones(model.nbody)
-    plant_scale[:controller.nbody] = scale
+    # a scalar scales every body (the world's and the payload's masses are set apart: as one leaf in a sweep)
+    plant_scale = np.full(model.nbody, scale[1]) if np.ndim(case.mass_scale) == 0 else np.r_[scale, np.ones(model.nbody - controller.nbody)]
     offset = np.zeros((model.nbody, 3))
     offset[1:controller.nbody] = case.com_offset
     friction = np.zeros(model.nv)

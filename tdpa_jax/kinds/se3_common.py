@@ -21,7 +21,8 @@ SUMMARY_METRICS = (
     "pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drift_max", "peak_force_master", "peak_torque_master",
     "peak_force_slave", "peak_torque_slave", "min_passivity_margin", "energy_throughput", "energy_pc_master",
     "energy_pc_slave", "pc_fraction_master", "pc_fraction_slave", "pc_onset_rate_master", "master_wrench_rate_rms",
-    "slave_feasible_fraction", "energy_budget", "peak_stored_energy", "slave_termination_margin",
+    "slave_feasible_fraction", "thrust_saturated_fraction", "torque_saturated_fraction", "actuator_limit_excess",
+    "peak_force_env", "energy_budget", "peak_stored_energy", "slave_termination_margin",
     "slave_termination_received", "spring_sampling_energy", "finite",
 )
 CHECK_METRICS = ("pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drift_max", "peak_force_master",
@@ -249,11 +250,17 @@ def tune_support(leaf_fields: dict, slave_tunables: tuple[str, ...]) -> TuneSupp
                        objective=objective, trajectory=trajectory, figure=figure, rotation=True)
 
 
-def sweep_support(case_builder, make_slave, slave_leaf_fields: dict, metrics=SUMMARY_METRICS, report=REPORT,
+def sweep_support(case_builder, make_slave, slave_leaf_fields, metrics=SUMMARY_METRICS, report=REPORT,
                   per_case_fields: tuple[str, ...] = ()) -> SweepSupport:
-    """``per_case_fields``: fields of LEAF_FIELDS that this kind converts case by case (they are not one leaf)."""
-    leaf_fields = {k: v for k, v in {**LEAF_FIELDS, **slave_leaf_fields}.items() if k not in per_case_fields}
+    """``slave_leaf_fields``: the kind's one-leaf fields, a dict or a function of the study returning one
+    (where a field lands depends on the study: the SAM's plant); ``per_case_fields``: fields of
+    LEAF_FIELDS that this kind converts case by case (they are not one leaf)."""
+    def leaf_fields(study) -> dict:
+        slave = slave_leaf_fields(study) if callable(slave_leaf_fields) else slave_leaf_fields
+        return {k: v for k, v in {**LEAF_FIELDS, **slave}.items() if k not in per_case_fields}
+
     return SweepSupport(
-        program=lambda sweep, study, vectorise=True: program(sweep, study, case_builder, make_slave, leaf_fields, vectorise),
+        program=lambda sweep, study, vectorise=True: program(sweep, study, case_builder, make_slave, leaf_fields(study),
+                                                             vectorise),
         metrics=metrics, check_metrics=CHECK_METRICS, report=report,
         static_fields=STATIC_FIELDS, requires=REQUIRES, categorical=CATEGORICAL)

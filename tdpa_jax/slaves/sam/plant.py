@@ -11,7 +11,8 @@ slides, LWR joints 1-7; see the model file for frames):
   joint damping, armature); ``apply_params`` puts them into the MJX model, so a batch of plants
   shares one compilation.
 - ``semi_implicit_euler``: the 1 kHz closed-loop integration reusing M and the bias of the
-  controller's pass (MuJoCo's Euler: damping implicit, velocity first, then position).
+  controller's pass (MuJoCo's Euler: damping implicit, velocity first, then position): the
+  controller-model plant. The MuJoCo plant, apart from the controller's model, is ``physics``.
 
 Names carry frames: ``R_world_tool``, ``p_world_tool``, ``J_tool``.
 """

@@ -29,6 +29,9 @@
   - Platform (octarotor with cable winches): NOMINAL 40 kg with the inertia of a 1.0 x 1.0 x 0.4 m box;
     no public mass breakdown of the SAM exists.
   Contacts are disabled (an aerial robot in free space); geoms are visual only (no mass, no contact).
+  This file is the whole-body controller's model. The MuJoCo plant (tdpa_jax/slaves/sam/physics.py)
+  is built from it: the six base motors replaced by the eight rotors (site actuators, [0, u_max]), a
+  payload body at the tool, and, where a study asks, the cables, a wall and a contact sphere on the tool.
 -->
 <mujoco model="sam">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
