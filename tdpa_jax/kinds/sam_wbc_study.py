@@ -10,7 +10,7 @@ norms, base norm and manipulability, thrusts).
 The plant (``sim.plant``): ``"mujoco"`` (default) steps MuJoCo physics on a plant model built from the
 controller's MJCF (``slaves.sam.physics``: rotors as saturating unidirectional thrust actuators with an
 optional lag, arm motors with their torque limits, the case's model error - payload, mass scale, centre-
-of-mass offset, joint damping, friction, armature -, ``sim.suspension = "cables"``, contact); the
+of-mass offset, joint damping, friction, armature, ``suspension = "cables"`` -, contact); the
 controller always computes from the nominal MJCF (``sim.model``, or ``sim.controller_model`` where it
 differs). ``"controller-model"`` integrates the controller's own model (the thesis's free-flying runs:
 exact decoupling, nothing saturates; fast, for comparisons, tests and tuning).
@@ -408,7 +408,7 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     from ..slaves.sam import physics, simulate
 
     progress(f"study {study.name}: {len(study.cases)} cases x {config.steps} steps (SAM whole-body control, MJX, "
-             f"plant {study.sim.plant}, {study.sim.suspension})")
+             f"plant {study.sim.plant})")
     (summary, records), timing = compile_and_run(simulate.batched_rollout(physics.put(models), config, in_axes), params,
                                                  len(study.cases), config.steps, progress, mjx=True)
     rows = case_rows(study, summary, ratios)
