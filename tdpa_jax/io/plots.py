@@ -66,7 +66,8 @@ def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> "Figure":
 def wbc_case_figure(traj: dict, title: str) -> "Figure":
     """Figs. 4.4-4.7 for one controller: (a) tool positions and (b) RPY orientations, desired
     dashed; (c) torque norms |tau_x|, |tau_n|, |tau_mu|; (d) ||q_1-6||^2 and manipulability w(q);
-    (e) the eight propeller thrusts of the allocation."""
+    (e) the eight propeller thrusts the allocation asked for, and (black, where they differ: the MuJoCo
+    plant's rotors saturate) what the rotors gave."""
     t = traj["t"]
     fig, axes = _subplots(5, 1, figsize=(8, 13), sharex=True)
     for i, axis in enumerate("xyz"):
@@ -87,6 +88,11 @@ def wbc_case_figure(traj: dict, title: str) -> "Figure":
     twin.legend(loc="upper right", fontsize=7)
     axes[3].set_ylabel(r"(d) $\|q_{1-6}\|^2$")
     axes[4].plot(t, traj["thrusts"], lw=0.8)
+    applied = traj.get("thrusts_applied")
+    if applied is not None and not np.allclose(applied, traj["thrusts"]):
+        axes[4].plot(t, applied, color="k", lw=0.6)
+        axes[4].plot([], [], color="k", lw=0.6, label="applied (saturated)")
+        axes[4].legend(loc="upper left", fontsize=7)
     axes[4].axhline(0.0, color="k", lw=0.6)
     axes[4].set_ylabel("(e) thrusts [N]")
     axes[4].set_xlabel("time [s]")
