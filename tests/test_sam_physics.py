@@ -162,3 +162,11 @@ def test_static_press_contact_force_matches_mujoco_c():
     expected = np.concatenate([R.T @ torque_world, R.T @ force_world])
     assert np.dot(force_world, normal) > 1.0  # the wall pushes the tool out
     np.testing.assert_allclose(wrench, expected, rtol=1e-4, atol=1e-6)
+
+
+def test_a_model_without_the_arms_torque_limits_is_refused(tmp_path):
+    text = plant.DEFAULT_MODEL.read_text().replace('<motor name="lwr_a7" joint="lwr_a7" ctrlrange="-38 38"/>',
+                                                   '<motor name="lwr_a7" joint="lwr_a7"/>')
+    (tmp_path / "sam.xml").write_text(text)
+    with pytest.raises(plant.ModelError, match="'lwr_a7' has no ctrlrange"):
+        physics.build_model(tmp_path / "sam.xml", physics.PlantOptions(), plant.load_model().key_qpos[0], 0.001)

@@ -166,7 +166,7 @@ def build_model(model_path, options: PlantOptions, q0, dt: float, wall_pose=None
         if actuator.target in base_joints:
             spec.delete(actuator)
     for actuator in spec.actuators:  # the arm's data-sheet torque limits must be in force
-        if not (actuator.ctrllimited == mujoco.mjtLimited.mjLIMITED_TRUE or np.all(np.isfinite(actuator.ctrlrange))):
+        if actuator.ctrllimited == mujoco.mjtLimited.mjLIMITED_FALSE or not actuator.ctrlrange[1] > actuator.ctrlrange[0]:
             raise plant.ModelError(f"actuator '{actuator.name}' has no ctrlrange: the plant needs the joints' torque limits")
     platform_body = spec.body(_site_body(nominal, "platform"))
     tool_site = spec.site("tool")
