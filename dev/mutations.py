@@ -71,6 +71,7 @@ MUTATIONS = [
     ("physics: contact wrench in the world frame", "tdpa_jax/slaves/sam/physics.py", "jnp.concatenate([R.T @ torque, R.T @ f[:3]])", "jnp.concatenate([torque, f[:3]])", ["tests/test_sam_physics.py::test_static_press_contact_force_matches_mujoco_c"]),
     ("physics: cable rest length unstretched", "tdpa_jax/slaves/sam/physics.py", "    return lengths - tensions / stiffness, tensions", "    return lengths, tensions", ["tests/test_sam_physics.py::test_cable_rest_lengths_balance_the_weight"]),
     ("physics: the loop's wall instead of MuJoCo's contact", "tdpa_jax/loops/se3_teleop.py", "    wrench_env = report.wrench_env", "    wrench_env = wrench_wall", ["tests/test_sam_teleop.py::test_mujoco_plant_drift_derivatives_in_k_R_and_K_T_match_finite_differences"]),
+    ("physics: arm torque limits not required", "tdpa_jax/slaves/sam/physics.py", "        if actuator.ctrllimited == mujoco.mjtLimited.mjLIMITED_FALSE or not actuator.ctrlrange[1] > actuator.ctrlrange[0]:", "        if False:", ["tests/test_sam_physics.py::test_a_model_without_the_arms_torque_limits_is_refused"]),
     ("physics: plant error accepted on the controller-model plant", "tdpa_jax/kinds/sam_wbc_study.py", '    if sim is not None and sim.plant == "controller-model":', "    if False:", ["tests/test_sam_physics.py::test_plant_errors_need_the_mujoco_plant"]),
 ]
 only = sys.argv[1:]
