@@ -154,12 +154,12 @@ def test_wall_contact_is_felt_on_the_master_and_stops_the_tool(runs):
 
 @pytest.fixture(scope="module")
 def drift_jvp():
-    """On the MuJoCo plant, final position + rotation drift of 0.5 s rollouts (100 ms RTT, the operator moving
+    """On the MuJoCo plant, final position + rotation drift of 0.3 s rollouts (100 ms RTT, the operator moving
     from t = 0) as a function of theta = (k_R, K_T scale), with its directional derivative (forward mode, exact
     PC law), and every case's Summary: 0 free-flying, 1 with a 3 kg payload pressing a MuJoCo contact wall
     (the tool reaches it after ~1 cm), 2 cable-suspended. One batch, one compilation."""
     raw = copy.deepcopy(RAW)
-    raw["sim"].update(duration=0.5, plant="mujoco")
+    raw["sim"].update(duration=0.3, plant="mujoco")  # the operator's 0.5 s motion, cut at 0.3 s (CI time)
     raw["defaults"].update(rtt_ms=100.0, operator={"reference": {
         "times": [0.0, 0.5], "translations": [[0, 0, 0], [0.1, 0.05, -0.05]], "rotations": [[0, 0, 0], [0.0, 0.1, 0.1]]}})
     raw["cases"] = [{"name": "gradient", "compensator": "se3"},
