@@ -26,7 +26,7 @@ import pytest  # noqa: E402
 # 2-core CI machine: those marked @pytest.mark.slow, and every test that uses one of these module
 # fixtures, which compile MJX programs, whole studies or tunings (the first user pays for them).
 SLOW_FIXTURES = {"runs", "every_step", "problem", "uninterrupted", "audited", "sweep_dirs", "reference_run",
-                 "sam_runner", "wbc_runner", "drift_jvp", "rollout_jvp", "sam", "mjx_dynamics", "wheel"}
+                 "sam_runner", "wbc_runner", "drift_jvp", "rollout_jvp", "sam", "mjx_dynamics", "wheel", "wbc_runs"}
 
 
 def pytest_collection_modifyitems(items):

@@ -126,6 +126,7 @@ def test_cable_rest_lengths_balance_the_weight():
     assert np.all(data.ten_length > model.tendon_lengthspring[:, 1])  # all three taut
 
 
+@pytest.mark.slow
 def test_static_press_contact_force_matches_mujoco_c():
     """The tool pressed 5 mm into a wall: the tool wrench from MJX's contact force against MuJoCo's C
     mj_contactForce on the same state and model."""
