@@ -76,12 +76,10 @@ def case_builder(study: TeleopStudySpec):
     def per_case(i, case, forward, backward):
         q0, K_D, tool_position = model_parts(case)
         own, physics_params = sam_wbc_study.plant_params(models, case.slave, u_max, study.sim, case.name, "slave.")
-        if case.wall.stiffness > 0 and mujoco_wall:
-            physics_params = physics_params._replace(wall_point=tool_position + np.asarray(case.wall.point, float),
-                                                     wall_normal=np.asarray(case.wall.normal, float))
-        elif mujoco_wall:  # this case has no wall: the plane far behind the tool
-            physics_params = physics_params._replace(wall_point=tool_position - 100.0 * np.asarray(case.wall.normal, float),
-                                                     wall_normal=np.asarray(case.wall.normal, float))
+        if mujoco_wall:  # a case without a wall gets the plane 100 m behind its tool
+            normal = np.asarray(case.wall.normal, float)
+            offset = np.asarray(case.wall.point, float) if case.wall.stiffness > 0 else -100.0 * normal
+            physics_params = physics_params._replace(wall_point=tool_position + offset, wall_normal=normal)
         slave = teleop.SamSlaveParams(wbc=sam_wbc_study.wbc_gains(case.slave), plant=own, physics=physics_params,
                                       q0=q0, thrust_pinv=B_pinv, u_max=u_max, torque_limits=limits)
         pd = se3_study.slave_pd(case.slave.k_v, case.slave.k_w, K_D, case)

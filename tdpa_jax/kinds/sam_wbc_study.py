@@ -243,7 +243,8 @@ def plant_params(models, case: WbcGainsSpec, u_max: float, sim: WbcSimSpec | Non
 
     controller = models.controller
     nominal = plant.nominal_params(controller)
-    scale = np.full(controller.nbody, float(case.mass_scale)) if np.ndim(case.mass_scale) == 0 else np.r_[1.0, case.mass_scale]
+    scalar = np.ndim(case.mass_scale) == 0
+    scale = np.full(controller.nbody, float(case.mass_scale)) if scalar else np.r_[1.0, case.mass_scale]
     damping, armature = nominal.damping.copy(), nominal.armature.copy()
     if case.joint_damping is not None:
         damping[physics.N_BASE:] = case.joint_damping
@@ -257,8 +258,8 @@ def plant_params(models, case: WbcGainsSpec, u_max: float, sim: WbcSimSpec | Non
                          "sim.joint_friction = true")
     model = models.physics
     p = physics.nominal_physics(model, u_max)
-    # a scalar scales every body (the world's and the payload's masses are set apart: as one leaf in a sweep)
-    plant_scale = np.full(model.nbody, scale[1]) if np.ndim(case.mass_scale) == 0 else np.r_[scale, np.ones(model.nbody - controller.nbody)]
+    # a scalar scales every body (the world has no mass, the payload's is set apart): one leaf in a sweep
+    plant_scale = np.full(model.nbody, scale[1]) if scalar else np.r_[scale, np.ones(model.nbody - controller.nbody)]
     offset = np.zeros((model.nbody, 3))
     offset[1:controller.nbody] = case.com_offset
     friction = np.zeros(model.nv)
@@ -271,7 +272,7 @@ def plant_params(models, case: WbcGainsSpec, u_max: float, sim: WbcSimSpec | Non
     if case.suspension == "free":
         physics_params = physics_params._replace(cable_stiffness=np.zeros_like(p.cable_stiffness),
                                                  cable_damping=np.zeros_like(p.cable_damping))
-    return plant.PlantParams(np.ones(controller.nbody), nominal.damping, nominal.armature), physics_params
+    return nominal, physics_params  # the controller-model plant's parameters unused: nominal
 
 
 def initial_q(model, case: WbcGainsSpec) -> np.ndarray:
@@ -347,11 +348,9 @@ def allocation(study) -> np.ndarray:
 
 def torque_limits(model) -> np.ndarray:
     """|tau_i| limits from the actuators' ctrlrange (inf where unlimited: the base)."""
-    limits = np.full(model.nv, np.inf)
-    for a in range(model.nu):
-        if model.actuator_ctrllimited[a]:
-            limits[model.actuator_trnid[a, 0]] = np.max(np.abs(model.actuator_ctrlrange[a]))
-    return limits
+    from ..slaves.sam import plant
+
+    return plant.torque_limits(model)
 
 
 TABLE_COLUMNS = ["x_e", "y_e", "z_e", "phi_e", "theta_e", "psi_e", "q_1-6", "w", "tau_x", "tau_n", "tau_mu"]

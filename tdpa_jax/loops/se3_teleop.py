@@ -103,9 +103,9 @@ class SlaveSense(NamedTuple):
 class SlaveReport(NamedTuple):
     """What a slave model reports of one step (``advance``)."""
 
-    feasible: jnp.ndarray  # bool: the slave's own check (the SAM: the allocation's thrusts in [0, u_max])
-    thrust_saturated: jnp.ndarray  # bool: an actuator of the first group saturated (the SAM: a rotor)
-    torque_saturated: jnp.ndarray  # bool: one of the second group (the SAM: an arm joint)
+    feasible: jnp.ndarray  # bool: the slave's own check (the SAM: the allocation's thrusts in [0, u_max]);
+    # its complement is the first actuator group's saturation (the SAM: a rotor)
+    torque_saturated: jnp.ndarray  # bool: an actuator of the second group saturated (the SAM: an arm joint)
     limit_excess: jnp.ndarray  # () the largest applied actuator force outside its range (0 where clamped)
     wrench_env: jnp.ndarray  # (6,) the environment's wrench on the tool this step (body frame)
 
@@ -113,7 +113,7 @@ class SlaveReport(NamedTuple):
 def unlimited_report(wrench_env) -> SlaveReport:
     """A slave without actuator limits (a device): always feasible, never saturated."""
     false = jnp.array(False)
-    return SlaveReport(jnp.array(True), false, false, jnp.zeros((), wrench_env.dtype), wrench_env)
+    return SlaveReport(jnp.array(True), false, jnp.zeros((), wrench_env.dtype), wrench_env)
 
 
 class DeviceSlave(NamedTuple):
@@ -154,8 +154,7 @@ class Metrics(NamedTuple):
     pc_onsets_master: jnp.ndarray  # steps where the master PC switches on: its activation rate
     master_wrench_rate_sq: jnp.ndarray  # sum |F_m(k) - F_m(k-1)|^2: high-frequency content of the master wrench
     slave_feasible_steps: jnp.ndarray  # the slave model's own check (the SAM: thrusts in range)
-    thrust_saturated_steps: jnp.ndarray  # SlaveReport's actuator groups
-    torque_saturated_steps: jnp.ndarray
+    torque_saturated_steps: jnp.ndarray  # SlaveReport's second actuator group (the first: not feasible)
     limit_excess: jnp.ndarray
     peak_force_env: jnp.ndarray  # |force part| of the environment's wrench on the tool [N]
     finite: jnp.ndarray
@@ -279,7 +278,7 @@ def init(slave, config: SE3TeleopConfig, params: SE3TeleopParams) -> State:
         g_delayed=g0, forward=ch(), backward=ch(), port_master=port(), port_slave=port(), wrench_master=jnp.zeros(6, dtype),
         pc_active_master=jnp.array(False),
         metrics=Metrics(jnp.array(jnp.inf, dtype), zero, zero, zero, zero, zero, zero, izero, izero, izero, zero, izero,
-                        izero, izero, zero, zero, jnp.array(True), verdicts.init_audit(stored_energy(config, params, at_rest, at_rest, sense0, g0))),
+                        izero, zero, zero, jnp.array(True), verdicts.init_audit(stored_energy(config, params, at_rest, at_rest, sense0, g0))),
     )
 
 
@@ -368,7 +367,6 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
         pc_onsets_master=m.pc_onsets_master + (pc_on_m & ~state.pc_active_master).astype(jnp.int32),
         master_wrench_rate_sq=m.master_wrench_rate_sq + jnp.sum((wrench_master - state.wrench_master) ** 2),
         slave_feasible_steps=m.slave_feasible_steps + report.feasible.astype(jnp.int32),
-        thrust_saturated_steps=m.thrust_saturated_steps + report.thrust_saturated.astype(jnp.int32),
         torque_saturated_steps=m.torque_saturated_steps + report.torque_saturated.astype(jnp.int32),
         limit_excess=jnp.maximum(m.limit_excess, report.limit_excess),
         peak_force_env=jnp.maximum(m.peak_force_env, safe_norm(wrench_env[3:])),
@@ -406,7 +404,7 @@ def summarize(state: State, config: SE3TeleopConfig) -> Summary:
         pc_onset_rate_master=m.pc_onsets_master / (n * config.dt),
         master_wrench_rate_rms=safe_sqrt(m.master_wrench_rate_sq / n) / config.dt,
         slave_feasible_fraction=m.slave_feasible_steps / n,
-        thrust_saturated_fraction=m.thrust_saturated_steps / n, torque_saturated_fraction=m.torque_saturated_steps / n,
+        thrust_saturated_fraction=1.0 - m.slave_feasible_steps / n, torque_saturated_fraction=m.torque_saturated_steps / n,
         actuator_limit_excess=m.limit_excess, peak_force_env=m.peak_force_env,
         **verdicts.audit_summary(m.audit), finite=m.finite,
     )

@@ -97,19 +97,6 @@ class PlantOptions(NamedTuple):
     joint_friction: bool = False  # frictionloss rows on the arm joints (values per scenario)
 
 
-def _rotor_frames(geometry: thrust.OctarotorGeometry):
-    """(positions (8, 3), thrust axes (8, 3), spin signs (8,)) in the platform frame, as ``thrust.allocation_matrix``."""
-    positions, axes, signs = [], [], []
-    for k in range(N_ROTORS):
-        psi = np.pi / 8 + k * np.pi / 4
-        sign = 1.0 if k % 2 == 0 else -1.0
-        tangential = np.array([-np.sin(psi), np.cos(psi), 0.0])
-        positions.append(geometry.radius * np.array([np.cos(psi), np.sin(psi), 0.0]))
-        axes.append(np.cos(geometry.tilt) * np.array([0.0, 0.0, 1.0]) + sign * np.sin(geometry.tilt) * tangential)
-        signs.append(sign)
-    return np.array(positions), np.array(axes), np.array(signs)
-
-
 def _quat_z_to(axis) -> np.ndarray:
     """A unit quaternion (w, x, y, z) rotating +z onto ``axis``."""
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
@@ -176,7 +163,7 @@ def build_model(model_path, options: PlantOptions, q0, dt: float, wall_pose=None
     payload.explicitinertial = True
     payload.mass, payload.inertia = 0.0, [0.0, 0.0, 0.0]
 
-    positions, axes, signs = _rotor_frames(options.octarotor)
+    positions, axes, signs = thrust.rotor_frames(options.octarotor)
     g = options.octarotor
     for k in range(N_ROTORS):
         platform_body.add_site(name=f"rotor{k}", pos=positions[k], quat=_quat_z_to(axes[k]), size=[0.05, 0, 0])
@@ -256,10 +243,7 @@ class PhysicsParams(NamedTuple):
 
 def nominal_physics(model: mujoco.MjModel, u_max: float) -> PhysicsParams:
     z3 = np.zeros(3)
-    arm = [a for a in range(model.nu) if model.actuator_trnid[a, 0] >= N_BASE and model.actuator_trntype[a] == 0]
-    limits = np.full(model.nv - N_BASE, np.inf)
-    for a in arm:
-        limits[model.actuator_trnid[a, 0] - N_BASE] = np.max(np.abs(model.actuator_ctrlrange[a]))
+    limits = plant.torque_limits(model)[N_BASE:]
     return PhysicsParams(np.ones(model.nbody), np.zeros((model.nbody, 3)), np.array(model.dof_damping),
                          np.array(model.dof_armature), np.zeros(model.nv), np.array(0.0), z3, z3, np.array(float(u_max)),
                          limits, np.array(model.tendon_stiffness, float), np.array(model.tendon_damping, float),
@@ -378,8 +362,8 @@ def step(mx, h: Handles, state: PhysicsState, tau, J_platform, B_pinv):
     arm_limits = mx.actuator_ctrlrange[jnp.array(h.arm), 1]
     actuation = Actuation(
         thrust_commanded=u, thrust_applied=force[jnp.array(h.rotors)], torque_applied=force[jnp.array(h.arm)],
-        thrust_saturated=jnp.any((u < 0.0) | (u > u_max)),
-        torque_saturated=jnp.any(jnp.abs(arm) > arm_limits), limit_excess=excess)
+        thrust_saturated=~thrust.feasible(u, u_max), torque_saturated=jnp.any(jnp.abs(arm) > arm_limits),
+        limit_excess=excess)
     wrench = tool_contact_wrench(mx, d, h)
     # d.qfrc_passive is from the step's start state: the cables' part (joint damping removed) is the
     # tension measurement the controller uses in the next step
@@ -391,7 +375,7 @@ def no_actuation(tau, u, torque_limits, u_max) -> Actuation:
     arm = tau[N_BASE:]
     thrust_out = jnp.maximum(jnp.max(-u), jnp.max(u - u_max))
     torque_out = jnp.max(jnp.abs(arm) - torque_limits[N_BASE:])
-    return Actuation(u, u, arm, jnp.any((u < 0.0) | (u > u_max)), jnp.any(jnp.abs(arm) > torque_limits[N_BASE:]),
+    return Actuation(u, u, arm, ~thrust.feasible(u, u_max), jnp.any(jnp.abs(arm) > torque_limits[N_BASE:]),
                      jnp.maximum(jnp.maximum(thrust_out, torque_out), 0.0))
 
 

@@ -55,6 +55,15 @@ def load_model(path: str | Path = DEFAULT_MODEL) -> mujoco.MjModel:
     return model
 
 
+def torque_limits(model: mujoco.MjModel) -> np.ndarray:
+    """|tau_i| (nv,) from the joint motors' ctrlrange (inf where unlimited: the base)."""
+    limits = np.full(model.nv, np.inf)
+    for a in range(model.nu):
+        if model.actuator_ctrllimited[a] and model.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT:
+            limits[model.jnt_dofadr[model.actuator_trnid[a, 0]]] = np.max(np.abs(model.actuator_ctrlrange[a]))
+    return limits
+
+
 class Sites(NamedTuple):
     tool: int
     platform: int

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from ...core import geometric_pd, lie, trajectory
 from ...core.numerics import safe_norm
 from ...core.scanning import recorded_scan
-from . import physics, plant, thrust, wbc
+from . import physics, plant, wbc
 
 
 class TrackingConfig(NamedTuple):
@@ -53,7 +53,6 @@ class Sums(NamedTuple):
     tau_n: jnp.ndarray
     tau_mu: jnp.ndarray
     thrust_feasible: jnp.ndarray  # steps with 0 <= u <= u_max
-    thrust_saturated: jnp.ndarray  # steps with a commanded thrust outside [0, u_max]
     torque_saturated: jnp.ndarray  # steps with a commanded arm torque beyond its limit
 
 
@@ -118,7 +117,7 @@ def init(models: physics.OnDevice, params: TrackingParams) -> TrackingState:
     return TrackingState(
         plant=physics.init_plant(models.physics_mx, params.q0, params.qd0), k=jnp.zeros((), jnp.int32),
         g0=lie.SE3(d.site_xmat[models.sites.tool], d.site_xpos[models.sites.tool]),
-        sums=Sums(jnp.zeros(3, dtype), jnp.zeros(3, dtype), *([zero] * 8)),
+        sums=Sums(jnp.zeros(3, dtype), jnp.zeros(3, dtype), *([zero] * 7)),
         extremes=Extremes(zero, zero, jnp.array(-jnp.inf, dtype), jnp.array(-jnp.inf, dtype), zero, zero, jnp.array(True)),
     )
 
@@ -156,8 +155,7 @@ def step(models: physics.OnDevice, config: TrackingConfig, params: TrackingParam
     norms = [safe_norm(x) for x in (tau.tau_x, tau.tau_n, tau.tau_mu)]
     base_sq = jnp.sum(q[:6] ** 2)
     sums = Sums(jnp.abs(position_error), jnp.abs(lie.rpy(R_err)), base_sq, wb.manipulability, *norms,
-                thrust.feasible(u, params.u_max).astype(q.dtype), actuation.thrust_saturated.astype(q.dtype),
-                actuation.torque_saturated.astype(q.dtype))
+                (~actuation.thrust_saturated).astype(q.dtype), actuation.torque_saturated.astype(q.dtype))
     sums = jax.tree.map(jnp.add, state.sums, sums)
     e = state.extremes
     extremes = Extremes(
@@ -182,7 +180,7 @@ def summarize(state: TrackingState, steps: int) -> TrackingSummary:
         mean_tau_x=s.tau_x / n, mean_tau_n=s.tau_n / n, mean_tau_mu=s.tau_mu / n,
         max_position_error=e.position_error, max_rotation_error=e.rotation_error,
         thrust_feasible_fraction=s.thrust_feasible / n, max_thrust=e.thrust_max, min_thrust=-e.thrust_min_neg,
-        peak_torque_ratio=e.torque_ratio, thrust_saturated_fraction=s.thrust_saturated / n,
+        peak_torque_ratio=e.torque_ratio, thrust_saturated_fraction=1.0 - s.thrust_feasible / n,
         torque_saturated_fraction=s.torque_saturated / n, actuator_limit_excess=e.limit_excess, finite=e.finite,
     )
 

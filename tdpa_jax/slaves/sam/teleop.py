@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from ...core import lie
 from ...loops import se3_teleop
-from . import physics, plant, thrust, wbc
+from . import physics, plant, wbc
 
 
 class SamSlaveParams(NamedTuple):
@@ -48,8 +48,7 @@ class SamSlave(NamedTuple):
         m = self.models
         state, act, wrench = physics.advance(m.physics_mx, m.handles, state, wb, tau, wrench_env, params.plant.damping,
                                              params.thrust_pinv, params.u_max, params.torque_limits, dt)
-        report = se3_teleop.SlaveReport(thrust.feasible(act.thrust_commanded, params.u_max), act.thrust_saturated,
-                                        act.torque_saturated, act.limit_excess, wrench)
+        report = se3_teleop.SlaveReport(~act.thrust_saturated, act.torque_saturated, act.limit_excess, wrench)
         return state, report
 
 

@@ -29,6 +29,19 @@ class OctarotorGeometry(NamedTuple):
     u_max: float = 150.0  # [N] maximum thrust per rotor (nominal; hover needs about 77 N each)
 
 
+def rotor_frames(geometry: OctarotorGeometry):
+    """(positions (8, 3), thrust axes (8, 3), spin signs (8,)) in the platform frame."""
+    positions, axes, signs = [], [], []
+    for k in range(8):
+        psi = np.pi / 8 + k * np.pi / 4
+        sign = 1.0 if k % 2 == 0 else -1.0
+        tangential = np.array([-np.sin(psi), np.cos(psi), 0.0])
+        positions.append(geometry.radius * np.array([np.cos(psi), np.sin(psi), 0.0]))
+        axes.append(np.cos(geometry.tilt) * np.array([0.0, 0.0, 1.0]) + sign * np.sin(geometry.tilt) * tangential)
+        signs.append(sign)
+    return np.array(positions), np.array(axes), np.array(signs)
+
+
 def allocation_matrix(geometry: OctarotorGeometry = OctarotorGeometry()) -> np.ndarray:
     """B (6, 8) of (4.11); columns [p_i x n_i + s_i c n_i; n_i]. Raises AllocationError unless rank 6."""
     g = geometry
@@ -36,16 +49,8 @@ def allocation_matrix(geometry: OctarotorGeometry = OctarotorGeometry()) -> np.n
                              ("drag_ratio", g.drag_ratio, g.drag_ratio >= 0), ("u_max", g.u_max, g.u_max > 0)):
         if not ok:
             raise AllocationError(f"octarotor.{field} = {value}: out of range (radius > 0, 0 <= tilt < pi/2, drag_ratio >= 0, u_max > 0)")
-    columns = []
-    for k in range(8):
-        psi = np.pi / 8 + k * np.pi / 4
-        sign = 1.0 if k % 2 == 0 else -1.0
-        radial = np.array([np.cos(psi), np.sin(psi), 0.0])
-        tangential = np.array([-np.sin(psi), np.cos(psi), 0.0])
-        axis = np.cos(g.tilt) * np.array([0.0, 0.0, 1.0]) + sign * np.sin(g.tilt) * tangential
-        position = g.radius * radial
-        columns.append(np.concatenate([np.cross(position, axis) + sign * g.drag_ratio * axis, axis]))
-    B = np.stack(columns, axis=1)
+    positions, axes, signs = rotor_frames(g)
+    B = np.concatenate([np.cross(positions, axes) + (signs * g.drag_ratio)[:, None] * axes, axes], axis=1).T
     s = np.linalg.svd(B, compute_uv=False)
     if s[-1] < 1e-6 * s[0]:
         raise AllocationError(f"octarotor geometry {tuple(g)}: allocation matrix B has rank < 6 (singular values {s.round(6)})")
