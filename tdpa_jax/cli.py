@@ -64,7 +64,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--precision", choices=["float64", "float32"], default="float64",
                      help="the float type of the whole run (float32: faster on GPUs; the verdicts allow for its rounding)")
     run.add_argument("--no-figures", action="store_true", help="write the tables and trajectories, no PNGs")
-    add("studies", help="list the built-in studies and sweeps")
+    add("studies", help="list the built-in studies, sweeps, tuning and claims configs")
     show = add("show", help="print a built-in study, sweep or tuning config as TOML, to copy: tdpa-jax show "
                             "ch3-1dof-wall > my-study.toml")
     show.add_argument("name", help="a name that `tdpa-jax studies` lists")
@@ -105,7 +105,27 @@ def _parser() -> argparse.ArgumentParser:
                     help="the rollouts' float type (float32 with x64 off: draws and gradients in float32 too)")
     tu.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
     tu.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cl = add_cfg("claims", help="where the thesis's chapter-3 claims hold over device, operator and PD parameters",
+                 epilog="example: tdpa-jax claims claims-ch3-1dof-wall --out runs/claims (claims.md: one row a claim; --quick)")
+    cl.add_argument("config", help="sensitivity TOML path or built-in name (claims-ch3-1dof-wall, claims-ch3-3dof)")
+    cl.add_argument("--out", type=Path, required=True, help="folder for points.csv, claims.md, claims_map.png, summary.json")
+    cl.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
+    cl.add_argument("--no-figures", action="store_true", help="no claims_map.png")
     return p
+
+
+def _claims(args) -> int:
+    from .engines import sensitivity
+    from .io.config import StudyError, check_out_dir, parse_overrides
+
+    try:
+        spec = sensitivity.load(args.config, quick=args.quick, overrides=parse_overrides(args.set))
+        check_out_dir(args.out)
+        sensitivity.run(spec, args.out, figures=not args.no_figures, progress=say)
+    except StudyError as err:
+        print(f"tdpa-jax: error: {err}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def _env_int(name: str):
@@ -133,7 +153,7 @@ def main(argv=None) -> int:
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
-    if args.command in ("run", "sweep", "check", "tune", "studies", "plot"):
+    if args.command in ("run", "sweep", "check", "tune", "studies", "plot", "claims"):
         _import_mjx_quietly()
     if args.command == "studies":
         for name, path in builtin_studies().items():
@@ -152,6 +172,12 @@ def main(argv=None) -> int:
             spec = load_tune(name)[0]
             first = spec.description.strip().splitlines()[0] if spec.description else ""
             print(f"tune   {name:20s} {spec.optimizer.steps:7d} iterations {first}")
+        from .engines.sensitivity import builtin_configs as builtin_claims, load as load_claims
+
+        for name in builtin_claims():
+            spec = load_claims(name)
+            first = spec.description.strip().splitlines()[0] if spec.description else ""
+            print(f"claims {name:20s} {spec.scenarios:7d} points     {first}")
         return 0
     if args.command == "show":
         return _show(args.name)
@@ -169,6 +195,8 @@ def main(argv=None) -> int:
         return _sweep_or_check(args)
     if args.command == "tune":
         return _tune(args)
+    if args.command == "claims":
+        return _claims(args)
     try:
         study = resolve_study(args.study, parse_overrides(args.set))
         if args.duration is not None:
@@ -215,10 +243,11 @@ def _logging(args):
 def builtin_configs() -> dict[str, Path]:
     """Every built-in config by name: studies, sweeps, tuning configs (their names do not overlap: a test)."""
     from .engines.sampling import builtin_sweeps
+    from .engines.sensitivity import builtin_configs as builtin_sensitivity
     from .engines.tune import builtin_tunes
     from .kinds import builtin_studies
 
-    return {**builtin_studies(), **builtin_sweeps(), **builtin_tunes()}
+    return {**builtin_studies(), **builtin_sweeps(), **builtin_tunes(), **builtin_sensitivity()}
 
 
 def _show(name: str) -> int:

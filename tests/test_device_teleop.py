@@ -16,7 +16,7 @@ from tdpa_jax import kinds
 ROOT = Path(__file__).resolve().parents[1]
 RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "ch3-6dof-hug.toml").read_text())
 NAMES = ["no-delay", "coupled-no-compensator", "coupled-se3-compensator", "concatenated-no-compensator",
-         "concatenated-se3-compensator", "coupled-se3-compensator-master-filter"]
+         "concatenated-se3-compensator", "coupled-se3-compensator-master-filter", "coupled-se3-compensator-thesis-pd"]
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +43,7 @@ def test_outputs_have_the_ch5_keys_and_the_comparison(runs):
         assert (out / f"case-{case['name']}.png").stat().st_size > 10_000
     table = (out / "comparison.md").read_text()
     assert all(name in table for name in NAMES) and "concatenated" in table
+    assert "high-frequency oscillation" in table and "coupled-se3-compensator-thesis-pd" in table.split("## The master")[1]
     assert (out / "master_spectrum.png").stat().st_size > 10_000
 
 
@@ -113,13 +114,10 @@ def test_bad_input_is_named_before_compiling(changes, message):
 
 @pytest.fixture(scope="module")
 def every_step():
-    """The hug study's first 5 s (the first wall contact), recorded every step, plus the same with the
-    PD's one-step-late twist feedforward (c = 1) on the coupled compensated case."""
+    """The hug study's first 5 s, recorded every step (its thesis-pd case: the PD's one-step-late twist
+    feedforward, c = 1, on the coupled compensated case)."""
     raw = copy.deepcopy(RAW)
     raw["sim"].update(duration=5.0, record_every=1)
-    ff = copy.deepcopy([c for c in raw["cases"] if c["name"] == "coupled-se3-compensator"][0])
-    ff.update(name="coupled-se3-compensator-feedforward", twist_feedforward=1.0)
-    raw["cases"].append(ff)
     study = kinds.parse_any_study(raw)
     result, summary, records = device_study.run_device_study(study, None, progress=lambda *_: None, return_arrays=True)
     return study, result, summary, records
@@ -131,7 +129,7 @@ def test_se3_network_absorbs_energy_at_every_step(every_step):
     from the applied port variables (master port: the device or the filter's proxy; slave port in D)."""
     study, _, summary, rec = every_step
     dt = study.sim.dt
-    power = -(rec.wrench_port * rec.v_port_master).sum(-1) - (rec.wrench_slave * rec.v_ref).sum(-1)
+    power = -(rec.wrench_port * rec.v_port_master).sum(-1) - (rec.wrench_port_slave * rec.v_ref).sum(-1)
     energy = np.cumsum(dt * np.asarray(power), axis=1)
     # each SE(3) PO lets rounding-level deficits of a quarter of 1e-9 J pass (passivity.pc_gain's
     # tolerance): 2 POs coupled, 2 x 6 concatenated
@@ -146,13 +144,13 @@ def test_se3_slave_termination_audit(every_step):
     spring credited); with the one-step-late desired twist (c = 1) the audit flags it."""
     study, result, summary, rec = every_step
     flags = {row["name"]: row["slave_termination_active"] for row in result["cases"]}
-    assert flags.pop("coupled-se3-compensator-feedforward") is True
+    assert flags.pop("coupled-se3-compensator-thesis-pd") is True
     assert not any(flags.values()), flags
     # the loop's audit equals the one recomputed from the recorded variables
     dt, i = study.sim.dt, NAMES.index("coupled-se3-compensator")
     pd = study.cases[i].slave
     v = np.asarray(rec.v_ref[i])
-    received = (np.asarray(rec.wrench_slave[i]) * v).sum(-1) * dt
+    received = (np.asarray(rec.wrench_port_slave[i]) * v).sum(-1) * dt
     sampling = 0.5 * dt * dt * (pd.k_w * (v[:, :3] ** 2).sum(-1) + pd.k_v * (v[:, 3:] ** 2).sum(-1))
     np.testing.assert_allclose(min(np.cumsum(received + sampling).min(), 0.0),
                                summary.slave_termination_margin[i], rtol=1e-9, atol=1e-12)
@@ -175,3 +173,13 @@ def test_se3_drift_relation_in_the_device_loop(every_step):
         predicted = lie.compose(lie.compose(lie.se3_exp(-v_tilde * dt), lie.se3_exp((v_tilde + v_ad) * dt)), prev)
         np.testing.assert_allclose(predicted.R, rec.drift_now.R[case, k], atol=1e-12)
         np.testing.assert_allclose(predicted.p, rec.drift_now.p[case, k], atol=1e-12)
+
+
+@pytest.mark.slow
+def test_thesis_form_pd_shows_the_master_oscillation(runs):
+    """Section 3.6.3: with the thesis's (4.16) slave PD the master PC switches on far more often and the
+    master force changes faster than with the default PD, all else equal (comparison.md explains it)."""
+    rows = runs[0]
+    default, thesis = rows["coupled-se3-compensator"], rows["coupled-se3-compensator-thesis-pd"]
+    assert thesis["pc_onset_rate_master"] > 2 * default["pc_onset_rate_master"]
+    assert thesis["master_wrench_rate_rms"] > 10 * default["master_wrench_rate_rms"]

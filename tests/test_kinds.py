@@ -65,7 +65,10 @@ def test_every_kind_is_registered_and_no_import_runs_up_a_layer():
 
 
 def test_each_kind_declares_its_loops_summary():
-    assert kinds.get_kind("teleop").sweep.metrics == teleop.Summary._fields
+    # every scalar field of the Summary; the per-contact arrays stay in studies (summary.json's contacts)
+    from tdpa_jax.kinds.euclidean_study import CONTACT_LISTS
+
+    assert kinds.get_kind("teleop").sweep.metrics == tuple(f for f in teleop.Summary._fields if f not in CONTACT_LISTS)
     assert kinds.get_kind("sam-teleop").sweep.metrics == se3_teleop.Summary._fields
     device = kinds.get_kind("cartesian-teleop").sweep.metrics
     assert set(se3_teleop.Summary._fields) - set(device) == {"slave_feasible_fraction"}

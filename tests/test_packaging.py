@@ -88,10 +88,11 @@ assert matplotlib.get_backend() == "svg" and "matplotlib.pyplot" not in sys.modu
 
 def test_show_prints_every_builtin_as_a_toml_that_loads_to_the_same_config(tmp_path, capsys):
     from tdpa_jax import cli, kinds
-    from tdpa_jax.engines import sampling, tune
+    from tdpa_jax.engines import sampling, sensitivity, tune
 
     loaders = [(kinds.builtin_studies(), kinds.resolve_study), (sampling.builtin_sweeps(), sampling.load_sweep),
-               (tune.builtin_tunes(), lambda name: tune.load_tune(name)[0])]
+               (tune.builtin_tunes(), lambda name: tune.load_tune(name)[0]),
+               (sensitivity.builtin_configs(), sensitivity.load)]
     assert len(cli.builtin_configs()) == sum(len(names) for names, _ in loaders)  # no name twice
     for names, load in loaders:
         for name in names:

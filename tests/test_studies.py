@@ -90,3 +90,40 @@ def test_float32_gives_the_same_verdicts_and_drift(wall_1dof):
     assert v64["slave_termination_active"].sum() == 6
     smooth = [i for name, i in idx.items() if not name.endswith("accumulator")]
     np.testing.assert_allclose(np.asarray(s32.drift_rms)[smooth], s64["drift_rms"][smooth], rtol=0.15)
+
+
+def test_device_torque_limits_are_never_exceeded_and_the_accumulator_saturates(wall_1dof):
+    """ch3-1dof-wall's motor-gear units stop at 5 N m: no applied torque beyond it on any step (the in-scan
+    peaks cover every step, the recorded traces every fifth), the accumulator's spikes saturate there and
+    nothing else does, and every case stays passive with the POs counting the applied torques."""
+    study, s, tr, idx = wall_1dof
+    limit = study.cases[0].slave.force_limit
+    assert limit == study.cases[0].master.force_limit == 5.0
+    assert np.all(s["peak_slave_force"] <= limit) and np.all(s["peak_master_force"] <= limit)
+    assert np.abs(tr["force_slave"]).max() <= limit and np.abs(tr["force_master"]).max() <= limit
+    for name, i in idx.items():
+        saturates = s["saturation_fraction_slave"][i] > 0
+        assert saturates == name.endswith("accumulator"), name
+        if saturates:
+            assert s["peak_slave_force"][i] == limit
+    assert np.all(s["min_passivity_margin"] >= -1e-9)
+
+
+def test_contact_log_matches_the_recorded_penetrations(wall_1dof):
+    """The in-scan contact log (core.contacts) against the recorded slave trajectory: the number of
+    contacts, and at each onset the master's position (to the recording's 5-step resolution)."""
+    from tdpa_jax.core import contacts
+
+    study, s, tr, idx = wall_1dof
+    wall = study.cases[0].wall.position
+    every = study.sim.record_every * study.sim.dt
+    for name in ("rtt100-none", "rtt200-gain"):
+        i = idx[name]
+        inside = tr["x_slave"][i][:, 0] > wall
+        onsets, out_since = [], np.inf
+        for k, pen in enumerate(inside):
+            if pen and out_since >= contacts.RELEASE_S - 1e-9:
+                onsets.append(k)
+            out_since = 0.0 if pen else out_since + every
+        assert int(s["contact_count"][i]) == len(onsets) >= 2, name
+        np.testing.assert_allclose(s["contact_onset_master"][i][:len(onsets)], tr["x_master"][i][onsets, 0], atol=0.05)

@@ -153,7 +153,7 @@ def test_the_stability_bound_is_the_integrators(mass, implicit, explicit):
     k_max = config._largest_stable_stiffness(mass, implicit, explicit, dt)
     if implicit == 0.0 and explicit == 0.0:
         np.testing.assert_allclose(k_max, 4 * mass / dt**2, rtol=1e-9)
-    params = euclidean.DeviceParams(jnp.array([mass]), jnp.array([implicit]))
+    params = euclidean.DeviceParams(jnp.array([mass]), jnp.array([implicit]), jnp.array([jnp.inf]))
 
     def amplitude(k):
         def step(state, _):
@@ -187,7 +187,11 @@ def _summary(dtype, **values):
     base = dict(drift_final=0.1, drift_max=0.2, drift_rms=0.1, tracking_rms=0.1, peak_slave_force=1.0,
                 peak_master_force=1.0, energy_injected=0.0, min_passivity_margin=0.0, pc_fraction_master=0.1,
                 pc_fraction_slave=0.1, energy_throughput=100.0, energy_budget=1.0, peak_stored_energy=0.5,
-                slave_termination_margin=0.0, slave_termination_received=1.0, spring_sampling_energy=0.0, finite=True)
+                slave_termination_margin=0.0, slave_termination_received=1.0, spring_sampling_energy=0.0, finite=True,
+                contact_count=0, contact_onset_master=[0.0] * 8, contact_onset_drift=[0.0] * 8,
+                contact_peak_force_env=[0.0] * 8, contact_peak_force_operator=[0.0] * 8, contact_onset_trend=0.0,
+                contact_operator_force_trend=0.0, slave_vibration_rms=0.0, saturation_fraction_master=0.0,
+                saturation_fraction_slave=0.0)
     base.update(values)
     return teleop.Summary(**{k: jnp.asarray(v, dtype if isinstance(v, float) else None) for k, v in base.items()})
 

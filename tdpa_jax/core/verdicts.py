@@ -106,12 +106,13 @@ def passivity_tolerance(energy_scale, dtype):
 
 
 def all_finite(summary):
-    """The loop's own finite flag and every floating summary value finite, per run."""
+    """The loop's own finite flag and every floating summary value finite, per run (a value with more
+    axes than the flag, such as the contacts, must be finite in every entry)."""
     ok = jnp.asarray(summary.finite, bool)
     for value in summary:
         value = jnp.asarray(value)
-        if jnp.issubdtype(value.dtype, jnp.floating):
-            ok = ok & jnp.isfinite(value)
+        if jnp.issubdtype(value.dtype, jnp.floating):  # per-run arrays (the contacts) reduced over their own axes
+            ok = ok & jnp.all(jnp.isfinite(value), axis=tuple(range(ok.ndim, value.ndim)))
     return ok
 
 

@@ -17,6 +17,14 @@ from ..core.numerics import vdot
 class DeviceParams(NamedTuple):
     mass: jnp.ndarray  # (n,) inertia or mass per axis
     damping: jnp.ndarray  # (n,) viscous damping per axis
+    force_limit: jnp.ndarray  # (n,) the actuator's peak force/torque per axis (inf: unlimited)
+
+
+def saturate(force, params: DeviceParams):
+    """(applied force, saturated): the command clipped to the actuator's +-force_limit per axis, and
+    whether any axis was clipped this step."""
+    applied = jnp.clip(force, -params.force_limit, params.force_limit)
+    return applied, jnp.any(jnp.abs(force) > params.force_limit)
 
 
 class DeviceState(NamedTuple):
@@ -75,9 +83,14 @@ class WallParams(NamedTuple):
     damping: jnp.ndarray  # ()
 
 
+def wall_penetration(state: DeviceState, params: WallParams):
+    """How far the device is inside the wall along its normal (< 0: outside)."""
+    return vdot(params.normal, state.position) - params.position
+
+
 def wall_force(state: DeviceState, params: WallParams):
     """F_e = -normal max(0, k pen + b pen_rate) while pen > 0: a spring-damper that only pushes."""
-    pen = vdot(params.normal, state.position) - params.position
+    pen = wall_penetration(state, params)
     pen_rate = vdot(params.normal, state.velocity)
     push = jnp.where(pen > 0, jnp.maximum(params.stiffness * pen + params.damping * pen_rate, 0.0), 0.0)
     return -push * params.normal

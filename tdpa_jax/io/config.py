@@ -92,6 +92,9 @@ class ChannelsSpec(_Strict):
 class DeviceSpec(_Strict):
     mass: Pos | list[Pos] = 0.02  # kg m^2 (rotary) or kg, per axis
     damping: NonNeg | list[NonNeg] = 0.05  # N m s/rad or N s/m, per axis
+    # the actuator's peak torque/force per axis (N m or N; None: unlimited): commands beyond it are
+    # clipped as the motor would, the passivity observers count the force actually applied
+    force_limit: Pos | list[Pos] | None = None
 
 
 class OperatorSpec(_Strict):

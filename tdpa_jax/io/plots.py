@@ -275,6 +275,57 @@ def overview_figure(traj: dict, rows: list[dict]) -> "Figure":
     return fig
 
 
+def contacts_figure(contacts: dict, rows: list[dict], rotary: bool) -> "Figure":
+    """Section 3.6.1 as the thesis argues it: per wall contact, the master's position at the slave's
+    contact onset (falling = contacts earlier each time, Fig. 3.7a), the drift at onset, and the
+    operator's peak force (growing = pushing harder, Fig. 3.7b); one line a case."""
+    unit_x, unit_f = ("rad", "N m") if rotary else ("m", "N")
+    fig, axes = _subplots(1, 3, figsize=(15, 4.5))
+    panels = (("contact_onset_master", f"master position at contact onset [{unit_x}]"),
+              ("contact_onset_drift", f"drift $|x_{{err}}|$ at onset [{unit_x}]"),
+              ("contact_peak_force_operator", f"operator's peak force in the contact [{unit_f}]"))
+    styles = {"none": "-o", "accumulator": "--s", "gain": ":^"}
+    for ax, (key, label) in zip(axes, panels):
+        for i, row in enumerate(rows):
+            values = contacts[row["name"]][key]
+            if values:
+                ax.plot(np.arange(1, len(values) + 1), values, styles.get(row.get("compensator"), "-o"),
+                        color=f"C{i % 10}", label=row["name"], ms=4)
+        ax.set_xlabel("contact")
+        ax.set_ylabel(label)
+        ax.xaxis.get_major_locator().set_params(integer=True)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=1)
+    fig.tight_layout()
+    return fig
+
+
+def claims_map_figure(result: dict, swept: dict, results: list) -> "Figure":
+    """Where each claim holds: one heat map a swept parameter, claims down, the parameter's thirds across,
+    colour = fraction of the points in the third where the claim holds (``engines.sensitivity``)."""
+    names = list(result["bins"])
+    rows = result["table"]
+    cols = min(len(names), 3)
+    nrows = -(-len(names) // cols)
+    fig, axes = _subplots(nrows, cols, figsize=(5.5 * cols, 0.28 * len(rows) * nrows + 1.5), squeeze=False)
+    image = None
+    for k, name in enumerate(names):
+        ax = axes[k // cols, k % cols]
+        data = np.array([[np.nan if f is None else f for f in row["by_parameter"][name]] for row in rows], float)
+        image = ax.imshow(data, vmin=0.0, vmax=1.0, cmap="RdYlGn", aspect="auto")
+        edges = result["bins"][name]
+        ax.set_xticks(range(len(edges) - 1), [f"{a:.3g}-{b:.3g}" for a, b in zip(edges, edges[1:])], fontsize=7)
+        ax.set_title(name, fontsize=9)
+        ax.set_yticks(range(len(rows)), [r["claim"] + ("" if r["calibrate"] else " *") for r in rows] if k % cols == 0 else [],
+                      fontsize=7)
+    for k in range(len(names), nrows * cols):
+        axes[k // cols, k % cols].set_visible(False)
+    if image is not None:
+        fig.colorbar(image, ax=axes.ravel().tolist(), shrink=0.6, label="fraction of points where the claim holds")
+    fig.suptitle(f"claims of {result['base']}: {result['all_hold_points']} of {result['points']} points hold them all")
+    return fig
+
+
 FORMATS = ("png", "pdf", "svg")
 
 

@@ -91,7 +91,34 @@ def comparison_table(rows: list[dict]) -> str:
                  f"{r['energy_pc_master']:.3g}", f"{r['energy_pc_slave']:.3g}", f"{r['pc_onset_rate_master']:.2f}",
                  f"{r['master_wrench_rate_rms']:.3g}", "yes" if r["passive"] else "NO"]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + feedforward_note(rows)
+
+
+def feedforward_note(rows: list[dict]) -> str:
+    """Section 3.6.3's master oscillation explained from the measured onset rates: the cases that differ
+    only in the slave PD's twist feedforward c (0: the default, 1: the thesis's (4.16))."""
+    def key(r):
+        return (r["pc"], r["compensator"], r["master_filter"], r["rtt_ms"])
+
+    pairs = [(a, b) for a in rows for b in rows if key(a) == key(b)
+             and a.get("twist_feedforward") == 0.0 and b.get("twist_feedforward") == 1.0]
+    if not pairs:
+        return ""
+    lines = ["", "## The master's high-frequency oscillation (section 3.6.3)", ""]
+    for default, thesis in pairs:
+        lines.append(
+            f"- `{thesis['name']}` (the thesis's (4.16): the damper on the tool twist minus the one-step-late desired "
+            f"twist) against `{default['name']}` (damping on the tool twist alone): the master PC switches on "
+            f"{thesis['pc_onset_rate_master']:.3g} times a second against {default['pc_onset_rate_master']:.3g}, the rms rate "
+            f"of the master force is {thesis['master_wrench_rate_rms']:.3g} against {default['master_wrench_rate_rms']:.3g} N/s, "
+            f"and the slave termination is {'active' if thesis['slave_termination_active'] else 'passive'} against "
+            f"{'active' if default['slave_termination_active'] else 'passive'}.")
+    lines += ["", "With the desired twist in the damper, the admittance PC's corrections of V_sd reach the slave's "
+              "wrench one step later, the slave port returns energy the PC just removed, and the master PC has to "
+              "dissipate it in bursts: the oscillation the thesis reports in Figs. 3.26/3.27 and attributes to the "
+              "master PC. Damping the tool twist alone keeps the slave port passive and the master quiet; the "
+              "passive master filter (`master_filter`) is the thesis's own remedy.", ""]
+    return "\n".join(lines)
 
 
 def master_spectra(traj: dict) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import verdicts
+from ..core import claims, verdicts
 from ..io import plots, sizes
 from ..io.config import RUN_RECORD, StudyError, StudySpec, check_run_dir, operator_is_idle
 from ..io.storage import atomic_write, git_commit, package_versions, strict_json
@@ -44,10 +44,32 @@ def case_rows(study: StudySpec, summary: teleop.Summary) -> list[dict]:
                 "min_passivity_margin": float(s["min_passivity_margin"][i]),
                 "pc_fraction_master": float(s["pc_fraction_master"][i]),
                 "pc_fraction_slave": float(s["pc_fraction_slave"][i]),
+                **{k: float(s[k][i]) for k in CONTACT_SCALARS},
                 **audit_row(s, verdict, i),
             }
         )
     return rows
+
+
+CONTACT_SCALARS = ("contact_count", "contact_onset_trend", "contact_operator_force_trend", "slave_vibration_rms",
+                   "saturation_fraction_master", "saturation_fraction_slave")
+CONTACT_LISTS = ("contact_onset_master", "contact_onset_drift", "contact_peak_force_env", "contact_peak_force_operator")
+
+
+def contact_table(study: StudySpec, summary: teleop.Summary) -> dict:
+    """{case: {contact_onset_master: [...], ...}}: the recorded contacts of each case (section 3.6.1)."""
+    s = {k: np.asarray(getattr(summary, k)) for k in CONTACT_LISTS + ("contact_count",)}
+    out = {}
+    for i, case in enumerate(study.cases):
+        n = min(int(s["contact_count"][i]), s["contact_onset_master"].shape[-1])
+        out[case.name] = {k: s[k][i][:n].tolist() for k in CONTACT_LISTS}
+    return out
+
+
+def claim_results(rows: list[dict], contacts: dict) -> list[dict]:
+    """The chapter-3 claims (``core.claims``) evaluated on this study's cases; [] if no claim set applies."""
+    metrics = {r["name"]: {**r, **{k: np.asarray(v) for k, v in contacts[r["name"]].items()}} for r in rows}
+    return claims.evaluate(metrics)
 
 
 def audit_row(summary: dict, verdict: dict, i: int) -> dict:
@@ -141,6 +163,10 @@ def figures_of_study(study: StudySpec, rows: list[dict], traj: dict) -> dict:
                                                                    f"{study.name}: {case.name}", rotary=study.sim.dof == 1)
             for i, case in enumerate(study.cases)}
     figs["overview.png"] = plots.overview_figure(traj, rows)
+    if "contact_count" in traj and np.any(traj["contact_count"] > 0):  # run_study puts the contacts beside the traces
+        count = np.minimum(traj["contact_count"], traj["contact_onset_master"].shape[-1]).astype(int)
+        contacts = {case.name: {k: traj[k][i][:count[i]].tolist() for k in CONTACT_LISTS} for i, case in enumerate(study.cases)}
+        figs["contacts.png"] = plots.contacts_figure(contacts, rows, rotary=study.sim.dof == 1)
     return figs
 
 
@@ -173,7 +199,10 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
     (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps, progress)
     rows = case_rows(study, summary)
-    result = {"study": study.name, "description": study.description, "cases": rows, "timing": timing, "versions": package_versions()}
+    contacts = contact_table(study, summary)
+    claim_list = claim_results(rows, contacts)
+    result = {"study": study.name, "description": study.description, "cases": rows, "contacts": contacts,
+              "claims": claim_list, "timing": timing, "versions": package_versions()}
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s); "
              f"{verdict_counts(rows)}")
     config_columns = ("name", "rtt_ms", "compensator", "K", "passivity_tolerance")
@@ -182,11 +211,16 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     if still:
         progress(f"warning: every metric is 0 in {len(still)} case(s) ({', '.join(still[:5])}): nothing moved; "
                  f"check the operator, the initial state and sim.duration against the delays")
+    if claim_list:
+        held = [c for c in claim_list if c["holds"]]
+        progress(f"thesis claims: {len(held)}/{len(claim_list)} hold"
+                 + (f" (not: {', '.join(c['claim'] for c in claim_list if not c['holds'])})" if len(held) < len(claim_list) else ""))
     if out_dir is None:
         return result
     files = table_files(result, rows)
     if trajectory is not None:
         traj = {k: np.asarray(v) for k, v in trajectory._asdict().items()}
+        traj.update({k: np.asarray(getattr(summary, k)) for k in CONTACT_LISTS + ("contact_count",)})
         files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None))
     write_all(out_dir, files, study)
     progress(f"wrote {len(files)} files to {out_dir}")

@@ -58,6 +58,8 @@ def case_columns(cases: list[CaseSpec], dof: int) -> dict[str, np.ndarray]:
             cols[key] = np.stack([as_gain_matrix(v, dof) for v in values])
         elif key == "wall.normal":
             cols[key] = np.stack([np.eye(dof)[0] if v is None else np.asarray(v, float) for v in values])
+        elif key.endswith("force_limit"):
+            cols[key] = np.stack([np.broadcast_to(np.inf if v is None else np.asarray(v, float), (dof,)) for v in values])
         elif key.endswith("delay_trace_ms"):
             cols[key] = _pad_ragged([v if v else [0.0] for v in values])
         elif key == "operator.waypoints":
@@ -134,8 +136,8 @@ def batch_params(cols: dict[str, np.ndarray], sim: SimSpec, keys=None) -> teleop
     return teleop.Params(
         dt=np.full(batch, sim.dt),
         x0=ax("x0"),
-        master=euclidean.DeviceParams(ax("master.mass"), ax("master.damping")),
-        slave=euclidean.DeviceParams(ax("slave.mass"), ax("slave.damping")),
+        master=euclidean.DeviceParams(ax("master.mass"), ax("master.damping"), ax("master.force_limit")),
+        slave=euclidean.DeviceParams(ax("slave.mass"), ax("slave.damping"), ax("slave.force_limit")),
         operator=euclidean.OperatorParams(
             stiffness=ax("operator.stiffness"), damping=ax("operator.damping"), offset=ax("operator.offset"),
             amplitude=ax("operator.amplitude"), frequency=ax("operator.frequency"), phase=ax("operator.phase"),

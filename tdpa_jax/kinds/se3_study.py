@@ -264,7 +264,8 @@ def case_rows(study, summary, thrust_check: bool) -> list[dict]:
     rows = []
     for i, case in enumerate(study.cases):
         row = {"name": case.name, "rtt_ms": case.rtt_ms, "loss": case.loss if case.loss is not None else case.channel.forward.loss,
-               "pc": case.pc, "compensator": case.compensator, "master_filter": case.master_filter.enabled}
+               "pc": case.pc, "compensator": case.compensator, "master_filter": case.master_filter.enabled,
+               "twist_feedforward": getattr(case, "twist_feedforward", None)}
         row.update({k: float(s[k][i]) for k in SUMMARY_KEYS})
         row["thrust_feasible_fraction"] = float(s["slave_feasible_fraction"][i]) if thrust_check else None
         if thrust_check:  # the SAM: its plant and what saturated (slaves.sam.physics)

@@ -169,7 +169,9 @@ SUMMARY_METRICS = (
     "drift_final", "drift_max", "drift_rms", "tracking_rms", "peak_slave_force", "peak_master_force", "energy_injected",
     "min_passivity_margin", "pc_fraction_master", "pc_fraction_slave", "energy_throughput", "energy_budget", "peak_stored_energy",
     "slave_termination_margin", "slave_termination_received", "spring_sampling_energy", "finite",
-)
+    "contact_count", "contact_onset_trend", "contact_operator_force_trend", "slave_vibration_rms",
+    "saturation_fraction_master", "saturation_fraction_slave",
+)  # every scalar field of teleop.Summary (the per-contact arrays are a study's, euclidean_study.CONTACT_LISTS)
 
 KIND = StudyKind(
     name="teleop",

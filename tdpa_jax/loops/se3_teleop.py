@@ -13,9 +13,15 @@ and the slave's Lambda^-1, or concatenated (3.13)-(3.16), one per DoF of [omega;
 The slave is a model object (``Slave``): the SAM under its whole-body controller
 (``sam.teleop.SamSlave``) or a Cartesian device (``DeviceSlave``, the HUG-like slave of section 3.6.3).
 
-Frames: each port uses its own coordinates consistently (master port: F^ . V_m in the master body
-frame; slave port: F_s . V_sd in D, the tool's reference frame), which is all the energy
-bookkeeping of the TDPN needs. g_E of step k-1 gives Ad in (3.37), as V_ad (3.39) uses it.
+Frames (``port_maps``): each port's power is a wrench times a twist of one frame. Master port:
+F^ . V_m in the master body frame (= D~ on the slave side). Slave port: wrench_D . V_sd in D, the
+tool's reference frame, with wrench_D = Ad_{g_DT}^-T F_s the PD's tool-frame wrench F_s as the wrench
+on D (its spring part is k_v p_DT in D, not the tool-frame k_v R_DT^T p_DT). The twist goes D~ -> D
+by Ad_{g_E}^-1 (3.37) and the returned wrench D -> D~ by its dual Ad_{g_E}^-T, so at zero delay the
+channel delivers at one port exactly the power it takes at the other, drift or not (before, with
+F_s sent unmapped, the channel gained or lost energy under drift by construction and the POs absorbed
+it). The admittance PC acts in D too, along Ad_{g_DT} Lambda^-1 Ad_{g_DT}^T. g_E of step k-1 gives
+Ad in (3.37), as V_ad (3.39) uses it.
 
 The slave's PD: F_s = -[k_w log R_DT; k_v R_DT^T p_DT] - K_D (V_tool - c Ad V_sd(k-1)), (4.16) with the
 desired twist scaled by ``twist_feedforward`` c. Default c = 0 (damping on the tool twist, the
@@ -207,6 +213,7 @@ class Output(NamedTuple):
     v_port_master: jnp.ndarray  # the twist at the network's master port (device or proxy), this step
     wrench_port: jnp.ndarray  # the wrench the network applies there, after the impedance PC
     v_ref: jnp.ndarray  # D V_sd, the slave termination's flow after the admittance PC
+    wrench_port_slave: jnp.ndarray  # wrench_D, the slave port's effort in D (``port_maps``), paired with v_ref
     stored_energy: jnp.ndarray  # E_mech at the start of this step
 
 
@@ -282,6 +289,24 @@ def init(slave, config: SE3TeleopConfig, params: SE3TeleopParams) -> State:
     )
 
 
+class PortMaps(NamedTuple):
+    """The frame maps of the two ports (section 3.5.1), each twist map with its dual for wrenches, so that
+    every port's power is a wrench times a twist of one frame and the channel carries power unchanged."""
+
+    tool_to_ref_twist: jnp.ndarray  # Ad_{g_DT}: a tool twist (T) in the reference frame D
+    tool_to_ref_wrench: jnp.ndarray  # Ad_{g_DT}^-T: the PD's tool wrench as the wrench on D
+    delayed_to_ref_twist: jnp.ndarray  # Ad_{g_E}^-1 (3.37): D~ twists into D
+    ref_to_delayed_wrench: jnp.ndarray  # its dual Ad_{g_E}^-T, D wrenches into D~ (the master's frame)
+
+
+def port_maps(g_ref: lie.SE3, g_tool: lie.SE3, g_drift: lie.SE3) -> PortMaps:
+    """With these maps the slave port's power is wrench_D . V_sd = F_s . (Ad_{g_DT}^-1 V_sd), and at zero
+    delay the master's F^ . V_m equals it exactly (F^ = Ad_{g_E}^-T wrench_D, V_sd = Ad_{g_E}^-1 V_m)."""
+    g_DT = geometric_pd.pose_error(g_ref, g_tool)
+    delayed_to_ref = lie.adjoint(lie.inverse(g_drift))
+    return PortMaps(lie.adjoint(g_DT), lie.adjoint(lie.inverse(g_DT)).T, delayed_to_ref, delayed_to_ref.T)
+
+
 def _coupling_wrenches(proxy: cartesian.CartesianState, master: cartesian.CartesianState, coupling: SlavePD):
     """The device-proxy spring-damper (4.16): (wrench on the master, its exact reaction on the proxy),
     each in its own body frame: F_P = -Ad_{g_MP}^T F_M (power-consistent, so the element is passive)."""
@@ -300,19 +325,22 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     # the network's master port: the proxy when the filter is on, else the device
     port_node = state.proxy if config.master_filter else state.master
     port_inertia = params.master_filter.proxy.inertia if config.master_filter else params.master.inertia
-    # 1. samples: F_s toward the reference of step k-1, the master twist
+    # 1. samples: F_s toward the reference of step k-1 (tool frame T), the master twist
     force_slave = geometric_pd.pd_wrench(state.g_ref, pd.twist_feedforward * state.V_ref, sense.pose, sense.twist,
                                          pd.k_v, pd.k_w, pd.K_D)
+    g_drift = drift.se3_drift(state.g_delayed, state.g_ref)
+    ports = port_maps(state.g_ref, sense.pose, g_drift)
+    wrench_ref = ports.tool_to_ref_wrench @ force_slave  # the slave port's effort, in D like its flow V_sd
     v_master = port_node.twist
     random = config.random_channel
     fwd, fwd_packet, v_delayed = channel.sample_phase(state.forward, v_master, k, params.forward, random)
-    bwd, bwd_packet, force_hat = channel.sample_phase(state.backward, force_slave, k, params.backward, random)
+    bwd, bwd_packet, force_hat = channel.sample_phase(state.backward, ports.ref_to_delayed_wrench @ wrench_ref, k,
+                                                      params.backward, random)
     # 2. ports; the compensator twist (D~ frame) mapped into D by Ad_{g_E}^-1 (3.37)
-    g_drift = drift.se3_drift(state.g_delayed, state.g_ref)
     port_m = passivity.update_port(state.port_master, passivity.port_power(force_hat, v_master, coupled), dt)
     v_drift_comp = drift.se3_velocity(g_drift, params.k_rot, params.K_trans, dt)
-    v_in = lie.adjoint(lie.inverse(g_drift)) @ (v_delayed + v_drift_comp)
-    port_s = passivity.update_port(state.port_slave, -passivity.port_power(force_slave, v_in, coupled), dt)
+    v_in = ports.delayed_to_ref_twist @ (v_delayed + v_drift_comp)
+    port_s = passivity.update_port(state.port_slave, -passivity.port_power(wrench_ref, v_in, coupled), dt)
     # 3. energies
     fwd, energy_in_master_rx = channel.energy_phase(fwd, fwd_packet, port_m.energy_in, k)
     bwd, energy_in_slave_rx = channel.energy_phase(bwd, bwd_packet, port_s.energy_in, k)
@@ -323,7 +351,9 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     pc_m = passivity.pc_correction(observed_m, v_master, port_inertia, dt, coupled, rounding)
     wrench_port = -force_hat - pc_m.correction
     observed_s = passivity.observe(port_s, energy_in_master_rx)
-    pc_s = passivity.pc_correction(observed_s, force_slave, sense.inertia_inv, dt, coupled, rounding)
+    # the tool's Lambda^-1 seen from D (Ad_{g_DT} Lambda^-1 Ad_{g_DT}^T), so V_pc is a twist of D
+    inertia_inv_ref = ports.tool_to_ref_twist @ sense.inertia_inv @ ports.tool_to_ref_twist.T
+    pc_s = passivity.pc_correction(observed_s, wrench_ref, inertia_inv_ref, dt, coupled, rounding)
     V_ref = v_in - pc_s.correction
     port_m = port_m._replace(energy_pc=port_m.energy_pc + pc_m.dissipated)
     port_s = port_s._replace(energy_pc=port_s.energy_pc + pc_s.dissipated)
@@ -354,7 +384,7 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     # the sampled spring's own injection, dT^2 (k_w |omega_sd|^2 + k_v |v_sd|^2) / 2 (teleop, devices.pd_force)
     spring_sampling = 0.5 * dt * dt * (pd.k_w * jnp.dot(V_ref[:3], V_ref[:3]) + pd.k_v * jnp.dot(V_ref[3:], V_ref[3:]))
     audit = verdicts.update_audit(m.audit, dt, jnp.dot(wrench_operator, master.twist), e_stored,
-                                  jnp.dot(force_slave, V_ref), spring_sampling)  # slave port: post-PC
+                                  jnp.dot(wrench_ref, V_ref), spring_sampling)  # slave port: post-PC
     metrics = Metrics(
         min_passivity_margin=jnp.minimum(m.min_passivity_margin, margin),
         pos_drift_max=jnp.maximum(m.pos_drift_max, pos_drift), rot_drift_max=jnp.maximum(m.rot_drift_max, rot_drift),
@@ -384,7 +414,7 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
         energy_out_slave=port_s.energy_out.sum(), energy_pc_slave=port_s.energy_pc.sum(),
         pos_drift=pos_drift, rot_drift=rot_drift, drift_prev=g_drift, drift_now=g_drift_now,
         v_delayed=v_delayed, v_drift_comp=v_drift_comp, pc_active_master=pc_on_m, pc_active_slave=jnp.any(pc_s.active),
-        v_port_master=v_master, wrench_port=wrench_port, v_ref=V_ref, stored_energy=e_stored,
+        v_port_master=v_master, wrench_port=wrench_port, v_ref=V_ref, wrench_port_slave=wrench_ref, stored_energy=e_stored,
     )
     return new_state, out
 

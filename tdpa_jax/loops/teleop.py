@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from ..core.scanning import recorded_scan
-from ..core import channel, drift, passivity, verdicts
+from ..core import channel, contacts, drift, passivity, verdicts
 from ..devices import euclidean
 from ..core.numerics import safe_norm, safe_sqrt, vdot
 
@@ -77,6 +77,10 @@ class Metrics(NamedTuple):
     pc_steps_slave: jnp.ndarray
     finite: jnp.ndarray  # bool, the state stayed finite
     audit: verdicts.EnergyAudit  # E_mech is ``stored_energy``
+    contacts: contacts.ContactLog  # the slave's wall contacts (section 3.6.1's quantities)
+    slave_accel_sq_sum: jnp.ndarray  # sum |dV_s/dt|^2: the slave's vibration (Fig. 3.8a)
+    saturated_steps_master: jnp.ndarray  # steps the master actuator clipped its command (force_limit)
+    saturated_steps_slave: jnp.ndarray
 
 
 class LoopState(NamedTuple):
@@ -134,7 +138,7 @@ def stored_energy(master: euclidean.DeviceState, slave: euclidean.DeviceState, x
     kinetic = 0.5 * (vdot(params.master.mass * master.velocity, master.velocity)
                      + vdot(params.slave.mass * slave.velocity, slave.velocity))
     spring = x_ref - slave.position
-    pen = jnp.maximum(vdot(params.wall.normal, slave.position) - params.wall.position, 0.0)
+    pen = jnp.maximum(euclidean.wall_penetration(slave, params.wall), 0.0)
     return kinetic + 0.5 * vdot(params.slave_pd.stiffness * spring, spring) + 0.5 * params.wall.stiffness * pen * pen
 
 
@@ -159,6 +163,7 @@ def init(config: LoopConfig, params: Params) -> LoopState:
             jnp.array(jnp.inf, dtype), zero, zero, zero, zero, zero, zero,
             jnp.array(0, jnp.int32), jnp.array(0, jnp.int32), jnp.array(True),
             verdicts.init_audit(stored_energy(at_rest, at_rest, params.x0, params)),
+            contacts.init(dtype), zero, jnp.array(0, jnp.int32), jnp.array(0, jnp.int32),
         ),
     )
 
@@ -167,7 +172,9 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     """One P-F step (see the module docstring). Returns (state, StepOutput)."""
     k, dt, coupled = state.k, params.dt, config.coupled
     # 1. samples
-    force_slave = euclidean.pd_force(state.x_ref, state.v_ref, state.slave, params.slave_pd)
+    # the slave actuator applies (and the channel carries) the PD's command within its limit
+    force_slave, saturated_slave = euclidean.saturate(
+        euclidean.pd_force(state.x_ref, state.v_ref, state.slave, params.slave_pd), params.slave)
     v_master = state.master.velocity
     random = config.random_channel
     fwd, fwd_packet, v_delayed = channel.sample_phase(state.forward, v_master, k, params.forward, random)
@@ -184,14 +191,18 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
     tau = config.pc_temperature
     pc_m = passivity.pc_correction(observed_m, v_master, euclidean.device_metric(params.master), dt, coupled, 0.0, tau)
-    force_master = -force_hat - pc_m.correction
+    force_master, saturated_master = euclidean.saturate(-force_hat - pc_m.correction, params.master)
+    # where the master actuator clipped, the PC dissipated what the applied force did, not what it asked
+    # for (this can leave W + dissipated < 0 for the step: a limited motor cannot always passivate)
+    dissipated_m = jnp.where(saturated_master,
+                             dt * passivity.port_power(-force_master - force_hat, v_master, coupled), pc_m.dissipated)
     observed_s = passivity.observe(port_s, energy_in_master_rx)
     metric_s_inv = jnp.diag(1.0 / params.slave.mass)
     pc_s = passivity.pc_correction(observed_s, force_slave, metric_s_inv, dt, coupled, 0.0, tau)
     v_ref = v_in - pc_s.correction
-    port_m = port_m._replace(energy_pc=port_m.energy_pc + pc_m.dissipated)
+    port_m = port_m._replace(energy_pc=port_m.energy_pc + dissipated_m)
     port_s = port_s._replace(energy_pc=port_s.energy_pc + pc_s.dissipated)
-    margin_m = observed_m + pc_m.dissipated
+    margin_m = observed_m + dissipated_m
     margin_s = observed_s + pc_s.dissipated
     # 5. references and drift
     x_ref = state.x_ref + dt * v_ref
@@ -225,6 +236,14 @@ def step(config: LoopConfig, state: LoopState, params: Params):
         pc_steps_slave=m.pc_steps_slave + jnp.any(pc_s.active).astype(jnp.int32),
         finite=m.finite & jnp.all(jnp.isfinite(master.position)) & jnp.all(jnp.isfinite(slave.position)),
         audit=audit,
+        contacts=contacts.update(
+            m.contacts, (params.wall.stiffness > 0) & (euclidean.wall_penetration(state.slave, params.wall) > 0), dt,
+            vdot(params.wall.normal, state.master.position), safe_norm(state.drift), safe_norm(force_env),
+            safe_norm(force_operator)),
+        slave_accel_sq_sum=m.slave_accel_sq_sum + vdot(slave.velocity - state.slave.velocity,
+                                                       slave.velocity - state.slave.velocity) / (dt * dt),
+        saturated_steps_master=m.saturated_steps_master + saturated_master.astype(jnp.int32),
+        saturated_steps_slave=m.saturated_steps_slave + saturated_slave.astype(jnp.int32),
     )
     new_state = LoopState(
         k=k + 1, master=master, slave=slave, x_ref=x_ref, v_ref=v_ref, x_delayed=x_delayed, drift=new_drift,
@@ -262,6 +281,17 @@ class Summary(NamedTuple):
     slave_termination_received: jnp.ndarray  # the energy it received (the audit's scale)
     spring_sampling_energy: jnp.ndarray  # the sampled PD spring's injection, credited in the margin
     finite: jnp.ndarray
+    # section 3.6.1's quantities (``contacts``): the first MAX_CONTACTS wall contacts
+    contact_count: jnp.ndarray
+    contact_onset_master: jnp.ndarray  # (MAX_CONTACTS,) master position along the wall normal at onset; 0 unused
+    contact_onset_drift: jnp.ndarray  # (MAX_CONTACTS,) |x_err| at onset
+    contact_peak_force_env: jnp.ndarray  # (MAX_CONTACTS,)
+    contact_peak_force_operator: jnp.ndarray  # (MAX_CONTACTS,)
+    contact_onset_trend: jnp.ndarray  # slope of onset_master per contact (< 0: earlier each time)
+    contact_operator_force_trend: jnp.ndarray  # slope of the operator's peak force per contact
+    slave_vibration_rms: jnp.ndarray  # rms |dV_s/dt|
+    saturation_fraction_master: jnp.ndarray  # fraction of steps the actuator clipped (force_limit)
+    saturation_fraction_slave: jnp.ndarray
 
 
 def summarize(state: LoopState, steps: int) -> Summary:
@@ -284,6 +314,20 @@ def summarize(state: LoopState, steps: int) -> Summary:
         energy_throughput=jnp.sum(state.port_master.energy_in) + jnp.sum(state.port_slave.energy_in),
         **verdicts.audit_summary(m.audit),
         finite=m.finite,
+        **contact_summary(m.contacts),
+        slave_vibration_rms=safe_sqrt(m.slave_accel_sq_sum / steps),
+        saturation_fraction_master=m.saturated_steps_master / steps,
+        saturation_fraction_slave=m.saturated_steps_slave / steps,
+    )
+
+
+def contact_summary(log: contacts.ContactLog) -> dict:
+    """The Summary's contact_* fields from a ContactLog."""
+    return dict(
+        contact_count=log.count, contact_onset_master=log.onset_master, contact_onset_drift=log.onset_drift,
+        contact_peak_force_env=log.peak_force_env, contact_peak_force_operator=log.peak_force_operator,
+        contact_onset_trend=contacts.trend(log.onset_master, log.count),
+        contact_operator_force_trend=contacts.trend(log.peak_force_operator, log.count),
     )
 
 
