@@ -180,3 +180,24 @@ def test_every_summary_metric_has_a_finite_derivative_at_rest():
             assert float(values[fields.index("drift_max")]) == 0.0  # the at-rest case really sits at 0
         for name, d in zip(fields, jax.jit(jax.jacrev(metrics), static_argnums=1)(0.05, i)):
             assert np.all(np.isfinite(np.asarray(d))), (cases[i]["name"], name)
+
+
+def test_master_torque_limit_the_po_counts_the_applied_torque():
+    """With the master's motor limited below what the impedance PC asks, the master PO's energy account
+    (E_in - E_out + E_PC, cumulative) is the energy the applied torque took from the master, step by step,
+    and no applied torque exceeds the limit; the steps clipped are counted."""
+    from tdpa_jax import kinds
+    from tdpa_jax.io.config import parse_overrides
+    from tdpa_jax.kinds import scenario
+
+    study = kinds.resolve_study("ch3-1dof-wall", parse_overrides([
+        "defaults.master.force_limit=0.4", "sim.record_every=1", "sim.duration=6.0", 'grid.compensator=["none"]']))
+    params, axes = scenario.study_params(study)
+    summary, tr = teleop.batched_rollout(scenario.loop_config(study), params, axes)
+    tr = {k: np.asarray(v) for k, v in tr._asdict().items()}
+    assert np.abs(tr["force_master"]).max() <= 0.4
+    assert np.all(np.asarray(summary.saturation_fraction_master) > 0.002)
+    dt = study.sim.dt
+    counted = tr["energy_in_master"][..., 0] - tr["energy_out_master"][..., 0] + tr["energy_pc_master"][..., 0]
+    applied = np.cumsum(-dt * tr["force_master"][..., 0] * tr["v_port_master"][..., 0], axis=-1)
+    np.testing.assert_allclose(counted, applied, rtol=1e-9, atol=1e-12)
