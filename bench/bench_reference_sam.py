@@ -302,19 +302,24 @@ def reference(p, steps, datas):
         Vt = mv(s["J"], s["qd"])
         # 1. samples: F_s toward the reference (4.16); the master twist
         F_s = pd_wrench(R_ref, p_ref, pd.twist_feedforward[:, None] * V_ref, Rt, pt, Vt, pd.k_v, pd.k_w, pd.K_D)
-        v_hist[k], f_hist[k] = Vm, F_s
+        # the slave port in D: F_s as the wrench on D (power-preserving: F_D . V_D = F_s . V_T), returned to
+        # D~ by the transpose of the twist map D~ -> D (3.37)
+        R_dt, p_dt = relative(R_ref, p_ref, Rt, pt)
+        Ad_dt = adjoint(R_dt, p_dt)
+        F_D = mv(T(np.linalg.inv(Ad_dt)), F_s)
+        R_E, p_E = relative(R_del, p_del, R_ref, p_ref)
+        Ad_e_inv = np.linalg.inv(adjoint(R_E, p_E))
+        v_hist[k], f_hist[k] = Vm, mv(T(Ad_e_inv), F_D)
         v_del, f_hat = delayed(v_hist, k, df), delayed(f_hist, k, db)
         # 2. ports, the compensator (3.36)-(3.40) in D~, mapped into D (3.37)
-        R_E, p_E = relative(R_del, p_del, R_ref, p_ref)
         power_m = np.sum(f_hat * Vm, -1)
         e_m["in"] += dt * np.maximum(power_m, 0)
         e_m["out"] += dt * np.maximum(-power_m, 0)
         omega_ad = -p.k_rot[:, None] * so3_log(R_E) / dt
         A_inv_T = T(np.linalg.inv(left_jacobian(omega_ad * dt)))
         v_ad = -mv(A_inv_T, mv(p.K_trans, p_E)) / dt
-        R_Ei, p_Ei = relative(R_E, p_E, np.eye(3), np.zeros(3))
-        v_in = mv(adjoint(R_Ei, p_Ei), v_del + np.concatenate([omega_ad, v_ad], -1))
-        power_s = -np.sum(F_s * v_in, -1)
+        v_in = mv(Ad_e_inv, v_del + np.concatenate([omega_ad, v_ad], -1))
+        power_s = -np.sum(F_D * v_in, -1)
         e_s["in"] += dt * np.maximum(power_s, 0)
         e_s["out"] += dt * np.maximum(-power_s, 0)
         # 3. energies through the channel
@@ -333,7 +338,7 @@ def reference(p, steps, datas):
             return d[:, None] * mx, dt * d * n
 
         corr_m, diss_m = pc(es_rx - e_m["out"] + e_m["pc"], Vm, p.master.inertia)
-        corr_s, diss_s = pc(em_rx - e_s["out"] + e_s["pc"], F_s, Lam_x_inv)
+        corr_s, diss_s = pc(em_rx - e_s["out"] + e_s["pc"], F_D, Ad_dt @ Lam_x_inv @ T(Ad_dt))
         e_m["pc"] += diss_m
         e_s["pc"] += diss_s
         wrench_master = -f_hat - corr_m
