@@ -56,11 +56,14 @@ def _wall_metrics(**changes):
     for r in claims.RTTS:
         m[f"rtt{r}-none"] = dict(passive=True, contact_count=5, contact_onset_trend=-0.05,
                                  contact_operator_force_trend=0.2, contact_peak_force_operator=np.array([1.0, 1.2, 1.4, 1.6, 1.8, 0, 0, 0]),
-                                 drift_rms=0.3, peak_slave_force=1.0, energy_injected=0.0, slave_vibration_rms=10.0,
+                                 drift_rms=0.3, drift_max=0.5, contact_onset_drift=np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0, 0, 0]),
+                                 peak_slave_force=1.0, energy_injected=0.0, slave_vibration_rms=10.0,
                                  pc_fraction_slave=0.2 if r == 100 else 0.4)
+        later = dict(contact_count=5, drift_max=0.3, contact_onset_drift=np.array([0.3, 0.05, 0.02, 0.01, 0.01, 0, 0, 0]))
         m[f"rtt{r}-accumulator"] = dict(passive=True, drift_rms=0.05, peak_slave_force=5.0, energy_injected=500.0,
-                                        slave_vibration_rms=50.0)
-        m[f"rtt{r}-gain"] = dict(passive=True, drift_rms=0.1, peak_slave_force=1.1, energy_injected=2.0, slave_vibration_rms=11.0)
+                                        slave_vibration_rms=50.0, **later)
+        m[f"rtt{r}-gain"] = dict(passive=True, drift_rms=0.1, peak_slave_force=1.1, energy_injected=2.0, slave_vibration_rms=11.0,
+                                 **later)
     for case, values in changes.items():
         m[case] = {**m[case], **values}
     return m
@@ -73,7 +76,8 @@ def test_claims_hold_on_a_case_made_to_hold_them_and_each_fails_where_its_quanti
     flips = {
         "contacts_earlier@200": {"rtt200-none": {"contact_onset_trend": 0.02}},
         "operator_pushes_harder@500": {"rtt500-none": {"contact_operator_force_trend": -0.1}},
-        "compensators_remove_drift@100": {"rtt100-gain": {"drift_rms": 0.2}},
+        "compensators_remove_drift@100": {"rtt100-gain": {"contact_onset_drift": np.array([0.3, 0.3, 0.3, 0.3, 0.3, 0, 0, 0])}},
+        "compensators_remove_drift@500": {"rtt500-accumulator": {"contact_count": 1, "drift_max": 0.4}},
         "accumulator_spikes@500": {"rtt500-accumulator": {"peak_slave_force": 3.0}},
         "accumulator_injects_more@200": {"rtt200-accumulator": {"energy_injected": 15.0}},
         "gain_forces_normal@100": {"rtt100-gain": {"peak_slave_force": 1.6}},

@@ -166,7 +166,7 @@ def test_every_summary_metric_has_a_finite_derivative_at_rest():
     study = _study(cases, duration=0.3, max_delay_ms=60)
     params, axes = scenario.study_params(study)
     cfg = scenario.loop_config(study)
-    fields = [f for f in teleop.Summary._fields if not f.startswith(("pc_", "finite"))]
+    fields = [f for f in teleop.Summary._fields if not f.startswith(("pc_", "finite", "contact_count"))]
 
     def metrics(K, i):
         p_i = jax.tree_util.tree_map(lambda x, a: x[i] if a == 0 else x, params, axes)
@@ -175,7 +175,7 @@ def test_every_summary_metric_has_a_finite_derivative_at_rest():
 
     for i in range(2):
         values = metrics(0.05, i)
-        assert all(np.isfinite(np.asarray(v)) for v in values)
+        assert all(np.all(np.isfinite(np.asarray(v))) for v in values)
         if i == 0:
             assert float(values[fields.index("drift_max")]) == 0.0  # the at-rest case really sits at 0
         for name, d in zip(fields, jax.jit(jax.jacrev(metrics), static_argnums=1)(0.05, i)):

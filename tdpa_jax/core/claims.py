@@ -14,8 +14,10 @@ Section 3.6.1 (1-DoF wall, per round-trip delay r of 100, 200 and 500 ms):
   than ``ONSET_TREND`` rad a contact;
 - ``operator_pushes_harder@r`` (Fig. 3.7b): and the operator's peak force grows from contact to
   contact (by more than ``FORCE_TREND`` of its mean a contact);
-- ``compensators_remove_drift@r`` (Figs. 3.8a/3.9a): both compensators leave less than half the
-  uncompensated drift RMS;
+- ``compensators_remove_drift@r`` (Figs. 3.8a/3.9a): at the wall contacts after the first, both
+  compensators leave less than half the uncompensated drift (``later_contact_drift``; not the drift RMS
+  over the run, which the drift built up *during* each contact dominates: while the slave is held by
+  the wall its PC stops the reference and no compensator can act until the next passivity gap);
 - ``accumulator_spikes@r`` (Fig. 3.8b): the accumulator's peak slave torque exceeds 3x the gain-K's;
 - ``accumulator_injects_more@r`` (Figs. 3.8d/3.9d): its injected energy E_ad exceeds 10x the gain-K's;
 - ``gain_forces_normal@r`` (Fig. 3.9b): the gain-K's peak slave torque stays within 1.5x the largest
@@ -85,6 +87,18 @@ def _operator_pushes_harder(r):
     return margin
 
 
+def later_contact_drift(c) -> float:
+    """The mean |x_err| at the onsets of a case's contacts after the first (what a compensator had the
+    chance to remove), or its largest drift where it made fewer than two contacts (the slave stalled)."""
+    n = min(int(c["contact_count"]), len(c["contact_onset_drift"]))
+    return float(np.mean(c["contact_onset_drift"][1:n])) if n >= 2 else float(c["drift_max"])
+
+
+def _removes_drift(none, accumulator, gain):
+    return lambda m: _log_ratio(later_contact_drift(m[none]),
+                                2.0 * max(later_contact_drift(m[accumulator]), later_contact_drift(m[gain])))
+
+
 def _ratio_claim(numerator, denominator, factor):
     """margin = log(numerator(m) / (factor * denominator(m)))."""
     return lambda m: _log_ratio(numerator(m), factor * denominator(m))
@@ -100,9 +114,8 @@ def _wall_claims() -> list[Claim]:
                   (n,), _contacts_earlier(r)),
             Claim(f"operator_pushes_harder@{r}", "uncompensated, the operator exerts higher forces contact by contact (Fig. 3.7b)",
                   (n,), _operator_pushes_harder(r)),
-            Claim(f"compensators_remove_drift@{r}", "both compensators eliminate the drift (Figs. 3.8a, 3.9a): RMS < 0.5x none",
-                  (n, a, g), _ratio_claim(lambda m, n=n: m[n]["drift_rms"],
-                                          lambda m, a=a, g=g: max(m[a]["drift_rms"], m[g]["drift_rms"]), 2.0)),
+            Claim(f"compensators_remove_drift@{r}", "both compensators eliminate the drift (Figs. 3.8a, 3.9a): at the "
+                  "contacts after the first, < 0.5x the uncompensated drift", (n, a, g), _removes_drift(n, a, g)),
             Claim(f"accumulator_spikes@{r}", "the accumulator's torque spikes (Fig. 3.8b): peak > 3x gain-K's",
                   (a, g), _ratio_claim(lambda m, a=a: m[a]["peak_slave_force"], lambda m, g=g: m[g]["peak_slave_force"], 3.0)),
             Claim(f"accumulator_injects_more@{r}", "the accumulator injects much more energy E_ad (Figs. 3.8d, 3.9d): > 10x",

@@ -60,7 +60,13 @@ def base_study(spec: sampling.SweepSpec):
     return study.model_copy(update={"sim": spec.sim.model_copy(update={"stability_check": "off"})})
 
 
-def point_cases(study, values: dict[str, np.ndarray], points: int):
+def point_seed(seed: int, point: int) -> int:
+    """Point i's case seed (unless ``seed`` is swept): its channel draws and its human-like operator
+    (``devices.human``) depend on (config seed, i) alone, and all cases of a point share them."""
+    return (seed * 1_000_003 + point) % 2**31
+
+
+def point_cases(spec, study, values: dict[str, np.ndarray], points: int):
     """Every base case at every point: the case's fields with the point's values set (validated)."""
     from ..kinds.scenario import _with
 
@@ -69,6 +75,8 @@ def point_cases(study, values: dict[str, np.ndarray], points: int):
     for i in range(points):
         for case in study.cases:
             merged = case.model_dump()
+            if "seed" not in columns:
+                merged = _with(merged, "seed", point_seed(spec.seed, i))
             for name, vals in columns.items():
                 merged = _with(merged, name, vals[i])
             raw.append(_with(merged, "name", f"p{i}-{case.name}"))
@@ -86,9 +94,10 @@ def run(spec: sampling.SweepSpec, out_dir: Path | None, figures: bool = True, pr
     points, per_point = spec.scenarios, len(study.cases)
     values, _ = sampling.sample(spec, np.arange(points))
     dists = spec.distributions()
-    swept = {k: np.asarray(v, float) for k, v in values.items()  # a same_as copy is not a dimension of its own
-             if np.asarray(v).dtype.kind in "fiu" and getattr(dists[k], "same_as", None) is None}
-    big = _parse(study, point_cases(study, values, points))
+    swept = {k: np.asarray(v, float) for k, v in values.items()  # a same_as copy or a fixed value is no dimension
+             if np.asarray(v).dtype.kind in "fiu" and getattr(dists[k], "same_as", None) is None
+             and getattr(dists[k], "dist", None) is not None}
+    big = _parse(study, point_cases(spec, study, values, points))
     cfg = scenario.loop_config(big, record_every=0)
     params, axes = scenario.study_params(big)
     batch = points * per_point

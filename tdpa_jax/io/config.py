@@ -97,6 +97,37 @@ class DeviceSpec(_Strict):
     force_limit: Pos | list[Pos] | None = None
 
 
+class HumanSpec(_Strict):
+    """The human-like operator (``devices.human``), drawn per case from its seed (in sweeps: from the
+    scenario's key). Relative sizes are fractions of the scripted target's excursion per axis (the
+    sinusoid's amplitude, or the waypoints' range)."""
+
+    enabled: bool = False  # false: the scripted operator exactly
+    scale_low: Pos = 0.5  # the arm impedance K_h, B_h: the nominal values x log-uniform [scale_low, scale_high]
+    scale_high: Pos = 2.0
+    amplitude_jitter: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.15  # the excursion x 1 + U(-j, j) per axis
+    frequency_jitter: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.15  # the target's time x 1 + U(-j, j)
+    pause_probability: Prob = 0.5  # each of three instants holds the motion with this probability
+    pause_s: NonNeg = 0.5  # s, the length of a hold
+    wobble: NonNeg = 0.05  # extra low-amplitude movements: two sinusoids, each up to this fraction of the excursion
+    wobble_low_hz: Pos = 1.0  # their frequencies, log-uniform in [low, high]
+    wobble_high_hz: Pos = 4.0
+    push_gain: NonNeg = 0.5  # 1/s: pushing harder while the master falls short of the target (leaky integral)
+    push_leak_s: Pos = 2.0  # s
+    push_max: NonNeg = 0.2  # the push's limit, a fraction of the excursion
+    retract_force: Pos | None = None  # N m or N: above this felt force the hand retracts (None: never)
+    retract_depth: NonNeg = 0.1  # how far, a fraction of the excursion
+    retract_s: NonNeg = 0.5  # s, how long
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if self.scale_low > self.scale_high:
+            raise ValueError(f"scale_low ({self.scale_low}) must not exceed scale_high ({self.scale_high})")
+        if self.wobble_low_hz > self.wobble_high_hz:
+            raise ValueError(f"wobble_low_hz ({self.wobble_low_hz}) must not exceed wobble_high_hz ({self.wobble_high_hz})")
+        return self
+
+
 class OperatorSpec(_Strict):
     stiffness: NonNeg | list[NonNeg] = 5.0  # N m/rad or N/m: the hand's spring to the target
     damping: NonNeg | list[NonNeg] = 0.2  # N m s/rad or N s/m
@@ -105,6 +136,7 @@ class OperatorSpec(_Strict):
     frequency: NonNeg | list[NonNeg] = 0.0  # Hz
     phase: float | list[float] = 0.0  # rad
     waypoints: list[list[float]] = []  # [[t, x_1..x_n], ...], t increasing
+    human: HumanSpec = HumanSpec()  # a human-like operator on top of this target (off by default)
 
     @field_validator("waypoints")
     @classmethod

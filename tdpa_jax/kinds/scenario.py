@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core import channel, trajectory
-from ..devices import euclidean
+from ..devices import euclidean, human
 from ..loops import teleop
 from ..io.config import (COMPENSATORS, LOSS_MODELS, CaseSpec, SimSpec, StudyError, StudySpec, as_gain_matrix,
                          channel_is_random)
@@ -58,6 +58,8 @@ def case_columns(cases: list[CaseSpec], dof: int) -> dict[str, np.ndarray]:
             cols[key] = np.stack([as_gain_matrix(v, dof) for v in values])
         elif key == "wall.normal":
             cols[key] = np.stack([np.eye(dof)[0] if v is None else np.asarray(v, float) for v in values])
+        elif key == "operator.human.retract_force":
+            cols[key] = np.array([np.inf if v is None else float(v) for v in values])
         elif key.endswith("force_limit"):
             cols[key] = np.stack([np.broadcast_to(np.inf if v is None else np.asarray(v, float), (dof,)) for v in values])
         elif key.endswith("delay_trace_ms"):
@@ -118,6 +120,25 @@ def compensator_gains(cols, batch, n):
     return np.where(code == 0, 0.0, np.where(code == 1, np.eye(n), K))
 
 
+OPERATOR_SALT = 0x4855  # the human operator's key: the scenario's forward-channel key folded with this
+
+
+def human_params(cols, forward_keys, amplitude, waypoint_positions) -> human.HumanParams:
+    """The human-like operator's parameters: fractions of the scripted excursion made absolute per axis
+    (the sinusoid's amplitude or the waypoints' range), the key from the scenario's own key."""
+    h = lambda name: np.asarray(cols[f"operator.human.{name}"], dtype=float)  # noqa: E731
+    excursion = np.maximum(np.abs(amplitude), np.ptp(waypoint_positions, axis=1))
+    keys = jax.vmap(lambda k: jax.random.key_data(jax.random.fold_in(jax.random.wrap_key_data(k), OPERATOR_SALT)))(
+        jnp.asarray(forward_keys, jnp.uint32))
+    return human.HumanParams(
+        enabled=h("enabled"), key=np.asarray(keys), scale_low=h("scale_low"), scale_high=h("scale_high"),
+        amplitude_jitter=h("amplitude_jitter"), frequency_jitter=h("frequency_jitter"),
+        pause_probability=h("pause_probability"), pause_s=h("pause_s"),
+        wobble_amplitude=h("wobble")[:, None] * excursion, wobble_low_hz=h("wobble_low_hz"), wobble_high_hz=h("wobble_high_hz"),
+        push_gain=h("push_gain"), push_leak_s=h("push_leak_s"), push_max=h("push_max")[:, None] * excursion,
+        retract_force=h("retract_force"), retract_depth=h("retract_depth")[:, None] * excursion, retract_s=h("retract_s"))
+
+
 def channel_keys(seeds) -> tuple[np.ndarray, np.ndarray]:
     """Raw (forward, backward) PRNG keys from per-case integer seeds."""
     keys = jax.vmap(lambda s: jax.random.key_data(jax.random.split(jax.random.key(s))))(jnp.asarray(seeds, jnp.uint32))
@@ -143,6 +164,7 @@ def batch_params(cols: dict[str, np.ndarray], sim: SimSpec, keys=None) -> teleop
             amplitude=ax("operator.amplitude"), frequency=ax("operator.frequency"), phase=ax("operator.phase"),
             waypoint_times=wp[:, :, 0], waypoint_positions=wp[:, :, 1:],
         ),
+        human=human_params(cols, keys[0], ax("operator.amplitude"), wp[:, :, 1:]),
         wall=euclidean.WallParams(scalar("wall.position"), np.asarray(cols["wall.normal"], float),
                                 scalar("wall.stiffness"), scalar("wall.damping")),
         slave_pd=euclidean.PDParams(ax("slave_pd.stiffness"), ax("slave_pd.damping"), scalar("slave_pd.feedforward")),

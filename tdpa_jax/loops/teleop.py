@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from ..core.scanning import recorded_scan
 from ..core import channel, contacts, drift, passivity, verdicts
-from ..devices import euclidean
+from ..devices import euclidean, human
 from ..core.numerics import safe_norm, safe_sqrt, vdot
 
 
@@ -56,6 +56,7 @@ class Params(NamedTuple):
     master: euclidean.DeviceParams
     slave: euclidean.DeviceParams
     operator: euclidean.OperatorParams
+    human: human.HumanParams  # the human-like operator on top of ``operator`` (enabled = 0: the scripted one)
     wall: euclidean.WallParams
     slave_pd: euclidean.PDParams
     comp_gain: jnp.ndarray  # (n, n) K of V_ad = K x_err / dT: 0 none, I accumulator, k I gain-K
@@ -95,6 +96,8 @@ class LoopState(NamedTuple):
     backward: channel.ChannelState
     port_master: passivity.PortEnergy
     port_slave: passivity.PortEnergy
+    operator: human.HumanState
+    force_master: jnp.ndarray  # F_m of the last step: what the operator's hand felt
     metrics: Metrics
 
 
@@ -159,6 +162,8 @@ def init(config: LoopConfig, params: Params) -> LoopState:
         backward=ch(),
         port_master=passivity.init_port(config.energy_dim, dtype),
         port_slave=passivity.init_port(config.energy_dim, dtype),
+        operator=human.init(params.human, n, config.steps * params.dt, dtype),
+        force_master=jnp.zeros_like(params.x0),
         metrics=Metrics(
             jnp.array(jnp.inf, dtype), zero, zero, zero, zero, zero, zero,
             jnp.array(0, jnp.int32), jnp.array(0, jnp.int32), jnp.array(True),
@@ -211,7 +216,8 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     new_drift = drift.update_drift(state.drift, v_delayed, v_used, dt)
     # 6. physics
     t = k.astype(dt.dtype) * dt
-    force_operator = euclidean.operator_force(t, state.master, params.operator)
+    force_operator, operator = human.force(t, state.master, params.operator, params.human, state.operator,
+                                           state.force_master, dt)
     master = euclidean.device_step(state.master, force_operator + force_master, params.master, dt)
     force_env = euclidean.wall_force(state.slave, params.wall)
     slave = euclidean.device_step(state.slave, force_slave + force_env, params.slave, dt)
@@ -247,7 +253,8 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     )
     new_state = LoopState(
         k=k + 1, master=master, slave=slave, x_ref=x_ref, v_ref=v_ref, x_delayed=x_delayed, drift=new_drift,
-        forward=fwd, backward=bwd, port_master=port_m, port_slave=port_s, metrics=metrics,
+        forward=fwd, backward=bwd, port_master=port_m, port_slave=port_s, operator=operator,
+        force_master=force_master, metrics=metrics,
     )
     out = StepOutput(
         t=t + dt, x_master=master.position, x_slave=slave.position, x_ref=x_ref, x_delayed=x_delayed,
