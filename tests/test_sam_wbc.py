@@ -151,8 +151,8 @@ def test_skew_symmetry_joint_and_cartesian(sam):
 def test_decoupling_of_the_cartesian_dynamics(sam):
     """With tau_mu, Lambda_x V-dot + mu_x V = F_x (4.10) whatever the null-space velocity V_n and
     force F_n; without it the residual is -mu_xn V_n. F_n never acts on V-dot instantaneously (the
-    projection N^T ... has a zero task-space image); it disturbs the task only through V_n. Rigid-body
-    dynamics (2.27): joint damping left out."""
+    projection N^T ... has a zero task-space image); it disturbs the task only through V_n. The plant's
+    joint damping D qd (the model's nominal 0.2 N m s/rad) is in the dynamics, and the torques compensate it."""
     model, _, _, whole_body = sam
     rng = np.random.default_rng(9)
     q, qd0 = random_state(model, rng)
@@ -170,7 +170,7 @@ def test_decoupling_of_the_cartesian_dynamics(sam):
             accelerations = []
             for F_n in (np.zeros(7), rng.normal(size=7) * 50):
                 tau = np.asarray(wbc.torques(wb, F_x, F_n, gains(decoupling=decoupling)).tau)
-                qdd = np.linalg.solve(wb.M, tau - wb.bias)
+                qdd = np.linalg.solve(wb.M, tau - wb.bias - model.dof_damping * qd)
                 accelerations.append(np.asarray(wbc.tool_acceleration(wb, qd, qdd)))
             np.testing.assert_allclose(accelerations[1], accelerations[0], atol=1e-9)
             residual = wb.Lambda_x @ accelerations[0] + mu_x_V - F_x
@@ -194,7 +194,7 @@ def test_decoupling_of_the_nullspace_dynamics(sam):
     F_x, F_n = rng.normal(size=6) * 20, rng.normal(size=7) * 50
     for decoupling in (1.0, 0.0):
         tau = np.asarray(wbc.torques(wb, F_x, F_n, gains(decoupling=decoupling)).tau)
-        qdd = np.linalg.solve(wb.M, tau - wb.bias)
+        qdd = np.linalg.solve(wb.M, tau - wb.bias - model.dof_damping * qd)
         V_n_dot = ref["Jbar"][6:] @ qdd + ref["Jbar_dot"][6:] @ qd
         residual = wb.Lambda_n @ V_n_dot + mu[6:, 6:] @ V_n - wb.Z @ J2.T @ F_n
         expected = np.zeros(7) if decoupling else -mu[6:, :6] @ V

@@ -381,13 +381,67 @@ def case_rows(study: WbcStudySpec, summary, ratios) -> list[dict]:
     return rows
 
 
-def markdown_table(rows: list[dict]) -> str:
-    """Table 4.3's layout: mean |errors| [m, rad], mean ||q_1-6||^2, mean w, mean torque norms."""
+# Table 4.3 as printed (values of order 1e-4 and below shown as 0 there)
+THESIS_TABLE_4_3 = {
+    1: dict(zip(TABLE_COLUMNS, [0.048, 0.001, 0.064, 0.004, 0.001, 0.001, 0.141, 9.109, 67.20, 67.75, 0.0])),
+    2: dict(zip(TABLE_COLUMNS, [0.002, 0.0, 0.002, 0.001, 0.001, 0.0, 0.568, 9.430, 2.993, 0.0, 0.874])),
+    3: dict(zip(TABLE_COLUMNS, [0.002, 0.0, 0.002, 0.001, 0.001, 0.0, 0.218, 9.635, 3.292, 2.546, 1.810])),
+}
+
+
+def controller_number(case) -> int | None:
+    """Which of Table 4.2's controllers a case is by its structure: 1 no hierarchy (projector I, no tau_mu),
+    2 decoupled without a secondary task, 3 decoupled with it; None otherwise."""
+    if case.projection == "identity" and not case.tau_mu:
+        return 1
+    if case.projection == "nullspace" and case.tau_mu:
+        return 2 if case.K_Pb == 0 and case.K_Db == 0 and case.K_m == 0 else 3
+    return None
+
+
+def thesis_comparison(study, rows: list[dict]) -> dict | None:
+    """Table 4.3 against the thesis: the ratios it argues with (controller 1's torques over 3's, "more
+    than 20 times"), the base-joint norms and the tau_mu order, ours beside the printed ones; None unless
+    the study has one case of each controller."""
+    by = {}
+    for case, row in zip(study.cases, rows):
+        n = controller_number(case)
+        if n is not None and n not in by:
+            by[n] = row
+    if set(by) != {1, 2, 3}:
+        return None
+    ratio = lambda table, key: table[1][key] / table[3][key] if table[3][key] else None  # noqa: E731
+    ours, thesis = by, THESIS_TABLE_4_3
+    return {
+        "tau_x_1_over_3": {"ours": ratio(ours, "tau_x"), "thesis": ratio(thesis, "tau_x")},
+        "tau_n_1_over_3": {"ours": ratio(ours, "tau_n"), "thesis": ratio(thesis, "tau_n")},
+        "q_1-6": {"ours": [ours[i]["q_1-6"] for i in (1, 2, 3)], "thesis": [thesis[i]["q_1-6"] for i in (1, 2, 3)]},
+        "tau_mu_2_below_3": {"ours": ours[2]["tau_mu"] < ours[3]["tau_mu"], "thesis": thesis[2]["tau_mu"] < thesis[3]["tau_mu"]},
+        "w_3_above_2": {"ours": ours[3]["w"] > ours[2]["w"], "thesis": thesis[3]["w"] > thesis[2]["w"]},
+        "q_1-6_3_below_2": {"ours": ours[3]["q_1-6"] < ours[2]["q_1-6"], "thesis": thesis[3]["q_1-6"] < thesis[2]["q_1-6"]},
+    }
+
+
+def markdown_table(rows: list[dict], comparison: dict | None = None) -> str:
+    """Table 4.3's layout: mean |errors| [m, rad], mean ||q_1-6||^2, mean w, mean torque norms; with
+    ``comparison`` (``thesis_comparison``) the thesis's rows and the ratios it argues with."""
     head = "| case | " + " | ".join(TABLE_COLUMNS) + " | thrust feasible |\n"
     head += "|" + " --- |" * (len(TABLE_COLUMNS) + 2) + "\n"
     body = "".join("| " + r["name"] + " | " + " | ".join(f"{r[c]:.4g}" for c in TABLE_COLUMNS)
                    + f" | {100 * r['thrust_feasible_fraction']:.1f} % |\n" for r in rows)
-    return head + body
+    if comparison is None:
+        return head + body
+    body += "".join(f"| thesis no. {n} | " + " | ".join(f"{v:.4g}" for v in THESIS_TABLE_4_3[n].values()) + " | |\n"
+                    for n in (1, 2, 3))
+    fmt = lambda v: "n/a" if v is None else (("yes" if v else "no") if isinstance(v, bool) else f"{v:.3g}")  # noqa: E731
+    lines = ["", "| against Table 4.3 | ours | thesis |", "| --- | --- | --- |"]
+    for key, label in (("tau_x_1_over_3", "tau_x: no. 1 / no. 3"), ("tau_n_1_over_3", "tau_n: no. 1 / no. 3"),
+                       ("tau_mu_2_below_3", "tau_mu of no. 2 below no. 3"), ("w_3_above_2", "w of no. 3 above no. 2"),
+                       ("q_1-6_3_below_2", "q_1-6 of no. 3 below no. 2")):
+        lines.append(f"| {label} | {fmt(comparison[key]['ours'])} | {fmt(comparison[key]['thesis'])} |")
+    q = comparison["q_1-6"]
+    lines.append(f"| q_1-6 (no. 1, 2, 3) | {', '.join(f'{v:.3g}' for v in q['ours'])} | {', '.join(f'{v:.3g}' for v in q['thesis'])} |")
+    return head + body + "\n".join(lines) + "\n"
 
 
 def figures_of_study(study: WbcStudySpec, rows: list[dict], traj: dict) -> dict:
@@ -411,13 +465,14 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     (summary, records), timing = compile_and_run(simulate.batched_rollout(physics.put(models), config, in_axes), params,
                                                  len(study.cases), config.steps, progress, mjx=True)
     rows = case_rows(study, summary, ratios)
+    comparison = thesis_comparison(study, rows)
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows,
-              "timing": timing, "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))}
+              "table_4_3_against_thesis": comparison, "timing": timing, "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))}
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s)")
-    progress(markdown_table(rows))
+    progress(markdown_table(rows, comparison))
     if out_dir is None:
         return result
-    files = {**table_files(result, rows), "table.md": markdown_table(rows).encode()}
+    files = {**table_files(result, rows), "table.md": markdown_table(rows, comparison).encode()}
     traj = {k: np.asarray(v) for k, v in records._asdict().items()}
     files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None))
     write_all(out_dir, files, study)

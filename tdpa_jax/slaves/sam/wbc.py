@@ -99,6 +99,7 @@ class WholeBody(NamedTuple):
     mu_nx_V: jnp.ndarray  # (n-6,) the lower one
     manipulability: jnp.ndarray  # () w(q) (4.17)
     manipulability_gradient: jnp.ndarray  # () dw/dq_10 (4.19), by forward-mode autodiff
+    damping_force: jnp.ndarray  # (n,) D qd, the nominal model's joint damping, which ``torques`` compensates
 
 
 def coriolis_products(velocity_bias_at, qd, W):
@@ -154,7 +155,7 @@ def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joi
         M=M, bias=bias, gravity=gravity, R_world_tool=d.site_xmat[sites.tool], p_world_tool=d.site_xpos[sites.tool],
         J_tool=J, J_tool_dot=J_dot, J_platform=plant.site_jacobian(mx, d, sites.platform), Z=Z, N=N,
         Lambda_x=Lambda_x, Lambda_x_inv=Lambda_x_inv, Lambda_n=Lambda_n, V=V, V_n=V_n, mu_xn_Vn=mu_xn_Vn, mu_nx_V=mu_nx_V,
-        manipulability=w, manipulability_gradient=dw,
+        manipulability=w, manipulability_gradient=dw, damping_force=mx.dof_damping * qd,
     )
 
 
@@ -183,19 +184,20 @@ def secondary_force(q, qd, manipulability_gradient, gains: WbcGains, arm_joint: 
 
 
 class Torques(NamedTuple):
-    tau: jnp.ndarray  # (n,) (4.6), gravity included
+    tau: jnp.ndarray  # (n,) (4.6), gravity and the nominal joint damping D qd included
     tau_x: jnp.ndarray  # (n,) (4.7)
     tau_n: jnp.ndarray  # (n,) (4.8)
     tau_mu: jnp.ndarray  # (n,) (4.9)
 
 
 def torques(wb: WholeBody, F_x, F_n, gains: WbcGains, arm_joint: int = MANIPULABILITY_JOINT) -> Torques:
-    """tau = tau_x + tau_n + tau_mu + G (4.6)-(4.9) for a tool-frame wrench F_x and a secondary force F_n.
+    """tau = tau_x + tau_n + tau_mu + G + D qd (4.6)-(4.9) for a tool-frame wrench F_x and a secondary force F_n.
 
-    The joint damping of the model (0.2 N m s/rad nominal on the arm) is not in (4.10) and is not
-    compensated: it acts on the plant as a disturbance, so the closed loop decouples only up to it
-    (residuals of 3e-3..2e-2 in the task accelerations at the nominal damping, exact with
-    ``joint_damping = 0``)."""
+    D qd compensates the joint damping of the controller's model (0.2 N m s/rad nominal on the arm): the
+    rigid-body dynamics (2.27) behind (4.10) have none, and left uncompensated it disturbed the decoupling
+    (residuals of 3e-3..2e-2 in the task accelerations). With it the closed loop on the controller's own
+    model is decoupled exactly in continuous time (the plant's implicit damping leaves O(dT D) per step);
+    a plant whose damping differs (``physics``: ``joint_damping``) sees the difference as a disturbance."""
     n = wb.M.shape[-1]
     J2 = jnp.asarray(secondary_selection(n, arm_joint), wb.M.dtype)
     joint_force = J2.T @ F_n
@@ -204,7 +206,7 @@ def torques(wb: WholeBody, F_x, F_n, gains: WbcGains, arm_joint: int = MANIPULAB
     tau_x = wb.J_tool.T @ F_x
     tau_n = p * projected + (1.0 - p) * joint_force
     tau_mu = gains.coriolis_decoupling * (wb.J_tool.T @ wb.mu_xn_Vn + wb.N.T @ wb.mu_nx_V)
-    return Torques(tau=tau_x + tau_n + tau_mu + wb.gravity, tau_x=tau_x, tau_n=tau_n, tau_mu=tau_mu)
+    return Torques(tau=tau_x + tau_n + tau_mu + wb.gravity + wb.damping_force, tau_x=tau_x, tau_n=tau_n, tau_mu=tau_mu)
 
 
 def tool_acceleration(wb: WholeBody, qd, qdd):
