@@ -83,3 +83,26 @@ def test_torque_limits_come_from_the_model():
 
     limits = sam_wbc_study.torque_limits(plant.load_model())
     assert np.all(np.isinf(limits[:6])) and limits[6:].tolist() == [176, 176, 100, 100, 100, 38, 38]
+
+
+def test_table_4_3_comparison_reads_the_controllers_by_structure():
+    """The thesis comparison finds controllers 1, 2, 3 by their structure (not their names), forms the
+    ratios the thesis argues with from the rows, and holds the printed Table 4.3 beside them."""
+    study = parsed()
+    columns = sam_wbc_study.TABLE_COLUMNS
+    values = {1: dict(zip(columns, [0.05] * 6 + [0.12, 12.0, 36.0, 38.0, 0.0])),
+              2: dict(zip(columns, [0.01] * 6 + [0.33, 11.0, 12.0, 0.0, 3.2])),
+              3: dict(zip(columns, [0.01] * 6 + [0.18, 12.5, 8.0, 5.0, 2.0]))}
+    assert [sam_wbc_study.controller_number(c) for c in study.cases] == [1, 2, 3]
+    rows = [values[n] for n in (1, 2, 3)]
+    c = sam_wbc_study.thesis_comparison(study, rows)
+    assert c["tau_x_1_over_3"]["ours"] == pytest.approx(36.0 / 8.0)
+    assert c["tau_n_1_over_3"]["ours"] == pytest.approx(38.0 / 5.0)
+    assert c["tau_x_1_over_3"]["thesis"] == pytest.approx(67.20 / 3.292) and c["tau_x_1_over_3"]["thesis"] > 20
+    assert c["tau_mu_2_below_3"] == {"ours": False, "thesis": True}
+    assert c["q_1-6"]["thesis"] == [0.141, 0.568, 0.218]
+    table = sam_wbc_study.markdown_table([dict(r, name=f"c{i}", thrust_feasible_fraction=1.0) for i, r in enumerate(rows)], c)
+    assert "thesis no. 3" in table and "| tau_x: no. 1 / no. 3 | 4.5 | 20.4 |" in table
+    # a study without controller 2 has nothing to compare
+    assert sam_wbc_study.thesis_comparison(study.model_copy(update={"cases": [study.cases[0], study.cases[2]]}),
+                                           [rows[0], rows[2]]) is None
