@@ -118,6 +118,10 @@ def test_sensitivity_quick_variant_writes_one_row_per_claim(tmp_path):
     points = (tmp_path / "points.csv").read_text().splitlines()
     assert len(points) == 1 + spec.scenarios
     assert (tmp_path / "claims_map.png").stat().st_size > 1000
+    from tdpa_jax.engines.replot import replot  # `tdpa-jax plot DIR` redraws it from summary.json alone
+
+    replot(tmp_path, "png", tmp_path / "again")
+    assert (tmp_path / "again" / "claims_map.png").read_bytes() == (tmp_path / "claims_map.png").read_bytes()
     # the same parameter point gives the same claims (draws depend on (seed, point) only)
     again = sensitivity.run(spec.model_copy(update={"scenarios": 2}), None, progress=lambda *_: None)
     assert again["table"][0]["claim"] == "passive"

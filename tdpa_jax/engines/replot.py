@@ -4,6 +4,7 @@
   through the kind's ``figures(study, rows, traj)``;
 - a sweep (``manifest.json``): ``results.parquet`` through ``plots.sweep_figures`` with the config's axes
   and the kind's maps;
+- a claims map (``claims.md``, ``tdpa-jax claims``): ``summary.json`` through ``plots.claims_map_figure``;
 - a tuning (``history.csv`` or ``seed-K/history.csv``): the training history and ``before_after.npz``.
 
 Nothing is recomputed; the figures are written (atomically) into DIR, or ``out_dir``, as png, pdf or svg.
@@ -93,9 +94,11 @@ def replot(folder: Path, fmt: str = "png", out_dir: Path | None = None) -> list[
         figs = sweep_figures(folder)
     elif (folder / "history.csv").exists() or any(folder.glob("seed-*/history.csv")):
         figs = tune_figures(folder)
+    elif (folder / "claims.md").exists():  # tdpa-jax claims
+        figs = {"claims_map.png": plots.claims_map_figure(_json(folder / "summary.json"))}
     else:
-        raise StudyError(f"plot {folder}: neither a study run (run.json), a sweep (manifest.json) nor a tuning "
-                         f"(history.csv)")
+        raise StudyError(f"plot {folder}: neither a study run (run.json), a sweep (manifest.json), a tuning "
+                         f"(history.csv) nor a claims map (claims.md)")
     target = Path(out_dir) if out_dir is not None else folder
     check_out_dir(target)
     target.mkdir(parents=True, exist_ok=True)

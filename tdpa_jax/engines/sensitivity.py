@@ -123,7 +123,7 @@ def run(spec: sampling.SweepSpec, out_dir: Path | None, figures: bool = True, pr
     if figures:
         from ..io import plots
 
-        files["claims_map.png"] = plots.encode(plots.claims_map_figure(result, swept, results))
+        files["claims_map.png"] = plots.encode(plots.claims_map_figure(result))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_all(out, files)

@@ -300,14 +300,15 @@ def contacts_figure(contacts: dict, rows: list[dict], rotary: bool) -> "Figure":
     return fig
 
 
-def claims_map_figure(result: dict, swept: dict, results: list) -> "Figure":
+def claims_map_figure(result: dict) -> "Figure":
     """Where each claim holds: one heat map a swept parameter, claims down, the parameter's thirds across,
-    colour = fraction of the points in the third where the claim holds (``engines.sensitivity``)."""
+    colour = fraction of the points in the third where the claim holds (``engines.sensitivity``'s summary)."""
     names = list(result["bins"])
     rows = result["table"]
     cols = min(len(names), 3)
     nrows = -(-len(names) // cols)
-    fig, axes = _subplots(nrows, cols, figsize=(5.5 * cols, 0.28 * len(rows) * nrows + 1.5), squeeze=False)
+    fig, axes = _subplots(nrows, cols, figsize=(5.5 * cols, 0.22 * len(rows) * nrows + 1.5), squeeze=False)
+    fig.set_layout_engine("constrained")
     image = None
     for k, name in enumerate(names):
         ax = axes[k // cols, k % cols]
