@@ -265,7 +265,8 @@ def whole_body_torques(s, F_x, gains):
     tau_n_direct = mv(np.broadcast_to(T(J2), (len(q), NV, 7)), F_n)
     proj = gains.null_space_projection[:, None]
     tau = (mv(T(J), F_x) + proj * tau_n_projected + (1 - proj) * tau_n_direct
-           + gains.coriolis_decoupling[:, None] * tau_mu + s["G"])  # (4.6), (4.7)
+           + gains.coriolis_decoupling[:, None] * tau_mu + s["G"]  # (4.6), (4.7)
+           + model.dof_damping * s["qd"])  # the model's joint damping, compensated (not in (2.27))
     return tau, J @ M_inv @ T(J), np.max(np.abs(Lam[:, :6, 6:]))
 
 
