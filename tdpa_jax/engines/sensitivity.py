@@ -39,7 +39,7 @@ def builtin_configs() -> dict[str, Path]:
 
 def load(path_or_name: str, quick: bool = False, overrides: dict | None = None) -> sampling.SweepSpec:
     """A sensitivity config (a sweep file, see the module docstring), validated before anything compiles."""
-    spec = load_config(path_or_name, builtin_configs(), "sensitivity config",
+    spec = load_config(path_or_name, builtin_configs(), "claims config",
                        lambda raw, folder: sampling.parse_sweep(raw, folder, quick), overrides)
     if spec.kind != "teleop":
         raise StudyError(f"field 'base': claims are defined for the chapter-3 studies (kind 'teleop'), not '{spec.kind}'")
