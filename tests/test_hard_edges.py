@@ -52,10 +52,16 @@ def _study_raw(**over):
 
 def _main(capsys, *argv):
     """``tdpa-jax ARGV`` in this process (for errors raised before anything compiles); the CLI's
-    environment defaults (JAX_ENABLE_X64, XLA_FLAGS) are undone, so later subprocesses see ours."""
+    environment defaults (JAX_ENABLE_X64, XLA_FLAGS) are undone, so later subprocesses see ours, and its
+    persistent compilation cache stays off (it would stay on for every later test of this process, which
+    then serialises each compiled program: one such serialisation crashed a full run with a segfault in
+    jaxlib's executable.serialize())."""
     saved = dict(os.environ)
+    argv = [str(a) for a in argv]
+    if argv and not argv[0].startswith("-"):
+        argv = [argv[0], "--no-compilation-cache", *argv[1:]]
     try:
-        code = cli.main([str(a) for a in argv])
+        code = cli.main(argv)
     finally:
         os.environ.clear()
         os.environ.update(saved)
