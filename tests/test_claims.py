@@ -122,9 +122,9 @@ def test_sensitivity_quick_variant_writes_one_row_per_claim(tmp_path):
 
     replot(tmp_path, "png", tmp_path / "again")
     assert (tmp_path / "again" / "claims_map.png").read_bytes() == (tmp_path / "claims_map.png").read_bytes()
-    # the same parameter point gives the same claims (draws depend on (seed, point) only)
-    again = sensitivity.run(spec.model_copy(update={"scenarios": 2}), None, progress=lambda *_: None)
-    assert again["table"][0]["claim"] == "passive"
+    # the same parameter point gives the same claims (draws depend on (seed, point) only, not on the batch)
+    sensitivity.run(spec.model_copy(update={"scenarios": 2}), tmp_path / "two", figures=False, progress=lambda *_: None)
+    assert (tmp_path / "two" / "points.csv").read_text().splitlines() == points[:3]
 
 
 @pytest.mark.parametrize("override, message", [

@@ -209,6 +209,7 @@ def loop_config(study: StudySpec, **overrides) -> teleop.LoopConfig:
         dof=sim.dof, coupled=sim.pc == "coupled", max_delay_steps=max_delay_steps(study),
         steps=sim.steps, record_every=sim.record_every, drift_from_slave_velocity=sim.drift_from_slave_velocity,
         random_channel=any(channel_is_random(c) for c in study.cases),
+        human_operator=any(c.operator.human.enabled for c in study.cases),
     )
     return cfg._replace(**overrides)
 

@@ -32,11 +32,12 @@ def swept_random_channel(sweep) -> bool:
 def sweep_loop_config(sweep, study, **overrides):
     """The LoopConfig of a sweep's rollouts (``study``: the sweep's one-case study, ``sampling.sweep_study``).
     The base case may have a deterministic channel while the swept parameters are not: the per-packet
-    draws stay on whenever loss or jitter is swept."""
+    draws stay on whenever loss or jitter is swept, and the human-like operator whenever one of its fields is."""
     from .scenario import loop_config
 
     cfg = loop_config(study, **overrides)
-    return cfg._replace(random_channel=True) if swept_random_channel(sweep) else cfg
+    cfg = cfg._replace(random_channel=True) if swept_random_channel(sweep) else cfg
+    return cfg._replace(human_operator=True) if any(name.startswith("operator.human") for name in sweep.params) else cfg
 
 
 def sweep_columns(sweep, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -44,6 +44,7 @@ class LoopConfig(NamedTuple):
     drift_from_slave_velocity: bool = False  # (3.32) as printed (V_s) instead of (3.30) (V_sd)
     pc_temperature: float = 0.0  # > 0: the smooth PC relaxation for training (passivity.pc_gain); 0: exact
     random_channel: bool = True  # False: no loss/jitter anywhere in the batch, skip the per-packet draws
+    human_operator: bool = True  # False: no case enables operator.human, the scripted operator alone each step
 
     @property
     def energy_dim(self) -> int:
@@ -216,8 +217,11 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     new_drift = drift.update_drift(state.drift, v_delayed, v_used, dt)
     # 6. physics
     t = k.astype(dt.dtype) * dt
-    force_operator, operator = human.force(t, state.master, params.operator, params.human, state.operator,
-                                           state.force_master, dt)
+    if config.human_operator:
+        force_operator, operator = human.force(t, state.master, params.operator, params.human, state.operator,
+                                               state.force_master, dt)
+    else:  # what human.force gives with enabled = 0, without its per-step terms
+        force_operator, operator = euclidean.operator_force(t, state.master, params.operator), state.operator
     master = euclidean.device_step(state.master, force_operator + force_master, params.master, dt)
     force_env = euclidean.wall_force(state.slave, params.wall)
     slave = euclidean.device_step(state.slave, force_slave + force_env, params.slave, dt)
