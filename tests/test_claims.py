@@ -99,6 +99,7 @@ def test_no_claim_set_for_other_case_names():
     assert claims.evaluate({"a": {}, "b": {}}) == []
 
 
+@pytest.mark.slow  # over 10 s on the 2-core CPU: the full tier
 def test_sensitivity_quick_variant_writes_one_row_per_claim(tmp_path):
     """The built-in map's quick variant, run through the CLI's engine (CI): one table row a claim."""
     from tdpa_jax.engines import sensitivity

@@ -3,6 +3,7 @@ a failed run leaves the output directory untouched. The CLI runs a study end to 
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import run_cli
 
@@ -110,6 +111,10 @@ def test_set_overrides_are_toml_keys_and_values_validated_like_the_file(tmp_path
     base = sampling.load_sweep("mc-1dof-stability")
     swept = sampling.load_sweep("mc-1dof-stability", overrides=config.parse_overrides(["scenarios=8", "sim.duration=1"]))
     assert (swept.scenarios, swept.sim.duration) == (8, 1.0) and swept.config_hash() != base.config_hash()
+    quick = sampling.load_sweep("mc-1dof-stability", quick=True)  # the file's [quick] table: 128 x 2 s
+    assert (quick.scenarios, quick.sim.duration) == (128, 2.0)
+    small = sampling.load_sweep("mc-1dof-stability", quick=True, overrides=config.parse_overrides(["scenarios=8"]))
+    assert (small.scenarios, small.sim.duration) == (8, 2.0)  # an explicit --set wins over [quick]
     assert tune.load_tune("tune-1dof-wall", overrides=config.parse_overrides(["optimizer.steps=3"]))[0].optimizer.steps == 3
     for bad, needle in (("sim.duration", "needs KEY=VALUE"), ("a b=1", "not a TOML key")):
         with pytest.raises(config.StudyError, match=needle):
@@ -178,6 +183,7 @@ def test_a_study_inherits_from_its_base(tmp_path: Path):
             kinds.resolve_study(str(tmp_path / f"{name}.toml"))
 
 
+@pytest.mark.slow  # over 10 s on the 2-core CPU: the full tier
 def test_the_config_reference_in_docs_is_current():
     """docs/config/*.md are generated from the validation models (python3 -m tdpa_jax.engines.reference docs/config)."""
     from tdpa_jax.engines import reference
@@ -192,6 +198,7 @@ def test_the_config_reference_in_docs_is_current():
         assert key in rows, key
 
 
+@pytest.mark.slow  # over 10 s on the 2-core CPU: the full tier
 def test_quiet_keeps_only_warnings_and_verbose_adds_detail(tmp_path: Path):
     (tmp_path / "idle.toml").write_text('name = "idle"\n[sim]\nduration = 0.05\n[[cases]]\nname = "a"\n')
     quiet = run_cli("run", "idle.toml", "--out", "q", "--no-figures", "-q", cwd=tmp_path)
@@ -208,8 +215,11 @@ def test_plot_redraws_a_runs_figures_from_its_files_alone(tmp_path: Path):
     from tdpa_jax.engines.replot import replot
 
     study = tdpa_jax.resolve_study("ch3-3dof", config.parse_overrides(["sim.duration=0.3"]))
-    tdpa_jax.run_study(study, tmp_path / "run", progress=lambda _: None)
+    result = tdpa_jax.run_study(study, tmp_path / "run", progress=lambda _: None)
     pngs = {p.name: p.read_bytes() for p in (tmp_path / "run").glob("*.png")}
+    with np.load(tmp_path / "run" / "trajectories.npz") as traj:  # the figures' traces keep the metrics' peaks
+        peaks = np.maximum(np.abs(traj["force_slave_min"]), np.abs(traj["force_slave_max"])).max(axis=(1, 2))
+    np.testing.assert_array_equal(peaks, [case["peak_slave_force"] for case in result["cases"]])
     redrawn = replot(tmp_path / "run", "png", tmp_path / "redrawn")
     assert {p.name: p.read_bytes() for p in redrawn} == pngs and pngs
     assert {p.stem for p in replot(tmp_path / "run", "pdf", tmp_path / "pdf")} == {n[:-4] for n in pngs}

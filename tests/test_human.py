@@ -25,6 +25,7 @@ def _run(seeds, extra=(), rtt_ms=200):
     return {k: np.asarray(v) for k, v in summary._asdict().items()}, params
 
 
+@pytest.mark.slow  # over 10 s on the 2-core CPU: the full tier
 def test_draws_depend_on_the_scenario_key_only():
     a, pa = _run([3, 5])
     b, pb = _run([5, 7, 3, 3])

@@ -58,3 +58,61 @@ def test_totals_over_the_axes_are_drawn_once_in_the_3dof_case_figure():
     labels = [[line.get_label() for line in ax.lines] for ax in grid[3]]
     assert sum("$E_{ad}$" in label for column in labels for label in column) == 1  # once, not per axis
     assert all(not ax.lines for ax in grid[2:, 1:].ravel())  # the coupled totals only in the first column
+
+
+def test_the_envelope_keeps_every_windows_extremes_and_the_trace_is_drawn_through_them():
+    """core.scanning's min-max decimation on a toy step: the sample is the plain decimation's, the bounds
+    the window's min and max over every step (a spike between samples survives), and plots.trace
+    draws through the bounds."""
+    from typing import NamedTuple
+
+    import jax.numpy as jnp
+
+    from tdpa_jax.core.scanning import recorded_scan, trajectory_arrays
+
+    class Out(NamedTuple):
+        t: jnp.ndarray
+        force: jnp.ndarray
+        active: jnp.ndarray
+
+    def step(k):
+        k = k + 1
+        return k, Out(0.1 * k, jnp.where(k == 13, 50.0, jnp.sin(1.3 * k)), k % 3 == 0)
+
+    _, plain = recorded_scan(step, jnp.int32(0), 23, 5)
+    _, envelope = recorded_scan(step, jnp.int32(0), 23, 5, envelope=True)
+    arrays = trajectory_arrays(envelope)
+    full = np.where(np.arange(1, 21) == 13, 50.0, np.sin(1.3 * np.arange(1, 21))).reshape(4, 5)
+    np.testing.assert_allclose(arrays["force"], np.asarray(plain.force))
+    np.testing.assert_allclose(arrays["force_min"], full.min(axis=1), rtol=1e-6)
+    np.testing.assert_allclose(arrays["force_max"], full.max(axis=1), rtol=1e-6)
+    assert arrays["force_max"].max() == 50.0 and np.asarray(plain.force).max() < 1.0  # the spike at step 13
+    assert "t_min" not in arrays and arrays["active_max"].all() and not arrays["active_min"].any()
+    fig, ax = plots._subplots()
+    line, = plots.trace(ax, arrays, "force")
+    assert line.get_ydata().max() == 50.0 and len(line.get_xdata()) == 8
+
+
+def test_grid_axes_get_metric_lines_and_every_swept_axis_its_unit():
+    """A numeric grid (few values) is drawn as metric-against-parameter lines with a min-max band, one
+    line per value of the other axis; the labels carry the units written in the case model."""
+    from tdpa_jax.engines.reference import parameter_labels
+
+    rtt = np.repeat([0.0, 100.0, 200.0, 500.0], 6)
+    comp = np.tile(["none", "gain", "accumulator"], 8)
+    df = pd.DataFrame({"rtt_ms": rtt, "compensator": comp, "drift_rms": 1e-3 * (1 + rtt) * (comp == "none") + 1e-3,
+                       "peak_slave_force": np.linspace(1, 2, 24)})
+    labels = parameter_labels("teleop", ["rtt_ms", "master.damping", "channel.forward.loss"])
+    assert labels == {"rtt_ms": "rtt_ms [ms]", "master.damping": "master.damping [N m s/rad]",
+                      "channel.forward.loss": "channel.forward.loss"}
+    assert parameter_labels("teleop", ["slave_pd.stiffness"], rotary=False)["slave_pd.stiffness"] == "slave_pd.stiffness [N/m]"
+    from tdpa_jax.engines.reference import one_unit
+
+    assert (one_unit("drift RMS [rad or m]", True), one_unit("peak [N m or N]", False)) == ("drift RMS [rad]", "peak [N]")
+    fig = plots.sweep_figures(df, ["rtt_ms", "compensator"], labels=labels)["drift_force_map.png"]
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "rtt_ms [ms]" and len(ax.lines) == 3  # one line per compensator
+    none = next(line for line in ax.lines if line.get_label().endswith("none"))
+    np.testing.assert_allclose(none.get_xdata(), [0, 100, 200, 500])
+    np.testing.assert_allclose(none.get_ydata(), 1e-3 * (2 + np.array([0, 100, 200, 500])))
+    assert ax.get_yscale() == "log"  # the drift spans decades

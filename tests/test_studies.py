@@ -6,6 +6,7 @@ from tdpa_jax import kinds
 from tdpa_jax.kinds import scenario
 from tdpa_jax.loops import teleop
 from tdpa_jax.core import verdicts
+from tdpa_jax.core.scanning import trajectory_arrays
 
 
 def _short(name, duration):
@@ -16,9 +17,9 @@ def _short(name, duration):
 def wall_1dof():
     study = _short("ch3-1dof-wall", 10.0)  # two and a half sinusoid periods: two wall contacts
     params, axes = scenario.study_params(study)
-    summary, traj = teleop.batched_rollout(scenario.loop_config(study), params, axes)
+    summary, traj = teleop.batched_rollout(scenario.loop_config(study, record_envelope=True), params, axes)
     by_name = {c.name: i for i, c in enumerate(study.cases)}
-    return study, {k: np.asarray(v) for k, v in summary._asdict().items()}, {k: np.asarray(v) for k, v in traj._asdict().items()}, by_name
+    return study, {k: np.asarray(v) for k, v in summary._asdict().items()}, trajectory_arrays(traj), by_name
 
 
 def test_nine_cases_all_passive(wall_1dof):
@@ -127,3 +128,24 @@ def test_contact_log_matches_the_recorded_penetrations(wall_1dof):
             out_since = 0.0 if pen else out_since + every
         assert int(s["contact_count"][i]) == len(onsets) >= 2, name
         np.testing.assert_allclose(s["contact_onset_master"][i][:len(onsets)], tr["x_master"][i][onsets, 0], atol=0.05)
+
+
+def test_the_recorded_envelope_reaches_the_peaks_the_metrics_report(wall_1dof):
+    """The figures draw the traces through each window's min and max (scanning.Envelope): their peak is
+    the in-scan metric's exactly, where every fifth step alone misses the accumulator's spikes; and the
+    contact bands (plots.contact_mask) cover every recorded penetration of the wall."""
+    from tdpa_jax.io import plots
+
+    study, s, tr, idx = wall_1dof
+    for key, metric in (("force_slave", "peak_slave_force"), ("force_master", "peak_master_force")):
+        envelope_peak = np.maximum(np.abs(tr[key + "_min"]), np.abs(tr[key + "_max"])).max(axis=(1, 2))
+        np.testing.assert_array_equal(envelope_peak, s[metric])
+        assert np.all(tr[key + "_min"] <= tr[key]) and np.all(tr[key] <= tr[key + "_max"])
+    for name in ("rtt100-accumulator", "rtt500-none"):
+        i = idx[name]
+        case = {k: v[i] for k, v in tr.items()}
+        inside = case["x_slave"][:, 0] > study.cases[i].wall.position  # after a window's last step
+        in_contact = plots.contact_mask(case, "force_env")
+        # the wall pushes in the window after a penetration (unless the slave bounced out within it)
+        assert inside.sum() > 10 and np.mean(in_contact[1:][inside[:-1]]) > 0.9, name
+        assert np.mean(in_contact[1:] == inside[:-1]) > 0.95, name

@@ -81,9 +81,18 @@ def test_tuning_lowers_the_objective_and_beats_the_start_on_held_out_scenarios(u
     assert result["timing"]["iterations_timed"] == result["iterations"] and result["timing"]["evaluation_s"] > 0
     from tdpa_jax.engines.replot import replot
 
-    redrawn = replot(out, "png", out / "redrawn")  # from history.csv, summary.json and before_after.npz alone
-    assert sorted(p.name for p in redrawn) == ["before_after.png", "tuning.png"]
+    redrawn = replot(out, "png", out / "redrawn")  # from history.csv, summary.json, before_after.npz, holdout.csv
+    assert sorted(p.name for p in redrawn) == ["before_after.png", "holdout_before_after.png", "tuning.png"]
     assert all(p.read_bytes() == (out / p.name).read_bytes() for p in redrawn)
+    # the held-out distribution behind holdout_before_after.png: one row a scenario, its means the evaluation's
+    import pandas as pd
+
+    holdout = pd.read_csv(out / tune.HOLDOUT)
+    assert len(holdout) == result["config"]["holdout"]["scenarios"]
+    for label in ("initial", "tuned"):
+        for term, value in ev[f"{label}_holdout"].items():
+            np.testing.assert_allclose(holdout[f"{label}_{term}"].mean(), value, rtol=1e-9, err_msg=term)
+    assert {"git_commit", "devices", "versions"} <= set(result) and result["config"]["tune"]["name"] == result["name"]
 
 
 def test_killed_run_resumes_to_the_same_result(problem, uninterrupted, tmp_path):

@@ -1,15 +1,30 @@
 """A lax.scan that keeps every ``record_every``-th step's output: fixed-shape trajectories at any length."""
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 
-def recorded_scan(step, state, steps: int, record_every: int):
+class Envelope(NamedTuple):
+    """A decimated trajectory that keeps its peaks: ``sample`` is every record_every-th step's output
+    (as without the envelope), ``low`` / ``high`` the elementwise min / max over the record_every steps
+    of each window, so a plot drawn through them reaches every peak the metrics report."""
+
+    sample: Any
+    low: Any
+    high: Any
+
+
+def recorded_scan(step, state, steps: int, record_every: int, envelope: bool = False):
     """Run ``step: state -> (state, output)`` ``steps`` times.
 
     Returns (final state, outputs of steps record_every, 2 record_every, ... stacked on a leading
     axis of steps // record_every), or (state, None) when record_every <= 0. Unrecorded steps keep
-    no output, so memory does not grow with the horizon.
+    no output, so memory does not grow with the horizon. With ``envelope`` the trajectory is an
+    ``Envelope`` (sample, window min, window max): three times the memory, no more steps.
     """
     def no_record(state, _):
         return step(state)[0], None
@@ -21,11 +36,46 @@ def recorded_scan(step, state, steps: int, record_every: int):
         state = jax.lax.scan(no_record, state, None, length=record_every - 1)[0]
         return step(state)
 
+    def enveloped_block(state, _):
+        def extend(carry, _):
+            state, low, high, _last = carry
+            state, out = step(state)
+            return (state, jax.tree.map(jnp.minimum, low, out), jax.tree.map(jnp.maximum, high, out), out), None
+
+        # the window's bounds start at each dtype's extremes, so the step is traced once (an MJX step
+        # traced twice would double the compile time)
+        shapes = jax.eval_shape(step, state)[1]
+        low = jax.tree.map(lambda a: jnp.full(a.shape, _extreme(a.dtype, +1), a.dtype), shapes)
+        high = jax.tree.map(lambda a: jnp.full(a.shape, _extreme(a.dtype, -1), a.dtype), shapes)
+        last = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+        state, low, high, last = jax.lax.scan(extend, (state, low, high, last), None, length=record_every)[0]
+        return state, Envelope(last, low, high)  # the sample is the window's last step, as without the envelope
+
     blocks, tail = divmod(steps, record_every)
-    state, trajectory = jax.lax.scan(block, state, None, length=blocks)
+    state, trajectory = jax.lax.scan(enveloped_block if envelope else block, state, None, length=blocks)
     if tail:
         state = jax.lax.scan(no_record, state, None, length=tail)[0]
     return state, trajectory
+
+
+def _extreme(dtype, sign: int):
+    """The largest (sign +1) or smallest (-1) value of ``dtype``: the identity of min / max."""
+    if jnp.issubdtype(dtype, jnp.bool_):
+        return sign > 0
+    info = jnp.finfo(dtype) if jnp.issubdtype(dtype, jnp.inexact) else jnp.iinfo(dtype)
+    return info.max if sign > 0 else info.min
+
+
+def trajectory_arrays(records, skip: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """A recorded trajectory (NamedTuple of arrays, or an ``Envelope`` of them) as {field: array}; an
+    envelope adds ``<field>_min`` and ``<field>_max`` for every field but the time ``t`` (the figures
+    draw through them, ``io.plots.trace``). Fields in ``skip`` are left out."""
+    if not isinstance(records, Envelope):
+        return {k: np.asarray(v) for k, v in records._asdict().items() if k not in skip}
+    arrays = trajectory_arrays(records.sample, skip)
+    for bound, suffix in ((records.low, "_min"), (records.high, "_max")):
+        arrays.update({k + suffix: np.asarray(v) for k, v in bound._asdict().items() if k not in skip and k != "t"})
+    return arrays
 
 
 def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat_steps: bool = False, unroll: int = 1):

@@ -99,6 +99,21 @@ def format_table(rows: list[dict]) -> str:
 
 
 def run_check(sweep: SweepSpec, baseline_path: Path, update: bool = False, out=print, runner=None) -> int:
+    """A regression check: run the sweep's scenarios and compare every metric with the baseline file
+    within the config's ``[check]`` tolerances (``update``: write the baseline instead). Returns the exit
+    status of ``tdpa-jax check``: 0 when everything agrees, 1 with a report (to ``out``) otherwise;
+    ``runner``: a sweep ChunkRunner to reuse its compiled program.
+
+    Example::
+
+        >>> import tdpa_jax
+        >>> sweep = tdpa_jax.load_sweep("mc-1dof-stability", quick=True,
+        ...                             overrides=tdpa_jax.parse_overrides(["scenarios=32", "sim.duration=0.5"]))
+        >>> tdpa_jax.run_check(sweep, "baseline.json", update=True, out=lambda line: None)
+        0
+        >>> tdpa_jax.run_check(sweep, "baseline.json", out=lambda line: None)  # the same code: no change
+        0
+    """
     metrics = _metrics(sweep)
     if update:
         check_writable_file(Path(baseline_path), "--baseline")  # before anything is computed

@@ -52,10 +52,9 @@ def sweep_figures(folder: Path) -> dict:
     if not (folder / "results.parquet").exists():
         raise StudyError(f"{folder}: has no results.parquet (the sweep has not finished: rerun it to resume)")
     df = pd.read_parquet(folder / "results.parquet")
-    from .sampling import log_axes
+    from .sweep import map_figures
 
-    return plots.sweep_figures(df, config["axes"], get_kind(config["kind"]).sweep.report.maps,
-                               log_axes=log_axes(config["axes"], config["params"]))
+    return map_figures(df, config["kind"], config["axes"], config["params"], config.get("sim") or {})
 
 
 def _history(path: Path) -> list[dict]:
@@ -64,7 +63,7 @@ def _history(path: Path) -> list[dict]:
 
 
 def tune_figures(folder: Path) -> dict:
-    from .tune import BEFORE_AFTER, before_after_title
+    from .tune import BEFORE_AFTER, HOLDOUT, before_after_title
 
     summary = _json(folder / "summary.json")
     runs = sorted(folder.glob("seed-*/history.csv"))
@@ -78,6 +77,11 @@ def tune_figures(folder: Path) -> dict:
         label, field = key.split("/", 1)
         traces.setdefault(label, {})[field] = value
     figs["before_after.png"] = get_kind(summary["kind"]).tune.figure(traces, before_after_title(summary["name"]))
+    if (folder / HOLDOUT).exists():
+        with (folder / HOLDOUT).open() as f:
+            rows = list(csv.DictReader(f))
+        figs["holdout_before_after.png"] = plots.holdout_figure(
+            {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "scenario"})
     return figs
 
 

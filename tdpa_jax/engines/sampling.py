@@ -195,7 +195,20 @@ def builtin_sweeps() -> dict[str, Path]:
 
 def load_sweep(path_or_name: str, quick: bool = False, overrides: dict | None = None) -> SweepSpec:
     """A sweep TOML path, or a built-in sweep name (listed by ``tdpa-jax studies``); ``overrides``
-    (``config.parse_overrides``: the CLI's ``--set``) are merged over its table before validation."""
+    (``config.parse_overrides``: the CLI's ``--set``) are merged over its table before validation.
+
+    Example::
+
+        >>> import tdpa_jax
+        >>> sweep = tdpa_jax.load_sweep("mc-1dof-stability", quick=True)  # its [quick] table: 128 scenarios
+        >>> sweep.scenarios, sweep.axes
+        (128, ['rtt_ms', 'channel.forward.loss'])
+    """
+    if quick and overrides:  # an explicit --set wins over the [quick] table's size
+        sizes = {"scenarios": overrides.get("scenarios"), "chunk_size": overrides.get("chunk_size"),
+                 "duration": (overrides.get("sim") or {}).get("duration")}
+        overrides = {**overrides, "quick": {**overrides.get("quick", {}),
+                                            **{k: v for k, v in sizes.items() if v is not None}}}
     return load_config(path_or_name, builtin_sweeps(), "sweep config",
                        lambda raw, folder: parse_sweep(raw, folder, quick), overrides)
 

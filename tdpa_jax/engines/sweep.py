@@ -249,7 +249,17 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
     Resume integrity: the directory is locked for the run (a second process on it refuses, naming
     the holder); temp files of a killed run are removed; each chunk records the results hash and its
     scenario range, checked before it is reused: an unreadable chunk is recomputed with a message, a
-    foreign one (another run's, or another range) is refused."""
+    foreign one (another run's, or another range) is refused.
+
+    Example::
+
+        >>> import tdpa_jax
+        >>> sweep = tdpa_jax.load_sweep("mc-1dof-stability", quick=True,
+        ...                             overrides=tdpa_jax.parse_overrides(["scenarios=32", "sim.duration=0.5"]))
+        >>> summary = tdpa_jax.run_sweep(sweep, "runs/mc", progress=False)
+        >>> summary["scenarios"], summary["fraction_passive"]
+        (32, 1.0)
+    """
     out_dir = Path(out_dir)
     check_out_dir(out_dir)
     if runner is None:
@@ -361,7 +371,21 @@ def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
         timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
     summary["timing"] = timing
     atomic_write(out_dir / "summary.json", strict_json(summary))
-    maps = sweep.study_kind().sweep.report.maps
-    for name, fig in plots.sweep_figures(df, sweep.axes, maps, log_axes=log_axes(sweep.axes, sweep.params)).items():
+    sim = sweep.sim.model_dump() if hasattr(sweep.sim, "model_dump") else dict(sweep.sim or {})
+    for name, fig in map_figures(df, sweep.kind, sweep.axes, sweep.params, sim).items():
         atomic_write(out_dir / name, plots.encode(fig))
     return summary
+
+
+def map_figures(df, kind: str, axes: list[str], params: dict, sim: dict) -> dict:
+    """A sweep's figures from its results and config (``finalize`` and ``tdpa-jax plot`` alike): the
+    kind's maps against ``axes``, log-distributed parameters on log axes, axis labels with units."""
+    from ..io import plots
+    from ..kinds import get_kind
+    from .reference import one_unit, parameter_labels
+
+    rotary = sim.get("dof", 1) == 1  # the Euclidean kind's 1-DoF task is rotary; units "[rad or m]" pick one
+    labels = parameter_labels(kind, axes, rotary=rotary)
+    maps = {name: tuple((col, one_unit(label, rotary)) for col, label in metrics)
+            for name, metrics in get_kind(kind).sweep.report.maps.items()}
+    return plots.sweep_figures(df, axes, maps, log_axes=log_axes(axes, params), labels=labels)

@@ -52,7 +52,7 @@ from pydantic import Field, ValidationError
 from ..io.config import NonNeg, Pos, StudyError, _format, _Strict, check_out_dir, load_config
 from ..kinds import KINDS
 from ..kinds.teleop import apply_gains, objective  # noqa: F401  (the 1-DoF/3-DoF objective, as before kinds)
-from ..io.storage import atomic_write, package_versions, strict_json
+from ..io.storage import atomic_write, strict_json
 
 BUILTIN_DIR = Path(__file__).resolve().parent.parent / "studies" / "tune"
 THETA_LIMIT = 30.0  # |theta| clip: K stays in [2 sigmoid(-30), 2 sigmoid(30)], strictly inside (0, 2)
@@ -205,7 +205,15 @@ def builtin_tunes() -> dict[str, Path]:
 
 def load_tune(path_or_name: str, quick: bool = False, overrides: dict | None = None):
     """(spec, train, holdout) of a tuning TOML path or built-in name; ``overrides`` (the CLI's ``--set``,
-    ``config.parse_overrides``) are merged over its table before validation."""
+    ``config.parse_overrides``) are merged over its table before validation.
+
+    Example::
+
+        >>> import tdpa_jax
+        >>> spec, train, holdout = tdpa_jax.load_tune("tune-1dof-wall", quick=True)
+        >>> spec.tune, train.base, holdout.base
+        ({'K': 0.0025}, 'ch3-1dof-wall', 'ch3-1dof-wall')
+    """
     return load_config(path_or_name, builtin_tunes(), "tuning config",
                        lambda raw, folder: parse_tune(raw, folder, quick), overrides)
 
@@ -282,6 +290,7 @@ class Problem:
 
         kind = train.study_kind()
         self.spec, self.kind, support = spec, kind, kind.tune
+        self.train_sweep, self.holdout_sweep = train, holdout
         self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, len(spec.tune))
         programs = [kind.sweep.program(sweep, sweep_study(sweep)) for sweep in (train, holdout)]
         self.train_params, self.holdout_params = (self._params(sw, pr) for sw, pr in zip((train, holdout), programs))
@@ -297,8 +306,9 @@ class Problem:
             return lambda theta, prm: support.objective(loop, prm, constrain(theta), weights, segment)
 
         def batch_loss(theta, params, loop):
+            """Mean objective, and every term per scenario with the scenario's objective beside them."""
             J, terms = jax.vmap(one_on(loop), in_axes=(None, 0))(theta, params)
-            return jnp.mean(J), terms
+            return jnp.mean(J), {**terms, "objective": J}
 
         robust = spec.optimizer.robust_clip
 
@@ -420,7 +430,18 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
     gains and of their held-out objective, and as ``tuned_gains`` the per-gain median over the runs,
     evaluated with the exact law on the held-out scenarios (and on run 0's training scenarios).
     ``stop_after`` ends the run after that many iterations of this call (as if killed right after a
-    checkpoint): for tests of resumption."""
+    checkpoint): for tests of resumption.
+
+    Example (two iterations on eight short scenarios, one seed)::
+
+        >>> import tdpa_jax
+        >>> spec, train, holdout = tdpa_jax.load_tune("tune-1dof-wall", overrides=tdpa_jax.parse_overrides([
+        ...     "optimizer.steps=2", "optimizer.training_seeds=1", "train.scenarios=8", "holdout.scenarios=8",
+        ...     "train.sim.duration=0.5", "holdout.sim.duration=0.5"]))
+        >>> tuned = tdpa_jax.run_tune(spec, train, holdout, "runs/tune", progress=False)
+        >>> tuned["iterations"], sorted(tuned["tuned_gains"])
+        (2, ['K'])
+    """
     out_dir = Path(out_dir)
     check_out_dir(out_dir)
     seeds = spec.optimizer.training_seeds
@@ -444,14 +465,38 @@ def _spread(values) -> dict:
             "mean": float(values.mean()), "std": float(values.std())}
 
 
-def _evaluate(problem: "Problem", theta_start, theta) -> dict:
-    """Exact-law objective and terms of the start and the tuned gains on the training and held-out sets."""
-    rows = {}
+def _evaluate(problem: "Problem", theta_start, theta) -> tuple[dict, dict]:
+    """Exact-law objective and terms of the start and the tuned gains on the training and held-out sets
+    (means), and the held-out set's per scenario: {"initial_<term>" / "tuned_<term>": array}."""
+    rows, per_scenario = {}, {}
     for label, th in (("initial", theta_start), ("tuned", theta)):
         for which, fn in (("train", problem.evaluate_train), ("holdout", problem.evaluate_holdout)):
             J, terms = fn(th)
-            rows[f"{label}_{which}"] = {"objective": float(J), **_scalar_terms(terms)}
-    return rows
+            rows[f"{label}_{which}"] = {**_scalar_terms(terms), "objective": float(J)}
+            if which == "holdout":
+                per_scenario.update({f"{label}_{k}": _per_scenario(v) for k, v in terms.items()})
+    return rows, per_scenario
+
+
+def _per_scenario(values) -> np.ndarray:
+    """One number a scenario (a term with more axes is averaged over them)."""
+    values = np.asarray(values, float)
+    return values.reshape(values.shape[0], -1).mean(axis=1)
+
+
+HOLDOUT = "holdout.csv"  # every held-out scenario's objective and terms, initial and tuned gains
+
+
+def _holdout_files(per_scenario: dict) -> dict[str, bytes]:
+    """holdout.csv and holdout_before_after.png: the held-out distribution before and after tuning."""
+    from ..io import plots
+
+    buf = io.StringIO()
+    writer = csv.writer(buf)
+    writer.writerow(["scenario", *per_scenario])
+    writer.writerows([i, *(repr(float(v[i])) for v in per_scenario.values())]
+                     for i in range(len(next(iter(per_scenario.values())))))
+    return {HOLDOUT: buf.getvalue().encode(), "holdout_before_after.png": plots.encode(plots.holdout_figure(per_scenario))}
 
 
 def _combine_seeds(spec: TuneSpec, train, results: list, histories: list, problem: "Problem", out_dir: Path) -> dict:
@@ -460,11 +505,11 @@ def _combine_seeds(spec: TuneSpec, train, results: list, histories: list, proble
     median = {k: float(np.median([r["tuned_gains"][k] for r in results])) for k in spec.tune}
     theta_start = {k: np.asarray(v) for k, v in to_unconstrained(spec.tune).items()}
     theta_median = {k: np.asarray(v) for k, v in to_unconstrained(median).items()}
-    rows = _evaluate(problem, theta_start, theta_median)
+    rows, per_scenario = _evaluate(problem, theta_start, theta_median)
     holdout_objectives = [r["evaluation"]["tuned_holdout"]["objective"] for r in results]
     summary = {
-        **{k: results[0][k] for k in ("name", "kind", "description", "config_hash", "precision", "initial_gains", "iterations",
-                                      "gradient_mode", "versions")},
+        **{k: results[0][k] for k in ("name", "kind", "description", "config_hash", "precision", "config", "devices",
+                                      "git_commit", "initial_gains", "iterations", "gradient_mode", "versions")},
         "training_seeds": [train.seed + k for k in range(len(results))],
         "tuned_gains": median,
         "evaluation": rows,  # the median gains; train: run 0's training scenarios
@@ -480,7 +525,7 @@ def _combine_seeds(spec: TuneSpec, train, results: list, histories: list, proble
     labelled = {f"seed {train.seed + k}": history for k, history in enumerate(histories)}
     files = {"summary.json": strict_json(summary) + b"\n",
              "tuning.png": plots.encode(plots.tuning_figure(labelled, sorted(median))),
-             **_before_after(spec, problem, theta_start, theta_median)}
+             **_before_after(spec, problem, theta_start, theta_median), **_holdout_files(per_scenario)}
     for name, data in files.items():
         atomic_write(out_dir / name, data)
     return summary
@@ -537,12 +582,12 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
     from .sweep import resolved_precision
 
     t0 = time.perf_counter()
-    rows = _evaluate(problem, theta_start, theta)
+    rows, per_scenario = _evaluate(problem, theta_start, theta)
     evaluation_s = time.perf_counter() - t0
     tuned = {k: float(v) for k, v in constrain(theta).items()}
     result = {
         "name": spec.name, "kind": problem.kind.name, "description": spec.description, "config_hash": spec.config_hash(),
-        "precision": resolved_precision(None),
+        "precision": resolved_precision(None), "config": resolved_config(problem), **_provenance(),
         "initial_gains": dict(spec.tune), "tuned_gains": tuned, "iterations": len(history),
         "gradient_mode": problem.gradient_mode,
         "training_loss_first": history[0]["loss"] if history else None,
@@ -550,16 +595,31 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
         "evaluation": rows,
         "tuned_beats_initial_on_holdout": rows["tuned_holdout"]["objective"] < rows["initial_holdout"]["objective"],
         "timing": _timing(seconds, evaluation_s),
-        "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "optax", "numpy")),
     }
     files = {"summary.json": strict_json(result) + b"\n", "history.csv": _history_csv(history)}
     from ..io import plots
 
     files["tuning.png"] = plots.encode(plots.tuning_figure(history, sorted(tuned)))
     files.update(_before_after(spec, problem, theta_start, theta))
+    files.update(_holdout_files(per_scenario))
     for name, data in files.items():
         atomic_write(Path(out_dir) / name, data)
     return result
+
+
+def resolved_config(problem: Problem) -> dict:
+    """The tuning as it ran: its config and the resolved training and held-out sweeps (bases merged)."""
+    return {"tune": problem.spec.model_dump(mode="json"), "train": problem.train_sweep.model_dump(mode="json"),
+            "holdout": problem.holdout_sweep.model_dump(mode="json")}
+
+
+def _provenance() -> dict:
+    """devices, git commit and package versions of a tuning (``storage.provenance``)."""
+    from ..io.storage import provenance
+
+    record = provenance(("tdpa_jax", "jax", "jaxlib", "optax", "numpy"))
+    del record["precision"]  # the result has it (resolved_precision)
+    return record
 
 
 def _timing(seconds: list[float], evaluation_s: float) -> dict:
@@ -602,4 +662,4 @@ def _before_after(spec, problem: Problem, theta_start, theta) -> dict[str, bytes
 
 
 def before_after_title(name: str) -> str:
-    return f"{name}: held-out scenario 0"
+    return f"{name}: held-out scenario 0 (the whole held-out set: holdout_before_after.png)"

@@ -263,7 +263,14 @@ def _deep_merge(base: dict, over: dict) -> dict:
 def parse_overrides(items: list[str]) -> dict:
     """``--set KEY=VALUE`` items -> one nested dict to merge over a config file's table. KEY is a TOML key
     (dotted, quoted parts allowed: ``params."channel.forward.loss"``), VALUE a TOML value (``5``, ``[1, 2]``,
-    ``"none"``, ``true``); a VALUE that is not TOML is taken as a string (``compensator=gain``)."""
+    ``"none"``, ``true``); a VALUE that is not TOML is taken as a string (``compensator=gain``).
+
+    Example::
+
+        >>> import tdpa_jax
+        >>> tdpa_jax.parse_overrides(["sim.duration=2", "defaults.compensator=gain"])
+        {'sim': {'duration': 2}, 'defaults': {'compensator': 'gain'}}
+    """
     import tomllib
 
     merged: dict = {}

@@ -17,22 +17,63 @@ def _subplots(*args, figsize=None, **kwargs):
     return fig, fig.subplots(*args, **kwargs)
 
 
-def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> "Figure":
+def trace(ax, traj: dict, key: str, column=None, **style):
+    """Plot ``traj[key]`` (or its ``column``) against ``traj["t"]``. Where the trajectory keeps each
+    window's min and max (``<key>_min``, ``<key>_max``: ``core.scanning.Envelope``) the line runs through
+    both at every sample time (min-max decimation), so its peaks are the ones the metrics report."""
+    def pick(a):
+        return a if column is None else a[..., column]
+
+    t, y = traj["t"], pick(traj[key])
+    if key + "_min" in traj and key + "_max" in traj:
+        low, high = pick(traj[key + "_min"]), pick(traj[key + "_max"])
+        t = np.repeat(t, 2, axis=0)
+        y = np.stack([low, high], axis=1).reshape((-1,) + low.shape[1:])
+    return ax.plot(t, y, **style)
+
+
+def contact_mask(traj: dict, key: str) -> np.ndarray:
+    """Samples whose window had any environment force ``traj[key]`` (its envelope where recorded): the
+    slave in contact (none where the trajectory has no such key)."""
+    if key not in traj:
+        return np.zeros(len(traj["t"]), bool)
+    force = np.abs(traj[key])
+    if key + "_max" in traj:
+        force = np.maximum(np.abs(traj[key + "_max"]), np.abs(traj[key + "_min"]))
+    return np.any(force.reshape(force.shape[0], -1) > 0, axis=-1)
+
+
+def shade_contacts(axes, t, in_contact: np.ndarray, label: str = "slave in contact"):
+    """Grey bands over the contact intervals in every panel of ``axes`` (labelled once)."""
+    if not np.any(in_contact):
+        return
+    for k, ax in enumerate(np.ravel(axes)):
+        ax.fill_between(t, 0, 1, where=in_contact, transform=ax.get_xaxis_transform(), color="0.88", lw=0,
+                        step="pre", zorder=0, label=label if k == 0 else None)
+
+
+def euclidean_case_figure(traj: dict, title: str, rotary: bool, wall: tuple | None = None) -> "Figure":
     """Four panels per axis as in Figs. 3.7-3.15: (a) positions, (b) forces, (c) energies at the
-    master (E_in^S received vs E_out^M), (d) energies at the slave (E_in^M vs E_out^S, E_ad)."""
+    master (E_in^S received vs E_out^M), (d) energies at the slave (E_in^M vs E_out^S, E_ad). Grey bands:
+    the slave in contact; ``wall`` = (position, unit normal or None) draws the wall in the position
+    panel of the axis it is normal to."""
     t = traj["t"]
     n = traj["x_master"].shape[-1]
     unit_x, unit_f = ("rad", "N m") if rotary else ("m", "N")
     fig, axes = _subplots(4, n, figsize=(6 * n, 10), sharex=True, squeeze=False)
+    normal = None if wall is None else (np.ones(1) if wall[1] is None and n == 1 else
+                                        np.eye(n)[0] if wall[1] is None else np.asarray(wall[1], float))
     for i in range(n):
         ax = axes[0, i]
         ax.plot(t, traj["x_master"][:, i], label="master $x_m$")
         ax.plot(t, traj["x_slave"][:, i], label="slave $x_s$")
         ax.plot(t, traj["x_delayed"][:, i], "--", lw=0.8, label=r"delayed master $\tilde x_{sd}$")
+        if normal is not None and np.isclose(abs(normal[i]), 1.0):
+            ax.axhline(np.sign(normal[i]) * wall[0], color="k", lw=1.2, ls=":", label="wall")
         ax.set_ylabel(f"(a) position [{unit_x}]")
         ax = axes[1, i]
-        ax.plot(t, traj["force_master"][:, i], label="master $F_m$")
-        ax.plot(t, traj["force_slave"][:, i], label="slave $F_s$")
+        trace(ax, traj, "force_master", i, lw=0.9, label="master $F_m$")
+        trace(ax, traj, "force_slave", i, lw=0.9, label="slave $F_s$")
         ax.set_ylabel(f"(b) {'torque' if rotary else 'force'} [{unit_f}]")
         # the coupled PC observes one energy for all axes, the concatenated one per axis: a total is drawn
         # once (in the first column) and labelled so, not repeated in every axis's panels
@@ -52,6 +93,7 @@ def euclidean_case_figure(traj: dict, title: str, rotary: bool) -> "Figure":
         axes[2, i].set_ylabel("(c) master side [J]")
         axes[3, i].set_ylabel("(d) slave side [J]")
         ax.set_xlabel("time [s]")
+        shade_contacts(axes[:, i], t, contact_mask(traj, "force_env"))
         for ax in axes[:, i]:
             ax.grid(alpha=0.3)
             if ax.lines:
@@ -79,7 +121,7 @@ def wbc_case_figure(traj: dict, title: str) -> "Figure":
         axes[1].plot(t, np.unwrap(traj["rpy_desired"][:, i]), "--", color=line.get_color(), lw=0.9)
     axes[1].set_ylabel("(b) tool RPY [rad]")
     for key, label in (("tau_x", r"$|\tau_x|$"), ("tau_n", r"$|\tau_n|$"), ("tau_mu", r"$|\tau_\mu|$")):
-        axes[2].plot(t, traj[key], label=label)
+        trace(axes[2], traj, key, lw=0.9, label=label)
     axes[2].set_ylabel("(c) torque norms [N m, N]")
     axes[3].plot(t, traj["base_sq"], label=r"$\|q_{1-6}\|^2$")
     twin = axes[3].twinx()
@@ -87,10 +129,10 @@ def wbc_case_figure(traj: dict, title: str) -> "Figure":
     twin.set_ylabel("w(q)")
     twin.legend(loc="upper right", fontsize=7)
     axes[3].set_ylabel(r"(d) $\|q_{1-6}\|^2$")
-    axes[4].plot(t, traj["thrusts"], lw=0.8)
+    trace(axes[4], traj, "thrusts", lw=0.8)
     applied = traj.get("thrusts_applied")
     if applied is not None and not np.allclose(applied, traj["thrusts"]):
-        axes[4].plot(t, applied, color="k", lw=0.6)
+        trace(axes[4], traj, "thrusts_applied", color="k", lw=0.6)
         axes[4].plot([], [], color="k", lw=0.6, label="applied (saturated)")
         axes[4].legend(loc="upper left", fontsize=7)
     axes[4].axhline(0.0, color="k", lw=0.6)
@@ -116,10 +158,10 @@ def se3_teleop_figure(traj: dict, title: str) -> "Figure":
         axes[0].plot(t, traj["p_slave"][:, i], "--", color=line.get_color(), lw=0.9, label=f"slave {axis}")
         line, = axes[1].plot(t, np.unwrap(traj["rpy_master"][:, i]), label=f"master {['roll', 'pitch', 'yaw'][i]}")
         axes[1].plot(t, np.unwrap(traj["rpy_slave"][:, i]), "--", color=line.get_color(), lw=0.9)
-        line, = axes[2].plot(t, traj["wrench_master"][:, 3 + i], lw=0.7, label=f"$F_m$ {axis}")
-        axes[2].plot(t, traj["wrench_slave"][:, 3 + i], "--", color=line.get_color(), lw=0.7, label=f"$F_s$ {axis}")
-        line, = axes[3].plot(t, traj["wrench_master"][:, i], lw=0.7, label=f"master {axis}")
-        axes[3].plot(t, traj["wrench_slave"][:, i], "--", color=line.get_color(), lw=0.7, label=f"slave {axis}")
+        line, = trace(axes[2], traj, "wrench_master", 3 + i, lw=0.7, label=f"$F_m$ {axis}")
+        trace(axes[2], traj, "wrench_slave", 3 + i, ls="--", color=line.get_color(), lw=0.7, label=f"$F_s$ {axis}")
+        line, = trace(axes[3], traj, "wrench_master", i, lw=0.7, label=f"master {axis}")
+        trace(axes[3], traj, "wrench_slave", i, ls="--", color=line.get_color(), lw=0.7, label=f"slave {axis}")
     axes[0].set_ylabel("(a) position [m]")
     axes[1].set_ylabel("(b) RPY [rad]")
     axes[2].set_ylabel("(c) force [N]")
@@ -133,6 +175,7 @@ def se3_teleop_figure(traj: dict, title: str) -> "Figure":
     axes[5].plot(t, traj["rot_drift"], label=r"$|\varphi_E|$ [rad]")
     axes[5].set_ylabel("(f) drift")
     axes[5].set_xlabel("time [s]")
+    shade_contacts(axes, t, contact_mask(traj, "wrench_env"), label="tool in contact")
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper left", fontsize=6, ncol=3)
@@ -178,6 +221,39 @@ def tuning_figure(history, names: list[str]) -> "Figure":
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def holdout_figure(per_scenario: dict) -> "Figure":
+    """Tuning before and after over the whole held-out set: per term of the objective, each scenario's
+    value with the tuned gains against the initial ones (below the diagonal: lower after tuning, which is
+    better for every term but a passivity margin), with the fraction of scenarios lower and the medians. ``per_scenario``: {"initial_<term>" /
+    "tuned_<term>": array}."""
+    terms = [k[len("initial_"):] for k in per_scenario if k.startswith("initial_") and f"tuned_{k[8:]}" in per_scenario]
+    terms = ["objective"] + [t for t in terms if t != "objective"] if "objective" in terms else terms
+    cols = min(3, len(terms))
+    rows = -(-len(terms) // cols)
+    fig, axes = _subplots(rows, cols, figsize=(4.2 * cols, 4 * rows), squeeze=False)
+    for ax, term in zip(axes.ravel(), terms):
+        before, after = per_scenario[f"initial_{term}"], per_scenario[f"tuned_{term}"]
+        ax.scatter(before, after, s=8, alpha=0.6)
+        finite = np.concatenate([before, after])
+        finite = finite[np.isfinite(finite)]
+        low, high = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+        ax.plot([low, high], [low, high], "k--", lw=0.8)
+        if low > 0 and high > 20 * low and high > 1e-9:  # decades of a quantity, not rounding noise
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        improved = np.mean(after < before) if before.size else 0.0
+        ax.set_title(f"{term}: tuned lower in {100 * improved:.0f} % of {before.size}\n"
+                     f"median {np.median(before):.3g} -> {np.median(after):.3g}", fontsize=9)
+        ax.set_xlabel("initial gains")
+        ax.set_ylabel("tuned gains")
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(terms):]:
+        ax.set_visible(False)
+    fig.suptitle("held-out scenarios, exact PC law (below the diagonal: lower with the tuned gains)")
     fig.tight_layout()
     return fig
 
@@ -376,14 +452,37 @@ def _margin_bins(margin: np.ndarray) -> np.ndarray:
     return np.concatenate([negative, [0.0], positive])
 
 
-def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", log_axes=()) -> "dict[str, Figure]":
+GRID_VALUES = 30  # a numeric axis with at most this many distinct values is a grid: drawn as lines
+LINE_GROUPS = 8  # lines per panel at most (the second axis's values, or the facet's)
+
+
+def _grid_lines(ax, df, x: str, col: str, groups: str | None, log_x: bool):
+    """``col`` against the grid axis ``x``: per value of ``groups`` the mean at each grid value (markers
+    and line) and the band from min to max over the scenarios there."""
+    for key, sub in (df.groupby(groups) if groups is not None else [(None, df)]):
+        stats = sub.groupby(x)[col].agg(["mean", "min", "max"]).sort_index()
+        line, = ax.plot(stats.index, stats["mean"], "o-", ms=3, lw=1.2, label=None if key is None else f"{groups} = {key}")
+        ax.fill_between(stats.index, stats["min"], stats["max"], color=line.get_color(), alpha=0.15, lw=0)
+    if log_x and (df[x] > 0).all():
+        ax.set_xscale("log")
+    if (df[col] > 0).all() and df[col].max() > 20 * df[col].min():
+        ax.set_yscale("log")
+    if groups is not None:
+        ax.legend(fontsize=7)
+
+
+def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", log_axes=(),
+                  labels: dict | None = None) -> "dict[str, Figure]":
     """Sweep plots: per entry of ``maps`` ({file name: ((column, label), ...)}, the kind's
     ``SweepReport.maps``; default the Euclidean drift RMS and peak slave force) those metrics against
-    the config's two axes (binned-mean heatmaps for two numeric axes, one row per value of ``facet``
-    when it was swept; a scatter coloured by category otherwise), and the passivity-margin histogram
-    where the kind has a passivity margin. Axes in ``log_axes`` (log-uniform parameters) are drawn on a
-    log scale."""
+    the config's two axes, and the passivity-margin histogram where the kind has a passivity margin.
+    A numeric grid axis (at most GRID_VALUES values) gets metric-against-parameter lines (mean, and the
+    min-max band) with one line per value of the other axis or of ``facet``; two sampled numeric axes
+    get binned-mean heatmaps (one row per ``facet`` value when it was swept); a categorical axis a
+    scatter. Axes in ``log_axes`` (log-uniform parameters) are drawn on a log scale; ``labels`` maps a
+    parameter to its axis label (with units: ``engines.reference.parameter_labels``)."""
     figs = {}
+    labels = labels or {}
     if maps is None:
         maps = {"drift_force_map.png": (("drift_rms", "drift RMS"), ("peak_slave_force", "peak slave force"))}
     for figure_name, metrics in (maps.items() if axes else []):
@@ -392,7 +491,19 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", lo
             continue
         a0, a1 = axes[0], (axes[1] if len(axes) > 1 else None)
         width = 6.5 * len(metrics)
-        if a1 is not None and _is_numeric(df[a0]) and _is_numeric(df[a1]):
+        grid_axis = next((a for a in (a0, a1) if a is not None and _is_numeric(df[a]) and df[a].nunique() <= GRID_VALUES), None)
+        other = None if grid_axis is None else (a1 if grid_axis == a0 else a0)
+        if other is None and grid_axis is not None and facet in df and 1 < df[facet].nunique() <= LINE_GROUPS:
+            other = facet
+        if grid_axis is not None and (other is None or df[other].nunique() <= LINE_GROUPS):
+            fig, panels = _subplots(1, len(metrics), figsize=(width, 4.5), squeeze=False)
+            for ax, (col, label) in zip(panels[0], metrics):
+                _grid_lines(ax, df, grid_axis, col, other, grid_axis in log_axes)
+                ax.set_xlabel(labels.get(grid_axis, grid_axis))
+                ax.set_ylabel(label)
+                ax.set_title(f"{label} (mean; band: min to max)")
+                ax.grid(alpha=0.3)
+        elif a1 is not None and _is_numeric(df[a0]) and _is_numeric(df[a1]):
             groups = list(df.groupby(facet)) if facet in df and df[facet].nunique() > 1 and facet not in axes else [("all", df)]
             x_all, y_all = df[a0].to_numpy(float), df[a1].to_numpy(float)
             bins = [_edges(x_all, a0 in log_axes), _edges(y_all, a1 in log_axes)]
@@ -403,8 +514,8 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", lo
                     low, high = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 1.0)
                     _binned_mean(ax, fig, sub[a0].to_numpy(float), sub[a1].to_numpy(float), sub[col].to_numpy(float),
                                  bins, label, low, high)
-                    ax.set_xlabel(a0)
-                    ax.set_ylabel(a1)
+                    ax.set_xlabel(labels.get(a0, a0))
+                    ax.set_ylabel(labels.get(a1, a1))
                     ax.set_xscale("log" if a0 in log_axes and x_all.min() > 0 else "linear")
                     ax.set_yscale("log" if a1 in log_axes and y_all.min() > 0 else "linear")
                     ax.set_title(f"{label}" + (f" ({facet} = {key})" if key != "all" else ""))
@@ -421,7 +532,7 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", lo
                     ax.set_yscale("log")
                 if numeric in log_axes and (df[numeric] > 0).all():
                     ax.set_xscale("log")
-                ax.set_xlabel(numeric)
+                ax.set_xlabel(labels.get(numeric, numeric))
                 ax.set_ylabel(label)
                 ax.set_title(label)
                 ax.legend(fontsize=7, markerscale=3)

@@ -139,6 +139,15 @@ def package_versions(packages=("tdpa_jax", "jax", "jaxlib", "numpy", "pyarrow"))
     return out
 
 
+def provenance(packages=("tdpa_jax", "jax", "jaxlib", "numpy", "pyarrow")) -> dict:
+    """What a result was computed with: float precision, devices, git commit, package versions."""
+    import jax
+    import jax.numpy as jnp
+
+    return {"precision": str(jnp.dtype(jnp.result_type(float))), "devices": [str(d) for d in jax.devices()],
+            "git_commit": git_commit(), "versions": package_versions(packages)}
+
+
 def git_commit() -> str | None:
     """The commit of the checkout the package runs from, if it is one."""
     try:

@@ -10,13 +10,13 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ..core import claims, verdicts
+from ..core.scanning import trajectory_arrays
 from ..io import plots, sizes
 from ..io.config import RUN_RECORD, StudyError, StudySpec, check_run_dir, operator_is_idle
-from ..io.storage import atomic_write, git_commit, package_versions, strict_json
+from ..io.storage import atomic_write, package_versions, provenance, strict_json
 from ..loops import teleop
 from . import scenario
 from .base import compiling_line
@@ -124,8 +124,7 @@ def run_record(study, files: list[str]) -> dict:
     from .registry import kind_of
 
     return {"study": study.name, "kind": kind_of(study).name, "config": study.model_dump(mode="json"),
-            "precision": str(jnp.dtype(jnp.result_type(float))), "devices": [str(d) for d in jax.devices()],
-            "git_commit": git_commit(), "versions": package_versions(), "files": files + [RUN_RECORD]}
+            **provenance(), "files": files + [RUN_RECORD]}
 
 
 def compile_and_run(fn, params, batch: int, steps: int, progress=None, mjx: bool = False):
@@ -159,8 +158,9 @@ def trajectory_files(study, rows: list[dict], traj: dict, figures=None) -> dict[
 
 def figures_of_study(study: StudySpec, rows: list[dict], traj: dict) -> dict:
     """The Euclidean study's figures: one per case (Figs. 3.7-3.15) and the overview."""
-    figs = {f"case-{case.name}.png": plots.euclidean_case_figure({k: v[i] for k, v in traj.items()},
-                                                                   f"{study.name}: {case.name}", rotary=study.sim.dof == 1)
+    figs = {f"case-{case.name}.png": plots.euclidean_case_figure(
+                {k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}", rotary=study.sim.dof == 1,
+                wall=(case.wall.position, case.wall.normal) if case.wall.stiffness > 0 else None)
             for i, case in enumerate(study.cases)}
     figs["overview.png"] = plots.overview_figure(traj, rows)
     if "contact_count" in traj and np.any(traj["contact_count"] > 0):  # run_study puts the contacts beside the traces
@@ -183,11 +183,11 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     """Run every case of ``study`` as one batch; write results to ``out_dir`` (if given)."""
     if out_dir is not None:
         check_run_dir(Path(out_dir), study.name)
-    cfg = scenario.loop_config(study)
+    cfg = scenario.loop_config(study, record_envelope=True)  # figures draw each window's min and max
     params, in_axes = scenario.study_params(study)
     batch = len(study.cases)
     sizes.check_batch(batch, cfg.steps, cfg.max_delay_steps + 1, cfg.dof + cfg.energy_dim + 1, cfg.record_every,
-                      len(teleop.StepOutput._fields) * cfg.dof, params.forward.delay_trace.shape[-1], "the number of cases")
+                      3 * len(teleop.StepOutput._fields) * cfg.dof, params.forward.delay_trace.shape[-1], "the number of cases")
     idle = [case.name for case in study.cases if operator_is_idle(case)]
     if idle:
         progress(f"warning: the operator does not move in {len(idle)} case(s) ({', '.join(idle[:5])}"
@@ -219,7 +219,7 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
         return result
     files = table_files(result, rows)
     if trajectory is not None:
-        traj = {k: np.asarray(v) for k, v in trajectory._asdict().items()}
+        traj = trajectory_arrays(trajectory)
         traj.update({k: np.asarray(getattr(summary, k)) for k in CONTACT_LISTS + ("contact_count",)})
         files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None))
     write_all(out_dir, files, study)

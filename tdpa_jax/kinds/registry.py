@@ -18,7 +18,14 @@ BUILTIN_DIR = Path(__file__).resolve().parent.parent / "studies"
 
 
 def get_kind(name) -> StudyKind:
-    """The kind called ``name``, or StudyError listing the kinds."""
+    """The kind called ``name``, or StudyError listing the kinds.
+
+    Example::
+
+        >>> import tdpa_jax
+        >>> tdpa_jax.get_kind("sam-wbc").mjx  # its programs step MuJoCo MJX (slow compiles on a CPU)
+        True
+    """
     if name not in KINDS:
         raise StudyError(f"field 'kind': {name!r} is not a study kind; allowed: {', '.join(KINDS)}")
     return KINDS[name]
@@ -69,7 +76,15 @@ def builtin_studies() -> dict[str, Path]:
 
 
 def resolve_study(name_or_path: str, overrides: dict | None = None):
-    """A built-in study name or a TOML path (``overrides``: see ``load_study``)."""
+    """A built-in study name or a TOML path (``overrides``: see ``load_study``).
+
+    Example::
+
+        >>> import tdpa_jax
+        >>> study = tdpa_jax.resolve_study("ch3-1dof-wall", tdpa_jax.parse_overrides(["sim.duration=0.5"]))
+        >>> study.name, len(study.cases), study.sim.duration
+        ('ch3-1dof-wall', 9, 0.5)
+    """
     builtins = builtin_studies()
     if name_or_path in builtins:
         return load_study(builtins[name_or_path], overrides)
@@ -80,7 +95,16 @@ def resolve_study(name_or_path: str, overrides: dict | None = None):
 
 def run_study(study, out_dir=None, figures: bool = True, progress=print) -> dict:
     """Run a parsed study of any kind with its kind's runner; writes into ``out_dir`` when given
-    (summary.json, tables, figures) and returns the result dict."""
+    (summary.json, tables, figures) and returns the result dict.
+
+    Example::
+
+        >>> import tdpa_jax
+        >>> study = tdpa_jax.resolve_study("ch3-1dof-wall", tdpa_jax.parse_overrides(["sim.duration=0.5"]))
+        >>> result = tdpa_jax.run_study(study, "runs/wall", progress=lambda line: None)
+        >>> all(case["passive"] for case in result["cases"])
+        True
+    """
     return kind_of(study).run(study, out_dir, figures=figures, progress=progress)
 
 

@@ -457,6 +457,8 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     if out_dir is not None:
         check_run_dir(Path(out_dir), study.name)
     models, config, params, in_axes, ratios = build(study)
+    config = config._replace(record_envelope=True)  # figures draw each window's min and max
+    from ..core.scanning import trajectory_arrays
     from .euclidean_study import compile_and_run, table_files, trajectory_files, write_all
     from ..slaves.sam import physics, simulate
 
@@ -473,7 +475,7 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     if out_dir is None:
         return result
     files = {**table_files(result, rows), "table.md": markdown_table(rows, comparison).encode()}
-    traj = {k: np.asarray(v) for k, v in records._asdict().items()}
+    traj = trajectory_arrays(records)
     files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None))
     write_all(out_dir, files, study)
     progress(f"wrote {len(files)} files to {out_dir}")

@@ -295,9 +295,13 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     if out_dir is not None:
         check_run_dir(Path(out_dir), study.name)
     batches, make_slave, what = build(study)
+    # the figures draw each window's min and max (scanning.Envelope), so their peaks are the metrics'
+    batches = {key: (indices, params, in_axes, cfg._replace(record_envelope=True))
+               for key, (indices, params, in_axes, cfg) in batches.items()}
     import jax
 
     from ..loops import se3_teleop
+    from ..core.scanning import trajectory_arrays
     from ..io import sizes
     from .registry import kind_of
     from .euclidean_study import compile_and_run, table_files, trajectory_files, verdict_counts, write_all
@@ -305,7 +309,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     for indices, params, _, cfg in batches.values():
         energy_dim = 1 if cfg.coupled else 6
         sizes.check_batch(len(indices), cfg.steps, cfg.max_delay_steps + 1, 6 + energy_dim + 1, cfg.record_every,
-                          len(se3_teleop.Output._fields) * 12, np.shape(params.forward.delay_trace)[-1],
+                          3 * len(se3_teleop.Output._fields) * 12, np.shape(params.forward.delay_trace)[-1],
                           "the number of cases")
     progress(f"study {study.name}: {len(study.cases)} cases x {study.sim.steps} steps ({what}), "
              f"{len(batches)} compiled batch{'es' if len(batches) > 1 else ''}; "
@@ -332,7 +336,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s; {verdict_counts(rows)}")
     if out_dir is not None:
         files = table_files(result, rows)
-        traj = {k: np.asarray(v) for k, v in records._asdict().items() if k not in ("drift_prev", "drift_now")}
+        traj = trajectory_arrays(records, skip=("drift_prev", "drift_now"))
         files.update(trajectory_files(study, rows, traj, figures_of if figures else None))
         if extra_files is not None:
             files.update(extra_files(study, rows))

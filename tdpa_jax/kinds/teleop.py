@@ -186,7 +186,8 @@ KIND = StudyKind(
         report=SweepReport(
             quantiles=("drift_final", "drift_max", "drift_rms", "peak_slave_force", "peak_master_force", "tracking_rms"),
             worst=(("min_passivity_margin", True), ("drift_rms", False), ("peak_slave_force", False)),
-            maps={"drift_force_map.png": (("drift_rms", "drift RMS"), ("peak_slave_force", "peak slave force"))}),
+            maps={"drift_force_map.png": (("drift_rms", "drift RMS [rad or m]"),
+                                          ("peak_slave_force", "peak slave force [N m or N]"))}),
         requires={"K": ("compensator", "gain")},
         categorical=CATEGORICAL,
     ),

@@ -64,6 +64,7 @@ class SE3TeleopConfig(NamedTuple):
     dt: float = 0.001
     max_delay_steps: int = 512
     record_every: int = 10
+    record_envelope: bool = False  # also each window's min and max (scanning.Envelope)
     coupled: bool = True  # coupled PO-PC (3.17)-(3.24); False: concatenated per DoF (3.13)-(3.16)
     master_filter: bool = False  # the proxy + spring-damper between the network and the master
     random_channel: bool = True  # False: no loss/jitter anywhere in the batch, skip the per-packet draws
@@ -441,9 +442,10 @@ def summarize(state: State, config: SE3TeleopConfig) -> Summary:
 
 
 def rollout(slave, config: SE3TeleopConfig, params: SE3TeleopParams):
-    """(final state, Summary, Output trajectory or None)."""
+    """(final state, Summary, Output trajectory or None; a ``scanning.Envelope`` of them with record_envelope)."""
     body = functools.partial(step, slave, config, params)
-    state, records = recorded_scan(body, init(slave, config, params), config.steps, config.record_every)
+    state, records = recorded_scan(body, init(slave, config, params), config.steps, config.record_every,
+                                     config.record_envelope)
     return state, summarize(state, config), records
 
 

@@ -41,6 +41,7 @@ class LoopConfig(NamedTuple):
     max_delay_steps: int = 512
     steps: int = 1000
     record_every: int = 10  # trajectory decimation; 0 records nothing
+    record_envelope: bool = False  # also each window's min and max (scanning.Envelope), for figures that show peaks
     drift_from_slave_velocity: bool = False  # (3.32) as printed (V_s) instead of (3.30) (V_sd)
     pc_temperature: float = 0.0  # > 0: the smooth PC relaxation for training (passivity.pc_gain); 0: exact
     random_channel: bool = True  # False: no loss/jitter anywhere in the batch, skip the per-packet draws
@@ -346,10 +347,11 @@ def rollout(config: LoopConfig, params: Params):
     """The whole run as one lax.scan. Returns (final LoopState, Summary, trajectory).
 
     The trajectory is a StepOutput with a leading time axis of steps // record_every samples
-    (every record_every-th step), or None when record_every == 0.
+    (every record_every-th step), or None when record_every == 0; with record_envelope a
+    ``scanning.Envelope`` of three such StepOutputs (sample, window min, window max).
     """
     state, trajectory = recorded_scan(lambda state: step(config, state, params), init(config, params),
-                                      config.steps, config.record_every)
+                                      config.steps, config.record_every, config.record_envelope)
     return state, summarize(state, config.steps), trajectory
 
 

@@ -30,6 +30,7 @@ class TrackingConfig(NamedTuple):
     steps: int
     dt: float = 0.001
     record_every: int = 10
+    record_envelope: bool = False  # also each window's min and max (scanning.Envelope)
 
 
 class TrackingParams(NamedTuple):
@@ -186,10 +187,12 @@ def summarize(state: TrackingState, steps: int) -> TrackingSummary:
 
 
 def rollout(models: physics.OnDevice, config: TrackingConfig, params: TrackingParams):
-    """(final state, TrackingSummary, TrackingRecord trajectory or None)."""
+    """(final state, TrackingSummary, TrackingRecord trajectory or None; a ``scanning.Envelope`` of them with
+    record_envelope)."""
     models = _with_params(models, params)
     body = functools.partial(step, models, config, params)
-    state, records = recorded_scan(body, init(models, params), config.steps, config.record_every)
+    state, records = recorded_scan(body, init(models, params), config.steps, config.record_every,
+                                     config.record_envelope)
     return state, summarize(state, config.steps), records
 
 
