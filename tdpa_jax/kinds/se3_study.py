@@ -342,6 +342,8 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
             files.update(extra_files(study, rows))
         write_all(out_dir, files, study)
         progress(f"wrote {len(files)} files to {out_dir}")
-    if return_arrays:
-        return result, summary, records
+    if return_arrays:  # the decimated samples, as recorded without the envelope (the figures have it)
+        from ..core.scanning import Envelope
+
+        return result, summary, records.sample if isinstance(records, Envelope) else records
     return result
