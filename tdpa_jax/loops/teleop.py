@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from ..core.scanning import recorded_scan
-from ..core import channel, contacts, drift, passivity, verdicts
+from ..core import channel, contacts, drift, passivity, schedule, verdicts
 from ..devices import euclidean, human
 from ..core.numerics import safe_norm, safe_sqrt, vdot
 
@@ -46,6 +46,7 @@ class LoopConfig(NamedTuple):
     pc_temperature: float = 0.0  # > 0: the smooth PC relaxation for training (passivity.pc_gain); 0: exact
     random_channel: bool = True  # False: no loss/jitter anywhere in the batch, skip the per-packet draws
     human_operator: bool = True  # False: no case enables operator.human, the scripted operator alone each step
+    gain_schedule: bool = False  # True: the gain-K compensator's K(k) from core.schedule (params.comp_schedule)
 
     @property
     def energy_dim(self) -> int:
@@ -64,6 +65,8 @@ class Params(NamedTuple):
     comp_gain: jnp.ndarray  # (n, n) K of V_ad = K x_err / dT: 0 none, I accumulator, k I gain-K
     forward: channel.ChannelParams  # master -> slave (T_f)
     backward: channel.ChannelParams  # slave -> master (T_b)
+    # with LoopConfig.gain_schedule: the flat parameters of core.schedule.gain, K(k) replacing comp_gain's
+    comp_schedule: jnp.ndarray | None = None
 
 
 class Metrics(NamedTuple):
@@ -132,6 +135,7 @@ class StepOutput(NamedTuple):
     v_delayed: jnp.ndarray  # V~_sd, the delayed master velocity the slave side received
     v_ref: jnp.ndarray  # V_sd, the flow the slave termination received (after the PC)
     stored_energy: jnp.ndarray  # E_mech after the step
+    drift_gain: jnp.ndarray  # K of V_ad = K x_err / dT this step (comp_gain[0, 0]; the schedule's K(k))
 
 
 def stored_energy(master: euclidean.DeviceState, slave: euclidean.DeviceState, x_ref, params: Params):
@@ -188,7 +192,8 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     bwd, bwd_packet, force_hat = channel.sample_phase(state.backward, force_slave, k, params.backward, random)
     # 2. ports
     port_m = passivity.update_port(state.port_master, passivity.port_power(force_hat, v_master, coupled), dt)
-    v_drift_comp = drift.euclidean_velocity(state.drift, params.comp_gain, dt)
+    comp_gain = drift_gain(config, state, params)
+    v_drift_comp = drift.euclidean_velocity(state.drift, comp_gain, dt)
     v_in = v_delayed + v_drift_comp
     port_s = passivity.update_port(state.port_slave, -passivity.port_power(force_slave, v_in, coupled), dt)
     # 3. energies
@@ -269,7 +274,7 @@ def step(config: LoopConfig, state: LoopState, params: Params):
         margin_master=margin_m, margin_slave=margin_s, drift=new_drift, v_drift_comp=v_drift_comp,
         pc_active_master=jnp.any(pc_m.active), pc_active_slave=jnp.any(pc_s.active),
         energy_drift_comp=energy_drift_comp, v_port_master=v_master, v_delayed=v_delayed, v_ref=v_ref,
-        stored_energy=e_stored,
+        stored_energy=e_stored, drift_gain=comp_gain[0, 0],
     )
     return new_state, out
 
@@ -340,6 +345,17 @@ def contact_summary(log: contacts.ContactLog) -> dict:
         contact_onset_trend=contacts.trend(log.onset_master, log.count),
         contact_operator_force_trend=contacts.trend(log.peak_force_operator, log.count),
     )
+
+
+def drift_gain(config: LoopConfig, state: LoopState, params: Params):
+    """The compensator's gain matrix this step: params.comp_gain, or with ``config.gain_schedule`` the
+    learned K(k) I of core.schedule from the previous step's drift, slave PO residual, operator-felt force
+    and the received sample's age (inside (3.49) for any parameters)."""
+    if not config.gain_schedule:
+        return params.comp_gain
+    age = (state.k - state.forward.held_stamp).astype(params.dt.dtype)
+    inputs = schedule.features(state.drift, state.port_slave.residual, state.force_master, age)
+    return schedule.gain(params.comp_schedule, inputs) * jnp.eye(config.dof, dtype=params.dt.dtype)
 
 
 def rollout(config: LoopConfig, params: Params):

@@ -1,0 +1,123 @@
+"""The learned drift-compensator gain (core.schedule, issue 23): inside (3.49) for every input and
+every parameter value, the constant schedule is the gain-K compensator, any schedule keeps the loop
+passive, and its gradient is the finite differences'."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from tdpa_jax import kinds
+from tdpa_jax.core import schedule
+from tdpa_jax.kinds import scenario
+from tdpa_jax.loops import teleop
+
+
+def test_the_gain_stays_inside_349_for_any_input_and_parameters():
+    rng = np.random.default_rng(0)
+    extremes = [0.0, 1e-30, 1e-9, 1.0, 1e6, 1e30]
+    for dtype in (jnp.float64, jnp.float32):
+        for scale in (1e-3, 1.0, 1e3):
+            theta = jnp.asarray(scale * rng.standard_normal((64, schedule.size())), dtype)
+            for drift in extremes:
+                for energy in (-1e30, -1.0, 0.0, 1e-12, 1e30):
+                    inputs = schedule.features(jnp.asarray([drift], dtype), jnp.asarray([energy], dtype),
+                                               jnp.asarray([drift * 3], dtype), jnp.asarray(drift, dtype))
+                    K = np.asarray(jax.vmap(schedule.gain, in_axes=(0, None))(theta, inputs))
+                    assert np.all(np.isfinite(K)) and np.all(K > 0.0) and np.all(K < schedule.K_MAX), (dtype, scale, K)
+    with pytest.raises(ValueError, match=r"inside \(0, 2\.0\)"):
+        schedule.constant(2.0)
+
+
+def test_the_constant_schedule_starts_at_its_gain():
+    theta = jnp.asarray(schedule.constant(0.0025))
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        inputs = jnp.asarray(rng.uniform(0, 3, size=len(schedule.FEATURES)))
+        np.testing.assert_allclose(schedule.gain(theta, inputs), 0.0025, rtol=0.1)
+    flat = jnp.asarray(schedule.constant(0.3, spread=0.0))  # no hidden weights: exactly K everywhere
+    np.testing.assert_allclose(schedule.gain(flat, inputs), 0.3, rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def wall():
+    """ch3-1dof-wall's nine cases, 1.5 s (a wall contact at RTT 100-500 ms), every one with the gain compensator."""
+    study = kinds.with_duration(kinds.resolve_study("ch3-1dof-wall"), 1.5)
+    study = study.model_copy(update={"cases": [c.model_copy(update={"compensator": "gain", "K": 0.3}) for c in study.cases]})
+    params, axes = scenario.study_params(study)
+    cfg = scenario.loop_config(study, record_every=0)
+    return cfg, params, axes
+
+
+def _run(cfg, params, axes, theta):
+    sched = cfg._replace(gain_schedule=True)
+    return teleop.batched_rollout(sched, params._replace(comp_schedule=jnp.asarray(theta)),
+                                  axes._replace(comp_schedule=None))[0]
+
+
+def test_a_flat_schedule_is_the_gain_k_compensator_and_any_schedule_stays_passive(wall):
+    cfg, params, axes = wall
+    constant = teleop.batched_rollout(cfg, params, axes)[0]
+    flat = _run(cfg, params, axes, schedule.constant(0.3, spread=0.0))
+    for field in ("drift_rms", "drift_final", "peak_slave_force", "min_passivity_margin", "pc_fraction_slave"):
+        np.testing.assert_allclose(np.asarray(getattr(flat, field)), np.asarray(getattr(constant, field)), rtol=1e-9,
+                                   atol=1e-12, err_msg=field)
+    rng = np.random.default_rng(2)
+    for scale in (1.0, 30.0):  # gains anywhere in (0, 2), switching with the signals
+        s = _run(cfg, params, axes, scale * rng.standard_normal(schedule.size()))
+        assert np.all(np.asarray(s.min_passivity_margin) >= -1e-9) and np.all(np.asarray(s.finite))
+
+
+@pytest.mark.slow
+def test_the_schedules_gradient_matches_central_differences(wall):
+    cfg, params, axes = wall
+    one = jax.tree.map(lambda x, a: x if a is None else x[2], params, axes,
+                       is_leaf=lambda x: x is None)  # the third case (RTT 100 ms)
+    cfg = cfg._replace(steps=400, gain_schedule=True)
+    theta = jnp.asarray(schedule.constant(0.3, spread=0.5))
+    direction = jnp.asarray(np.random.default_rng(3).standard_normal(schedule.size()))
+
+    def drift_rms(th):
+        return teleop.rollout(cfg, one._replace(comp_schedule=th))[1].drift_rms
+
+    _, tangent = jax.jit(lambda th: jax.jvp(drift_rms, (th,), (direction,)))(theta)
+    grad = jax.jit(jax.grad(drift_rms))(theta)
+    h = 1e-5
+    central = (float(jax.jit(drift_rms)(theta + h * direction)) - float(jax.jit(drift_rms)(theta - h * direction))) / (2 * h)
+    np.testing.assert_allclose(float(tangent), central, rtol=1e-3)  # measured 1.1e-4 (h^2 and rounding)
+    np.testing.assert_allclose(float(jnp.dot(grad, direction)), float(tangent), rtol=1e-8)
+    assert abs(central) > 0
+
+
+@pytest.mark.slow
+def test_a_few_gradient_steps_lower_the_training_objective(wall):
+    """Reverse-mode gradients of the tuner's objective (kinds.teleop.objective, exact PC law) through the
+    schedule's 49 parameters, six Adam steps on the nine cases at 0.5 s (at 1 s the switching loop's
+    objective is too rough for so short a run): the objective falls, every iterate's gain stays inside
+    (3.49) (by construction) and every case stays passive."""
+    import optax
+
+    from tdpa_jax.engines import tune
+    from tdpa_jax.kinds.teleop import objective
+
+    cfg, params, axes = wall
+    cfg = cfg._replace(steps=500, gain_schedule=True)
+    weights = tune.ObjectiveSpec(drift_rms=10.0, drift_final=10.0, force_peak=0.1, passivity=1000.0)
+
+    def loss(theta):
+        one = lambda p: objective(cfg, p._replace(comp_schedule=theta), weights)[0]  # noqa: E731
+        return jnp.mean(jax.vmap(one, in_axes=(axes,))(params))
+
+    step = jax.jit(jax.value_and_grad(loss))
+    theta = jnp.asarray(schedule.constant(0.0025, spread=0.3))
+    opt = optax.adam(0.3)
+    state = opt.init(theta)
+    losses = []
+    for _ in range(6):
+        value, grad = step(theta)
+        assert np.all(np.isfinite(np.asarray(grad)))
+        losses.append(float(value))
+        updates, state = opt.update(grad, state)
+        theta = optax.apply_updates(theta, updates)
+    assert losses[-1] < 0.5 * losses[0], losses  # measured 0.83 -> 0.09
+    s = _run(cfg, params, axes, theta)
+    assert np.all(np.asarray(s.min_passivity_margin) >= -1e-9)
