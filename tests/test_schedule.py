@@ -121,3 +121,41 @@ def test_a_few_gradient_steps_lower_the_training_objective(wall):
     assert losses[-1] < 0.5 * losses[0], losses  # measured 0.83 -> 0.09
     s = _run(cfg, params, axes, theta)
     assert np.all(np.asarray(s.min_passivity_margin) >= -1e-9)
+
+
+def test_bad_schedule_tuning_configs_are_named_before_compiling():
+    import copy
+    import tomllib
+
+    from tdpa_jax.engines import tune
+    from tdpa_jax.io.config import StudyError
+
+    raw = tomllib.loads(tune.builtin_tunes()["tune-1dof-wall-schedule"].read_text())
+    for edit, needle in (({"tune": {"K_schedule": 2.5}}, r"tune.K_schedule': start value 2.5 must be in \(0, 2\)"),
+                         ({"optimizer": {**raw["optimizer"], "training_seeds": 3}}, "training_seeds': 3 runs")):
+        bad = copy.deepcopy(raw)
+        bad.update(edit)
+        with pytest.raises(StudyError, match=needle):
+            tune.parse_tune(bad, None)
+
+
+@pytest.mark.slow
+def test_tdpa_jax_tune_learns_a_schedule_and_reports_it(tmp_path):
+    """The built-in schedule tuning, quick: reverse mode (49 parameters), the training objective falls,
+    summary.json holds the learned parameters, the held-out runs stay passive and every K(k) the loop
+    used on the held-out scenario 0 is inside (3.49)."""
+    import json
+
+    from tdpa_jax.engines import tune
+
+    spec, train, holdout = tune.load_tune("tune-1dof-wall-schedule", quick=True)
+    result = tune.run_tune(spec, train, holdout, tmp_path, progress=False)
+    assert result["gradient_mode"] == "reverse"
+    assert result["training_loss_last"] < result["training_loss_first"]
+    learned = np.asarray(result["tuned_schedules"]["K_schedule"])
+    assert learned.shape == (schedule.size(),) and np.all(np.isfinite(learned))
+    assert json.loads((tmp_path / "summary.json").read_text())["tuned_schedules"]["K_schedule"] == learned.tolist()
+    assert result["evaluation"]["tuned_holdout"]["passivity"] <= 1e-9
+    with np.load(tmp_path / "before_after.npz") as traces:
+        used = traces["tuned/drift_gain"]
+    assert np.all(used > 0) and np.all(used < 2) and np.ptp(used) > 0  # a schedule, not a constant

@@ -60,6 +60,9 @@ FORWARD_MODE_MAX_GAINS = 3  # ``gradient_fn``: forward mode up to this many tune
 # compensator gains, 2 sigmoid(theta) in (0, 2) (3.49); every other tunable softplus: as the kinds declare them
 CONVERGENT_GAINS = tuple(sorted({name for kind in KINDS.values() if kind.tune is not None
                                  for name, constraint in kind.tune.tunables.items() if constraint == "convergent"}))
+# learned gain schedules (core.schedule): an array of parameters, started at a constant gain in (0, 2)
+SCHEDULES = tuple(sorted({name for kind in KINDS.values() if kind.tune is not None
+                          for name, constraint in kind.tune.tunables.items() if constraint == "schedule"}))
 
 
 class ObjectiveSpec(_Strict):
@@ -117,7 +120,8 @@ class TuneSpec(_Strict):
         return hashlib.sha256(json.dumps(self.model_dump(), sort_keys=True).encode()).hexdigest()[:16]
 
 
-RANGES = {"convergent": "in (0, 2) (3.49)", "positive": "> 0"}
+RANGES = {"convergent": "in (0, 2) (3.49)", "positive": "> 0",
+          "schedule": "in (0, 2) (3.49): the constant gain the schedule starts from"}
 
 
 def _sweep(raw: dict, which: str, name: str, base_dir):
@@ -177,9 +181,13 @@ def parse_tune(raw: dict, base_dir: Path | None = None, quick: bool = False):
         if key not in support.tunables:
             raise StudyError(f"field 'tune.{key}': not a tunable parameter of '{train.kind}' studies; allowed: "
                              f"{', '.join(support.tunables)}")
-        convergent = support.tunables[key] == "convergent"
+        convergent = support.tunables[key] in ("convergent", "schedule")
         if not np.isfinite(value) or value <= 0 or (convergent and value >= 2):
             raise StudyError(f"field 'tune.{key}': start value {value} must be {RANGES[support.tunables[key]]}")
+    schedules = [key for key in spec.tune if support.tunables[key] == "schedule"]
+    if schedules and spec.optimizer.training_seeds > 1:
+        raise StudyError(f"field 'optimizer.training_seeds': {spec.optimizer.training_seeds} runs, but "
+                         f"'tune.{schedules[0]}' is a schedule (an array of parameters with no median): allowed 1")
     if not support.rotation:
         for key in ("rot_drift_rms", "rot_drift_final"):
             if getattr(spec.objective, key):
@@ -219,12 +227,27 @@ def load_tune(path_or_name: str, quick: bool = False, overrides: dict | None = N
 
 
 # ------------------------------------------------------------------ parameters and objective
-def to_unconstrained(values: dict[str, float]) -> dict[str, float]:
-    """theta from gain values (inverse of ``constrain``)."""
+def to_unconstrained(values: dict[str, float]) -> dict:
+    """theta from gain values (inverse of ``constrain``); a schedule's start value K gives the parameters
+    of a schedule that is K everywhere to first order (``schedule.constant``)."""
+    from ..core import schedule
+
     out = {}
     for key, v in values.items():
-        out[key] = float(np.log(v / (2.0 - v))) if key in CONVERGENT_GAINS else float(v + np.log(-np.expm1(-v)))
+        if key in SCHEDULES:
+            out[key] = schedule.constant(float(v))
+        else:
+            out[key] = float(np.log(v / (2.0 - v))) if key in CONVERGENT_GAINS else float(v + np.log(-np.expm1(-v)))
     return out
+
+
+def summary_gains(gains: dict) -> dict[str, float]:
+    """One number a tuned gain, for the history and the figures: a schedule by its K at rest (no drift,
+    no stored energy, no force, no delay; the whole function is in summary.json's ``tuned_schedules``)."""
+    from ..core import schedule
+
+    at_rest = schedule.features(np.zeros(1), np.zeros(1), np.zeros(1), 0.0)
+    return {k: float(schedule.gain(v, at_rest)) if k in SCHEDULES else float(v) for k, v in gains.items()}
 
 
 def constrain(theta: dict):
@@ -235,6 +258,9 @@ def constrain(theta: dict):
 
     out = {}
     for key, t in theta.items():
+        if key in SCHEDULES:  # the schedule keeps itself inside (3.49) (core.schedule.gain)
+            out[key] = t
+            continue
         t = jnp.clip(t, -THETA_LIMIT, THETA_LIMIT)
         out[key] = 2.0 * jax.nn.sigmoid(t) if key in CONVERGENT_GAINS else jax.nn.softplus(t)
     return out
@@ -291,10 +317,11 @@ class Problem:
         kind = train.study_kind()
         self.spec, self.kind, support = spec, kind, kind.tune
         self.train_sweep, self.holdout_sweep = train, holdout
-        self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, len(spec.tune))
+        n_parameters = sum(int(np.size(v)) for v in to_unconstrained(spec.tune).values())
+        self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, n_parameters)
         programs = [kind.sweep.program(sweep, sweep_study(sweep)) for sweep in (train, holdout)]
         self.train_params, self.holdout_params = (self._params(sw, pr) for sw, pr in zip((train, holdout), programs))
-        exact, held_out = programs[0].loop, programs[1].loop
+        exact, held_out = (support.configure(program.loop, tuple(spec.tune)) for program in programs)
         training = exact._replace(config=exact.config._replace(pc_temperature=float(spec.optimizer.temperature))) \
             if support.relaxation else exact
         self.training_config, self.exact_config, self.holdout_config = training.config, exact.config, held_out.config
@@ -315,12 +342,12 @@ class Problem:
         def value_and_grad(theta):
             """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
             scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
-            gradient = gradient_fn(one_on(training), self.gradient_mode, len(spec.tune))
+            gradient = gradient_fn(one_on(training), self.gradient_mode, n_parameters)
             (J, terms), grads = jax.vmap(gradient, in_axes=(None, 0))(theta, self.train_params)
-            if robust:
-                grads = {k: jnp.clip(g, -robust * jnp.median(jnp.abs(g)), robust * jnp.median(jnp.abs(g)))
+            if robust:  # per parameter: the median over the scenarios (axis 0; a schedule has many parameters)
+                grads = {k: jnp.clip(g, -robust * jnp.median(jnp.abs(g), axis=0), robust * jnp.median(jnp.abs(g), axis=0))
                          for k, g in grads.items()}
-            return (jnp.mean(J), terms), {k: jnp.mean(g) for k, g in grads.items()}
+            return (jnp.mean(J), terms), {k: jnp.mean(g, axis=0) for k, g in grads.items()}
 
         self.value_and_grad = jax.jit(value_and_grad)
         self.evaluate_train = jax.jit(lambda th: batch_loss(th, self.train_params, exact))
@@ -559,8 +586,8 @@ def _run_one(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool, prob
                              f"checkpoint keeps the last finite iterate: lower optimizer.learning_rate or shorten "
                              f"the training window (train.sim.duration)")
         updates, opt_state = opt.update(grads, opt_state, theta)
-        gains = {k: float(v) for k, v in constrain(theta).items()}
-        grad_norm = float(np.sqrt(sum(float(g) ** 2 for g in grads.values())))
+        gains = summary_gains(constrain(theta))
+        grad_norm = float(np.sqrt(sum(float(np.sum(np.square(g))) for g in grads.values())))
         history.append({"iteration": it, "loss": float(loss), "grad_norm": grad_norm, **gains})
         seconds.append(time.perf_counter() - t0)  # the floats above waited for the device; the first compiles
         theta = {k: theta[k] + updates[k] for k in theta}
@@ -584,11 +611,13 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
     t0 = time.perf_counter()
     rows, per_scenario = _evaluate(problem, theta_start, theta)
     evaluation_s = time.perf_counter() - t0
-    tuned = {k: float(v) for k, v in constrain(theta).items()}
+    tuned = summary_gains(constrain(theta))
     result = {
         "name": spec.name, "kind": problem.kind.name, "description": spec.description, "config_hash": spec.config_hash(),
         "precision": resolved_precision(None), "config": resolved_config(problem), **_provenance(),
         "initial_gains": dict(spec.tune), "tuned_gains": tuned, "iterations": len(history),
+        **({"tuned_schedules": {k: np.asarray(v).tolist() for k, v in constrain(theta).items() if k in SCHEDULES}}
+           if any(k in SCHEDULES for k in theta) else {}),
         "gradient_mode": problem.gradient_mode,
         "training_loss_first": history[0]["loss"] if history else None,
         "training_loss_last": history[-1]["loss"] if history else None,

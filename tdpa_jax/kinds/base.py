@@ -72,7 +72,9 @@ class TuneSupport(NamedTuple):
     one scenario with the gains set, differentiable (a checkpointed scan), ``weights`` the config's
     ``[objective]``; ``trajectory(loop, params, gains)``: one scenario's recorded rollout (field -> array) with the exact
     law; ``figure({label: trajectory}, title) -> matplotlib Figure``; ``relaxation``: the loop has a smooth PC relaxation
-    (``optimizer.temperature``); ``rotation``: the objective has rotational drift terms."""
+    (``optimizer.temperature``); ``rotation``: the objective has rotational drift terms; ``configure(loop,
+    tuned names) -> loop``: the loop's static switches for what is tuned (a "schedule" tunable, an array
+    of parameters inside (3.49) by its own construction, needs its branch of the loop compiled in)."""
 
     tunables: Mapping[str, str]
     objective: Callable
@@ -80,6 +82,7 @@ class TuneSupport(NamedTuple):
     figure: Callable
     relaxation: bool = False
     rotation: bool = False
+    configure: Callable = lambda loop, names: loop
 
 
 def energy_verdicts():

@@ -82,13 +82,23 @@ def _program(sweep, study) -> ChunkProgram:
 
 
 # ----------------------------------------------------------------------------- tuning
-TUNABLES = {"K": "convergent", "slave_kp": "positive", "slave_kd": "positive"}
+TUNABLES = {"K": "convergent", "slave_kp": "positive", "slave_kd": "positive",
+            "K_schedule": "schedule"}  # core.schedule: K(k) learned from the loop's signals, in (0, 2)
+
+
+def _configure(loop, names):
+    """The loop with the learned schedule's branch compiled in when ``K_schedule`` is tuned."""
+    return loop._replace(config=loop.config._replace(gain_schedule=True)) if "K_schedule" in names else loop
 
 
 def apply_gains(params, gains: dict, dof: int):
     """Params with the tuned gains set on every scenario (batched leaves keep their batch axis):
-    K as comp_gain = K I (the gain-K law (3.32), whatever compensator was sampled), the slave PD."""
+    K as comp_gain = K I (the gain-K law (3.32), whatever compensator was sampled), the slave PD; a
+    K_schedule's parameters as comp_schedule (used where the loop's config has gain_schedule)."""
     import jax.numpy as jnp
+
+    if "K_schedule" in gains:
+        params = params._replace(comp_schedule=gains["K_schedule"])
 
     if "K" in gains:
         eye = jnp.eye(dof, dtype=params.comp_gain.dtype)
@@ -191,5 +201,6 @@ KIND = StudyKind(
         requires={"K": ("compensator", "gain")},
         categorical=CATEGORICAL,
     ),
-    tune=TuneSupport(tunables=TUNABLES, objective=_tune_objective, trajectory=_trajectory, figure=_figure, relaxation=True),
+    tune=TuneSupport(tunables=TUNABLES, objective=_tune_objective, trajectory=_trajectory, figure=_figure, relaxation=True,
+                     configure=_configure),
 )
