@@ -212,9 +212,10 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     metric_s_inv = jnp.diag(1.0 / params.slave.mass)
     pc_s = passivity.pc_correction(observed_s, force_slave, metric_s_inv, dt, coupled, 0.0, tau)
     v_ref = v_in - pc_s.correction
-    port_m = passivity.after_pc(port_m, observed_m, dissipated_m, energy_in_slave_rx)
-    port_s = passivity.after_pc(port_s, observed_s, pc_s.dissipated, energy_in_master_rx)
-    margin_m, margin_s = port_m.residual, port_s.residual
+    port_m = port_m._replace(energy_pc=port_m.energy_pc + dissipated_m)
+    port_s = port_s._replace(energy_pc=port_s.energy_pc + pc_s.dissipated)
+    margin_m = observed_m + dissipated_m
+    margin_s = observed_s + pc_s.dissipated
     # 5. references and drift
     x_ref = state.x_ref + dt * v_ref
     x_delayed = state.x_delayed + dt * v_delayed
