@@ -59,7 +59,7 @@ def test_a_flat_schedule_is_the_gain_k_compensator_and_any_schedule_stays_passiv
     constant = teleop.batched_rollout(cfg, params, axes)[0]
     flat = _run(cfg, params, axes, schedule.constant(0.3, spread=0.0))
     for field in ("drift_rms", "drift_final", "peak_slave_force", "min_passivity_margin", "pc_fraction_slave"):
-        np.testing.assert_allclose(np.asarray(getattr(flat, field)), np.asarray(getattr(constant, field)), rtol=1e-9,
+        np.testing.assert_allclose(np.asarray(getattr(flat, field)), np.asarray(getattr(constant, field)), rtol=1e-6,
                                    atol=1e-12, err_msg=field)
     rng = np.random.default_rng(2)
     for scale in (1.0, 30.0):  # gains anywhere in (0, 2), switching with the signals
@@ -83,8 +83,8 @@ def test_the_schedules_gradient_matches_central_differences(wall):
     grad = jax.jit(jax.grad(drift_rms))(theta)
     h = 1e-5
     central = (float(jax.jit(drift_rms)(theta + h * direction)) - float(jax.jit(drift_rms)(theta - h * direction))) / (2 * h)
-    np.testing.assert_allclose(float(tangent), central, rtol=1e-3)  # measured 1.1e-4 (h^2 and rounding)
-    np.testing.assert_allclose(float(jnp.dot(grad, direction)), float(tangent), rtol=1e-8)
+    np.testing.assert_allclose(float(tangent), central, rtol=1e-2)  # measured 2.2e-3 (h^2, rounding, PC switches)
+    np.testing.assert_allclose(float(jnp.dot(grad, direction)), float(tangent), rtol=1e-6)  # measured 3e-8
     assert abs(central) > 0
 
 

@@ -355,7 +355,9 @@ def drift_gain(config: LoopConfig, state: LoopState, params: Params):
     if not config.gain_schedule:
         return params.comp_gain
     age = (state.k - state.forward.held_stamp).astype(params.dt.dtype)
-    inputs = schedule.features(state.drift, state.port_slave.residual, state.force_master, age)
+    # the slave PO's W + dissipated after the last step (3.12): the energy received then, minus E_out, plus E_PC
+    residual = passivity.observe(state.port_slave, state.forward.held_energy)
+    inputs = schedule.features(state.drift, residual, state.force_master, age)
     return schedule.gain(params.comp_schedule, inputs) * jnp.eye(config.dof, dtype=params.dt.dtype)
 
 
