@@ -4,6 +4,7 @@
   python3 bench/experiments/verdict_figures.py diverge        # a 1e6 N m/rad wall at dT = 1 ms: verdicts
   python3 bench/experiments/verdict_figures.py float32 0.3    # float32 vs float64 per-scenario tuning gradients (same scenarios)
   JAX_ENABLE_X64=0 python3 bench/experiments/verdict_figures.py reverse-nan 1024 2   # float32 reverse-mode NaN scenarios
+  JAX_ENABLE_X64=0 python3 bench/experiments/verdict_figures.py horizons 245         # one of them: K gradient per horizon
 """
 import copy
 import os
@@ -95,7 +96,20 @@ def reverse_nan(scenarios, seconds):
         print(f"{jnp.result_type(float)} {mode}: non-finite gradients in scenarios {np.flatnonzero(~np.isfinite(g)).tolist()}")
 
 
+def horizons(index):
+    """The K gradient of training scenario ``index`` (of 1024, 2 s) alone, reverse and forward mode, over
+    shorter horizons: where float32 departs from float64 (run with JAX_ENABLE_X64=0 and =1)."""
+    spec, prob, one = _problem(1024, 2.0)
+    theta = {k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()}
+    p = jax.tree.map(lambda x: x[index], prob.train_params)
+    for steps in (2000, 1000, 500, 250, 125):
+        cfg = prob.training_config._replace(steps=steps)
+        g = {mode: float(jax.jit(tune.gradient_fn(lambda th, prm: one(th, prm, cfg), mode, 1))(theta, p)[1]["K"])
+             for mode in ("reverse", "forward")}
+        print(f"{jnp.result_type(float)} scenario {index}, {steps} steps: reverse {g['reverse']:.6g}, forward {g['forward']:.6g}")
+
+
 if __name__ == "__main__":
     what, args = sys.argv[1], sys.argv[2:]
     {"audit": audit, "diverge": diverge, "float32": lambda: float32(float(args[0])),
-     "reverse-nan": lambda: reverse_nan(int(args[0]), float(args[1]))}[what]()
+     "reverse-nan": lambda: reverse_nan(int(args[0]), float(args[1])), "horizons": lambda: horizons(int(args[0]))}[what]()

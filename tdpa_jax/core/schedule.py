@@ -24,6 +24,7 @@ small enough for forward-mode gradients and to read back by plotting it (``gain`
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -61,7 +62,7 @@ def gain(theta, inputs, hidden: int = HIDDEN):
     w2 = theta[n * hidden + hidden:n * hidden + 2 * hidden]
     b2 = theta[-1]
     z = jnp.tanh(inputs @ w1 + b1) @ w2 + b2
-    return K_MAX * (MARGIN + (1.0 - 2.0 * MARGIN) * (1.0 / (1.0 + jnp.exp(-z))))
+    return K_MAX * (MARGIN + (1.0 - 2.0 * MARGIN) * jax.nn.sigmoid(z))
 
 
 def constant(K: float, hidden: int = HIDDEN, seed: int = 0, spread: float = 0.1) -> np.ndarray:

@@ -371,8 +371,7 @@ def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
         timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
     summary["timing"] = timing
     atomic_write(out_dir / "summary.json", strict_json(summary))
-    sim = sweep.sim.model_dump() if hasattr(sweep.sim, "model_dump") else dict(sweep.sim or {})
-    for name, fig in map_figures(df, sweep.kind, sweep.axes, sweep.params, sim).items():
+    for name, fig in map_figures(df, sweep.kind, sweep.axes, sweep.params, sweep.sim.model_dump()).items():
         atomic_write(out_dir / name, plots.encode(fig))
     return summary
 

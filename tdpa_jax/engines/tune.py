@@ -345,8 +345,8 @@ class Problem:
             gradient = gradient_fn(one_on(training), self.gradient_mode, n_parameters)
             (J, terms), grads = jax.vmap(gradient, in_axes=(None, 0))(theta, self.train_params)
             if robust:  # per parameter: the median over the scenarios (axis 0; a schedule has many parameters)
-                grads = {k: jnp.clip(g, -robust * jnp.median(jnp.abs(g), axis=0), robust * jnp.median(jnp.abs(g), axis=0))
-                         for k, g in grads.items()}
+                bounds = {k: robust * jnp.median(jnp.abs(g), axis=0) for k, g in grads.items()}
+                grads = {k: jnp.clip(g, -bounds[k], bounds[k]) for k, g in grads.items()}
             return (jnp.mean(J), terms), {k: jnp.mean(g, axis=0) for k, g in grads.items()}
 
         self.value_and_grad = jax.jit(value_and_grad)
