@@ -58,3 +58,31 @@ def test_gradients_finite_at_zero_flow_and_effort():
         for x in (jnp.zeros(2), jnp.array([0.0, 1e-300])):
             g = jax.grad(f, argnums=(0, 1))(x, W, coupled)
             assert all(np.all(np.isfinite(v)) for v in g)
+
+
+def test_the_observer_is_the_cumulative_formula_and_a_pc_action_cuts_its_tangent():
+    """observe/after_pc (recursive) give (3.11)/(3.12)'s E_in^remote - E_out + E_PC over a random
+    sequence of port powers and received energies; and after the PC acts the residual W + dissipated
+    and its tangent are zero to the rounding of that step's W, at any force (1e-9 N included)."""
+    dt, port = 1e-3, passivity.init_port(1)
+    received = 0.0
+    for _ in range(200):
+        port = passivity.update_port(port, jnp.asarray(rng.normal(size=1)), dt)
+        received = received + dt * abs(rng.normal()) * (rng.random() < 0.5)
+        observed = passivity.observe(port, jnp.asarray([received]))
+        np.testing.assert_allclose(observed, received - port.energy_out + port.energy_pc, rtol=1e-12, atol=1e-15)
+        pc = passivity.pc_correction(observed, jnp.asarray(rng.normal(size=1)), jnp.eye(1), dt, True)
+        port = passivity.after_pc(port, observed, pc.dissipated, jnp.asarray([received]))
+        assert float(port.residual[0]) >= -1e-15  # W + dissipated = max(W, 0) to rounding
+
+    def residual_after(force, remote):  # one step of the slave port, the PC acting on a deficit
+        p = passivity.update_port(passivity.init_port(1), -force * 0.3, dt)
+        w = passivity.observe(p, remote)
+        pc = passivity.pc_correction(w, force, jnp.eye(1), dt, True)
+        return passivity.after_pc(p, w, pc.dissipated, remote).residual, w
+
+    for force in (1e-9, 0.37, 3.1):
+        (value, w), (tangent, w_tangent) = jax.jvp(residual_after, (jnp.array([force]), jnp.array([0.0])),
+                                                   (jnp.array([1.0]), jnp.array([1.0])))
+        assert abs(float(value[0])) <= 1e-12 * abs(float(w[0])) and float(w[0]) < 0
+        assert abs(float(tangent[0])) <= 1e-12 * abs(float(w_tangent[0])) and float(w_tangent[0]) != 0

@@ -181,11 +181,13 @@ def test_cli_tune_runs_and_names_bad_input(tmp_path):
 def test_float32_gradients_are_finite_and_follow_float64():
     """The float32 defect (issue 22): a PC acting at forces of ~1e-9 N divided by dT |F|^2 < 5e-20,
     whose inverse square in the quotient's derivative overflowed float32 (NaN gradients in forward and
-    reverse mode). Now finite; on the same scenarios float32 follows float64 in most of them (the
-    exact-law gradient of a switching loop is sensitive to where rounding moves a PC switch: the
-    float64 gradient itself is smooth, it is the float32 trajectory that switches elsewhere). Measured
-    (``python3 bench/experiments/verdict_figures.py float32 0.3`` / ``1.0``): a median per-scenario
-    difference of 11 % at 0.3 s windows, 81 % at 1 s: float32 tuning only on short windows."""
+    reverse mode). Now finite, and on the same scenarios float32 follows float64: the observer is
+    recursive (passivity.observe, so a PC action cuts W's tangent exactly instead of to the rounding
+    of the run's cumulative energies) and rounding-level deficits do not switch the PC on (the loop's
+    tolerance). Measured (``python3 bench/experiments/verdict_figures.py float32 0.3`` / ``1.0``),
+    per-scenario relative difference median / 90th percentile: 11 % / - at 0.3 s and 81 % at 1 s with
+    the cumulative observer and no tolerance; 0.2 % / 22 % and 0.25 % / 920 % with the tolerance
+    alone; 3e-4 % / 0.55 % and 4e-3 % / 2.2 % with both, signs agreeing in all 16."""
     spec, train, holdout = tune.parse_tune(small(train_s=0.3, holdout_s=0.3, scenarios=16), ROOT)
     prob = tune.Problem(spec, train, holdout)
     one = lambda th, prm, cfg: tune.objective(cfg, tune.apply_gains(prm, tune.constrain(th), prob.dof), spec.objective,
@@ -200,8 +202,60 @@ def test_float32_gradients_are_finite_and_follow_float64():
     assert np.all(np.isfinite(grads["f32"])) and np.all(np.isfinite(grads["f32-reverse"]))
     np.testing.assert_allclose(grads["f32-reverse"], grads["f32"], rtol=2e-2, atol=1e-9)
     rel = np.abs(grads["f32"] - grads["f64"]) / np.maximum(np.abs(grads["f64"]), 1e-12)
-    assert np.median(rel) < 0.25, rel
-    assert np.mean(np.sign(grads["f32"]) == np.sign(grads["f64"])) >= 0.75, (grads["f32"], grads["f64"])
+    assert np.quantile(rel, 0.9) < 0.05, rel
+    assert np.all(np.sign(grads["f32"]) == np.sign(grads["f64"])), (grads["f32"], grads["f64"])
+
+
+FLOAT32_GRADIENTS = """
+import copy, json, sys, tomllib
+import jax, jax.numpy as jnp, numpy as np
+from tdpa_jax.engines import tune
+raw = tomllib.loads(sys.argv[1])
+raw["train"]["scenarios"], raw["holdout"]["scenarios"] = 1024, 1
+spec, train, holdout = tune.parse_tune(raw, None)
+prob = tune.Problem(spec, train, holdout)
+params = jax.tree.map(lambda x: x[np.array([245, 317])], prob.train_params)
+theta = {k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()}
+out = {"dtype": str(jnp.result_type(float))}
+for steps in (500, 2000):
+    cfg = prob.training_config._replace(steps=steps)
+    one = lambda th, prm: tune.objective(cfg, tune.apply_gains(prm, tune.constrain(th), 1), spec.objective, None)
+    for mode in ("forward", "reverse"):
+        g = jax.jit(jax.vmap(tune.gradient_fn(one, mode, 1), in_axes=(None, 0)))(theta, params)[1]["K"]
+        out[f"{steps} {mode}"] = [float(v) for v in np.asarray(g)]
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_float32_reverse_mode_is_finite_where_the_pc_acts_before_energy_arrives():
+    """Two scenarios of the built-in training set (seed 0, ids 245 and 317 of 1024) whose float32
+    reverse-mode gradient was NaN at 2 s (``JAX_ENABLE_X64=0``, as ``tune --precision float32`` runs):
+    the slave PC acts from the first arriving packet, at forces of ~1e-9 N with W ~ -1e-16 J, and the
+    observer's cumulative sums cancelled their tangents only to rounding (scenario 245 at 0.5 s: float32
+    -7750 against float64 -0.117). With the loop's rounding tolerance (rounding-level deficits no longer
+    switch the PC on) and the recursive observer (passivity.observe) float32 is finite in both modes
+    and forward and reverse agree. Its value in such a scenario is not float64's: how XLA
+    fuses the batch moves the PC's switches (scenario 245 at 0.5 s: -0.137 alone, -0.015 beside 317);
+    the agreement over many scenarios is test_float32_gradients_are_finite_and_follow_float64's."""
+    import subprocess
+    import sys
+    import os
+
+    toml = (ROOT / "tdpa_jax" / "studies" / "tune" / "tune-1dof-wall.toml").read_text()
+    runs = {}
+    for x64 in ("0", "1"):
+        env = dict(os.environ, JAX_ENABLE_X64=x64, JAX_PLATFORMS="cpu")
+        res = subprocess.run([sys.executable, "-c", FLOAT32_GRADIENTS, toml], capture_output=True, text=True, env=env,
+                             timeout=900)
+        assert res.returncode == 0, res.stderr[-2000:]
+        runs[x64] = json.loads(res.stdout.strip().splitlines()[-1])
+    f32, f64 = runs["0"], runs["1"]
+    assert (f32["dtype"], f64["dtype"]) == ("float32", "float64")
+    for steps in (500, 2000):
+        assert np.all(np.isfinite(f32[f"{steps} reverse"])), f32
+        np.testing.assert_allclose(f32[f"{steps} reverse"], f32[f"{steps} forward"], rtol=1e-2)
+        np.testing.assert_allclose(f64[f"{steps} reverse"], f64[f"{steps} forward"], rtol=1e-8)
 
 
 @pytest.mark.slow

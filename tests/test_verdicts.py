@@ -168,8 +168,9 @@ def test_the_stability_bound_is_the_integrators(mass, implicit, explicit):
 
 
 def test_a_diverging_wall_is_not_stable_and_cannot_widen_its_tolerance():
-    """Run anyway ("warn"): the slave blows up (energies 1e20 J and more). Every case is stable = false,
-    the tolerance stays at 1e-9 J however large the throughput, so a margin below it is not passive."""
+    """Run anyway ("warn"): the slave blows up (energies of 1e10 J). Every case is stable = false,
+    the tolerance stays at 1e-9 J however large the throughput (a margin below it would not pass), and
+    the network stays passive: the blow-up is the explicit wall's, not the channel's."""
     with pytest.warns(UserWarning, match="explicit-stability"):
         study = _diverging_wall("warn")
     params, axes = scenario.study_params(study)
@@ -179,8 +180,17 @@ def test_a_diverging_wall_is_not_stable_and_cannot_widen_its_tolerance():
     np.testing.assert_array_equal(v["passivity_tolerance"], 1e-9)
     margin = np.asarray(summary.min_passivity_margin)
     np.testing.assert_array_equal(v["passive"], margin >= -1e-9)
-    assert np.asarray(summary.energy_throughput).max() > 1e12
-    assert not np.all(v["passive"] & v["finite"])
+    # 1e12 J and more with the cumulative observer, whose rounding at such energies (~1e-4 J a step)
+    # switched the PC on spuriously; 1e10 J with the recursive one (passivity.observe): still 19 decades
+    # above the tolerance, which must not grow with it
+    assert np.asarray(summary.energy_throughput).max() > 1e9
+    # the network itself stays passive: with the recursive observer (passivity.observe) W + dissipated
+    # is exactly 0 after every action even at 1e10 J, where the cumulative sums' rounding (~1e-4 J a
+    # step) gave margins below the tolerance and so a "not passive" verdict that the PCs had not
+    # earned; what is left is the deficit the loop lets pass as rounding (a quarter of the verdict's
+    # floor while the received energies are small). The divergence is the termination's, and "stable"
+    # is the verdict that says so
+    assert np.all(margin >= -0.25 * verdicts.ENERGY_FLOOR) and v["passive"].all()
 
 
 def _summary(dtype, **values):

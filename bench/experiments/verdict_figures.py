@@ -84,7 +84,9 @@ def float32(seconds):
         grads[dtype] = np.asarray(gradient(theta, params, prob.training_config)[1]["K"], float)
     rel = np.abs(grads[jnp.float32] - grads[jnp.float64]) / np.abs(grads[jnp.float64])
     print(f"{seconds} s: float32 finite {np.isfinite(grads[jnp.float32]).all()}, per-scenario relative difference "
-          f"median {np.median(rel):.3g}, signs agree {np.mean(np.sign(grads[jnp.float32]) == np.sign(grads[jnp.float64])):.2f}")
+          f"median {np.median(rel):.3g}, q90 {np.quantile(rel, 0.9):.3g}, "
+          f"signs agree {np.mean(np.sign(grads[jnp.float32]) == np.sign(grads[jnp.float64])):.2f}; "
+          f"sum over scenarios (the batch gradient) {grads[jnp.float32].sum():.6g} vs {grads[jnp.float64].sum():.6g}")
 
 
 def reverse_nan(scenarios, seconds):

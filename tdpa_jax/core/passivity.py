@@ -27,16 +27,19 @@ from .numerics import matvec, safe_div, tiny, vdot
 
 
 class PortEnergy(NamedTuple):
-    """Cumulative energies at one port of the TDPN (each (energy_dim,))."""
+    """Cumulative energies at one port of the TDPN (each (energy_dim,)), and the observer's state."""
 
     energy_in: jnp.ndarray  # into the channel from this side
     energy_out: jnp.ndarray  # out of the channel into this side (before the PC)
     energy_pc: jnp.ndarray  # dissipated by this side's PC
+    residual: jnp.ndarray  # W + dissipated after the last step: E_in^remote - E_out + E_PC then (>= 0)
+    received: jnp.ndarray  # the remote side's E_in as received at the last step
+    out_step: jnp.ndarray  # this step's E_out increment (``update_port``)
 
 
 def init_port(energy_dim: int, dtype=jnp.float64) -> PortEnergy:
     z = jnp.zeros((energy_dim,), dtype)
-    return PortEnergy(z, z, z)
+    return PortEnergy(z, z, z, z, z, z)
 
 
 def port_power(effort, flow, coupled: bool):
@@ -53,16 +56,33 @@ def split_energy(power, dt):
 def update_port(port: PortEnergy, power_in, dt) -> PortEnergy:
     """Accumulate E_in and E_out from the power flowing into the channel at this port."""
     d_in, d_out = split_energy(power_in, dt)
-    return port._replace(energy_in=port.energy_in + d_in, energy_out=port.energy_out + d_out)
+    return port._replace(energy_in=port.energy_in + d_in, energy_out=port.energy_out + d_out, out_step=d_out)
 
 
 def observe(port: PortEnergy, energy_in_remote):
-    """Passivity observer (3.11)/(3.12): W = E_in^remote(k - T) - E_out(k) + E_PC(k-1)."""
-    return energy_in_remote - port.energy_out + port.energy_pc
+    """Passivity observer (3.11)/(3.12): W = E_in^remote(k - T) - E_out(k) + E_PC(k-1), computed as
+    the last step's W + dissipated, plus the energy received since, minus this step's output.
+
+    The same number in exact arithmetic, but not in its derivatives: differencing the cumulative sums
+    cancels their tangents only to rounding, and where the PC acts at tiny forces (the slave before
+    the first energy arrives: W ~ -1e-16 J at |F_s| ~ 1e-9 N) that rounding, divided by dT |F|^2,
+    made float32 tuning gradients wrong by orders of magnitude and then NaN in reverse mode. After a
+    PC action the residual is W + dissipated = W - W: zero, and its tangent zero, to the rounding of
+    this step's W (not of the run's cumulative energies), so the PO's memory is cut in the derivatives
+    as it is in the values."""
+    return port.residual + (energy_in_remote - port.received) - port.out_step
+
+
+def after_pc(port: PortEnergy, observed, dissipated, energy_in_remote) -> PortEnergy:
+    """The port after this step's PC: E_PC grows by what it dissipated; the observer keeps W +
+    dissipated (the step's passivity margin) and the remote energy it was computed from."""
+    return port._replace(energy_pc=port.energy_pc + dissipated, residual=observed + dissipated,
+                         received=energy_in_remote)
 
 
 def pc_gain(observed, norm_sq, dt, tolerance=0.0, temperature=0.0):
     """The PC damping (3.13)/(3.14)/(3.18)/(3.22): 0 if W >= -tolerance, else -W / (dT |x|^2).
+    Returns (gain, active, the energy it dissipates: -W where active, else 0).
 
     Guarded by a double-where, so value and gradient are finite at |x| = 0 (where, in exact
     arithmetic, W < 0 cannot newly occur: the port power there is 0). ``tolerance`` (>= 0, default 0)
@@ -90,7 +110,8 @@ def pc_gain(observed, norm_sq, dt, tolerance=0.0, temperature=0.0):
     # (deficit / dT) / |x|^2, not deficit / (dT |x|^2): the derivative of a quotient carries the
     # denominator's inverse square, which overflowed float32 for dT |x|^2 < 5e-20 (a PC acting at a
     # force of 1e-9 N gave NaN tuning gradients); with |x|^2 > tiny it stays below 1 / tiny^2 < 1e38
-    return jnp.where(active, safe_div(deficit / dt, norm_sq, threshold=tiny(norm_sq.dtype)), 0.0), active
+    return jnp.where(active, safe_div(deficit / dt, norm_sq, threshold=tiny(norm_sq.dtype)), 0.0), active, \
+        jnp.where(active, deficit, 0.0)
 
 
 class PCResult(NamedTuple):
@@ -113,11 +134,14 @@ def pc_correction(observed, x, metric, dt, coupled: bool, tolerance=0.0, tempera
     if coupled:
         mx = matvec(metric, x)
         norm_sq = vdot(x, mx)[None]
-        gain, active = pc_gain(observed, norm_sq, dt, tolerance, temperature)
+        gain, active, dissipated = pc_gain(observed, norm_sq, dt, tolerance, temperature)
         correction = gain[0] * mx
     else:
         mx = jnp.diagonal(metric) * x
         norm_sq = x * mx
-        gain, active = pc_gain(observed, norm_sq, dt, tolerance, temperature)
+        gain, active, dissipated = pc_gain(observed, norm_sq, dt, tolerance, temperature)
         correction = gain * mx
-    return PCResult(correction, dt * gain * norm_sq, gain, active)
+    # the dissipated energy is the deficit itself (the correction's work dT x . correction is it to
+    # rounding), so W + dissipated is exactly 0 after an action: no rounding-signed residual that would
+    # switch the PC on again at the next step with nothing flowing
+    return PCResult(correction, dissipated, gain, active)

@@ -356,9 +356,9 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     inertia_inv_ref = ports.tool_to_ref_twist @ sense.inertia_inv @ ports.tool_to_ref_twist.T
     pc_s = passivity.pc_correction(observed_s, wrench_ref, inertia_inv_ref, dt, coupled, rounding)
     V_ref = v_in - pc_s.correction
-    port_m = port_m._replace(energy_pc=port_m.energy_pc + pc_m.dissipated)
-    port_s = port_s._replace(energy_pc=port_s.energy_pc + pc_s.dissipated)
-    margin = jnp.minimum((observed_m + pc_m.dissipated).min(), (observed_s + pc_s.dissipated).min())
+    port_m = passivity.after_pc(port_m, observed_m, pc_m.dissipated, energy_in_slave_rx)
+    port_s = passivity.after_pc(port_s, observed_s, pc_s.dissipated, energy_in_master_rx)
+    margin = jnp.minimum(port_m.residual.min(), port_s.residual.min())
     # 5. references (3.34)-(3.36)
     g_ref = lie.integrate_body(state.g_ref, V_ref, dt)
     g_delayed = lie.integrate_body(state.g_delayed, v_delayed, dt)

@@ -202,7 +202,10 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     # 4. passivity observers and controllers
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
     tau = config.pc_temperature
-    pc_m = passivity.pc_correction(observed_m, v_master, euclidean.device_metric(params.master), dt, coupled, 0.0, tau)
+    # rounding-level deficits pass (see passivity.pc_gain): a quarter of the verdict's tolerance
+    rounding = 0.25 * verdicts.passivity_tolerance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
+    pc_m = passivity.pc_correction(observed_m, v_master, euclidean.device_metric(params.master), dt, coupled,
+                                   rounding, tau)
     force_master, saturated_master = euclidean.saturate(-force_hat - pc_m.correction, params.master)
     # where the master actuator clipped, the PC dissipated what the applied force did, not what it asked
     # for (this can leave W + dissipated < 0 for the step: a limited motor cannot always passivate)
@@ -210,12 +213,11 @@ def step(config: LoopConfig, state: LoopState, params: Params):
                              dt * passivity.port_power(-force_master - force_hat, v_master, coupled), pc_m.dissipated)
     observed_s = passivity.observe(port_s, energy_in_master_rx)
     metric_s_inv = jnp.diag(1.0 / params.slave.mass)
-    pc_s = passivity.pc_correction(observed_s, force_slave, metric_s_inv, dt, coupled, 0.0, tau)
+    pc_s = passivity.pc_correction(observed_s, force_slave, metric_s_inv, dt, coupled, rounding, tau)
     v_ref = v_in - pc_s.correction
-    port_m = port_m._replace(energy_pc=port_m.energy_pc + dissipated_m)
-    port_s = port_s._replace(energy_pc=port_s.energy_pc + pc_s.dissipated)
-    margin_m = observed_m + dissipated_m
-    margin_s = observed_s + pc_s.dissipated
+    port_m = passivity.after_pc(port_m, observed_m, dissipated_m, energy_in_slave_rx)
+    port_s = passivity.after_pc(port_s, observed_s, pc_s.dissipated, energy_in_master_rx)
+    margin_m, margin_s = port_m.residual, port_s.residual
     # 5. references and drift
     x_ref = state.x_ref + dt * v_ref
     x_delayed = state.x_delayed + dt * v_delayed
@@ -355,9 +357,8 @@ def drift_gain(config: LoopConfig, state: LoopState, params: Params):
     if not config.gain_schedule:
         return params.comp_gain
     age = (state.k - state.forward.held_stamp).astype(params.dt.dtype)
-    # the slave PO's W + dissipated after the last step (3.12): the energy received then, minus E_out, plus E_PC
-    residual = passivity.observe(state.port_slave, state.forward.held_energy)
-    inputs = schedule.features(state.drift, residual, state.force_master, age)
+    # the slave PO's W + dissipated after the last step (3.12), as the recursive observer keeps it
+    inputs = schedule.features(state.drift, state.port_slave.residual, state.force_master, age)
     return schedule.gain(params.comp_schedule, inputs) * jnp.eye(config.dof, dtype=params.dt.dtype)
 
 
