@@ -19,6 +19,10 @@ SE3_TRAIN_SECONDS = 3.0
 SE3_EVAL_SECONDS = 6.0
 ITERATIONS_SE3 = 2
 LEARNING_RATE_SE3 = 0.5
+SCHEDULE_TRAIN_SCENARIOS = 4
+SCHEDULE_HOLDOUT_SCENARIOS = 4
+SCHEDULE_HOLDOUT_SECONDS = 2.0
+ITERATIONS_SCHEDULE = 2
 OUT = {out!r}
 """
 
@@ -46,3 +50,8 @@ def test_gain_tuning_notebook_runs_in_a_small_configuration(tmp_path):
     assert se3["tuned_gains"] != se3["initial_gains"]  # the gradient moved them
     for row in se3["evaluation"].values():
         assert row["min_passivity_margin"] >= -1e-9  # the exact law, training windows and held-out
+    # part 3: the schedule compared with the thesis's constant and the constant part 1 tuned
+    learned = json.loads((tmp_path / "out" / "schedule" / "summary.json").read_text())
+    assert learned["iterations"] == 2 and list(learned["comparison"]) == ["thesis", "tuned_constant", "initial", "tuned"]
+    assert learned["config"]["tune"]["compare"]["tuned_constant"]["K_schedule"] == one["tuned_gains"]["K"]
+    assert len(images) >= 7  # and the comparison, schedule and its before/after figures

@@ -132,7 +132,11 @@ def test_bad_schedule_tuning_configs_are_named_before_compiling():
 
     raw = tomllib.loads(tune.builtin_tunes()["tune-1dof-wall-schedule"].read_text())
     for edit, needle in (({"tune": {"K_schedule": 2.5}}, r"tune.K_schedule': start value 2.5 must be in \(0, 2\)"),
-                         ({"optimizer": {**raw["optimizer"], "training_seeds": 3}}, "training_seeds': 3 runs")):
+                         ({"optimizer": {**raw["optimizer"], "training_seeds": 3}}, "training_seeds': 3 runs"),
+                         ({"compare": {"tuned": {"K_schedule": 0.1}}}, "compare.tuned': a policy label"),
+                         ({"compare": {"a b": {"K_schedule": 0.1}}}, "compare.a b': a policy label"),
+                         ({"compare": {"x": {"K": 0.1}}}, "compare.x.K': not a tuned gain; allowed: K_schedule"),
+                         ({"compare": {"x": {"K_schedule": 0.0}}}, r"compare.x.K_schedule': value 0.0 must be in \(0, 2\)")):
         bad = copy.deepcopy(raw)
         bad.update(edit)
         with pytest.raises(StudyError, match=needle):
@@ -158,4 +162,74 @@ def test_tdpa_jax_tune_learns_a_schedule_and_reports_it(tmp_path):
     assert result["evaluation"]["tuned_holdout"]["passivity"] <= 1e-9
     with np.load(tmp_path / "before_after.npz") as traces:
         used = traces["tuned/drift_gain"]
+        constants = {label: traces[f"{label}/drift_gain"] for label in spec.compare}
     assert np.all(used > 0) and np.all(used < 2) and np.ptp(used) > 0  # a schedule, not a constant
+    # the [compare] policies: exactly their constant gains on every step, every policy passive on every
+    # held-out scenario, and comparison.md's numbers the held-out table's means
+    for label, gains in spec.compare.items():
+        np.testing.assert_allclose(constants[label], gains["K_schedule"], rtol=1e-12)
+    import csv
+
+    with (tmp_path / "holdout.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    policies = [*spec.compare, "initial", "tuned"]
+    assert list(result["comparison"]) == policies
+    for policy in policies:
+        margins = [float(r[f"{policy}_min_passivity_margin"]) for r in rows]
+        assert min(margins) >= -1e-9 and result["comparison"][policy]["min_passivity_margin"] == min(margins)
+        drift = np.mean([float(r[f"{policy}_drift_rms"]) for r in rows])
+        np.testing.assert_allclose(result["comparison"][policy]["drift_rms"], drift, rtol=1e-12)
+        assert f"| {policy} | " in (tmp_path / "comparison.md").read_text()
+    tuned = np.array([float(r["tuned_objective"]) for r in rows])
+    for policy, paired in result["paired_objective"].items():
+        diff = tuned - np.array([float(r[f"{policy}_objective"]) for r in rows])
+        assert paired["tuned_lower_fraction"] == np.mean(diff < 0)
+        assert paired["ci95"][0] <= paired["mean_difference"] <= paired["ci95"][1]
+    record = json.loads((tmp_path / "schedule.json").read_text())["K_schedule"]
+    assert record["policies"]["tuned"] == learned.tolist() and set(record["typical_inputs"]) == set(schedule.FEATURES)
+    # tdpa-jax plot redraws the comparison and the schedule figures byte for byte
+    from tdpa_jax.engines import replot
+
+    redrawn = {p.name: p for p in replot.replot(tmp_path, "png", tmp_path / "redrawn")}
+    for name in ("comparison.png", "schedule.png", "before_after.png"):
+        assert redrawn[name].read_bytes() == (tmp_path / name).read_bytes(), name
+
+
+@pytest.mark.slow
+def test_the_se3_schedules_tune_from_the_cli_and_stay_inside_349(tmp_path):
+    """The built-in SE(3) schedule tuning (k_R(k), K_T(k) on the 6-DoF device task), quick: reverse mode
+    through both networks matching central differences, every gain the loop used on the held-out scenario 0 inside (3.49), the
+    [compare] policies exactly their constants on every step, every policy passive on the held-out set,
+    and schedule.json with a row of inputs per schedule."""
+    import json
+
+    from tdpa_jax.engines import tune
+
+    spec, train, holdout = tune.load_tune("tune-6dof-hug-schedule", quick=True)
+    # without the per-scenario clip, the tuner's gradient is the objective's: checked against central differences
+    spec = spec.model_copy(update={"optimizer": spec.optimizer.model_copy(update={"robust_clip": 0.0})})
+    problem = tune.Problem(spec, train, holdout)
+    theta = {k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()}
+    (value, _), grad = problem.value_and_grad(theta)
+    rng = np.random.default_rng(4)
+    direction = {k: jnp.asarray(rng.standard_normal(np.shape(v))) for k, v in theta.items()}
+    h = 1e-5
+    shifted = lambda sign: float(problem.evaluate_train({k: theta[k] + sign * h * direction[k] for k in theta})[0])  # noqa: E731
+    central = (shifted(1.0) - shifted(-1.0)) / (2 * h)
+    along = sum(float(jnp.dot(grad[k], direction[k])) for k in theta)
+    np.testing.assert_allclose(along, central, rtol=1e-2)
+    assert abs(central) > 0 and np.isclose(float(value), float(problem.evaluate_train(theta)[0]), rtol=1e-12)
+    result = tune.run_tune(spec, train, holdout, tmp_path, progress=False, problem=problem)
+    assert result["gradient_mode"] == "reverse" and set(result["tuned_schedules"]) == {"k_R_schedule", "K_T_schedule"}
+    with np.load(tmp_path / "before_after.npz") as traces:
+        used = traces["tuned/comp_gains"]
+        constants = {label: traces[f"{label}/comp_gains"] for label in spec.compare}
+    assert used.shape[-1] == 2 and np.all(used > 0) and np.all(used < 2) and np.all(np.ptp(used, axis=0) > 0)
+    for label, gains in spec.compare.items():
+        np.testing.assert_allclose(constants[label][:, 0], gains["k_R_schedule"], rtol=1e-12)
+        np.testing.assert_allclose(constants[label][:, 1], gains["K_T_schedule"], rtol=1e-12)
+    for policy, row in result["comparison"].items():
+        assert row["min_passivity_margin"] >= -1e-9, policy
+    record = json.loads((tmp_path / "schedule.json").read_text())
+    assert set(record) == {"k_R_schedule", "K_T_schedule"}
+    assert set(record["K_T_schedule"]["typical_inputs"]) == set(schedule.FEATURES)

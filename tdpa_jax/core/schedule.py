@@ -44,14 +44,25 @@ def size(hidden: int = HIDDEN) -> int:
     return n * hidden + hidden + hidden + 1
 
 
+# each input's physical quantity and a range to plot it over where its typical value is 0 (``io.plots.schedule_figure``)
+FEATURE_AXES = {"drift": ("|x_err|_max [rad or m]", 0.0, 0.3),
+                "energy": ("slave PO residual W + dissipated [J]", 0.0, 5e-3),
+                "force": ("|F_m|_max [N m or N]", 0.0, 5.0),
+                "delay": ("received sample age [steps]", 0.0, 600.0)}
+
+
+def feature_values(drift, energy, force, delay):
+    """The inputs from the signals' sizes (broadcastable): |x_err|_max, W + dissipated, |F_m|_max, the
+    sample age in steps; a tuple in FEATURES order."""
+    return (jnp.log1p(drift / DRIFT_SCALE), jnp.tanh(energy / ENERGY_SCALE), jnp.log1p(force / FORCE_SCALE),
+            jnp.log1p(jnp.maximum(delay, 0.0) / DELAY_SCALE))
+
+
 def features(drift, residual, force, delay_steps):
     """The network's inputs (len(FEATURES),) from the previous step's signals (see the module)."""
     # sizes as max-abs (no square to overflow float32 at 1e20), log1p-compressed: any finite signal maps
     # to a finite input, so the gain is finite and inside (3.49) whatever the state
-    return jnp.stack([jnp.log1p(jnp.max(jnp.abs(drift)) / DRIFT_SCALE),
-                      jnp.tanh(jnp.sum(residual) / ENERGY_SCALE),
-                      jnp.log1p(jnp.max(jnp.abs(force)) / FORCE_SCALE),
-                      jnp.log1p(jnp.maximum(delay_steps, 0.0) / DELAY_SCALE)])
+    return jnp.stack(feature_values(jnp.max(jnp.abs(drift)), jnp.sum(residual), jnp.max(jnp.abs(force)), delay_steps))
 
 
 def gain(theta, inputs, hidden: int = HIDDEN):
@@ -65,9 +76,13 @@ def gain(theta, inputs, hidden: int = HIDDEN):
     return K_MAX * (MARGIN + (1.0 - 2.0 * MARGIN) * jax.nn.sigmoid(z))
 
 
-def constant(K: float, hidden: int = HIDDEN, seed: int = 0, spread: float = 0.1) -> np.ndarray:
+SPREAD = 0.1  # the start's random hidden weights (constant)
+
+
+def constant(K: float, hidden: int = HIDDEN, seed: int = 0, spread: float = SPREAD) -> np.ndarray:
     """Parameters whose gain is K everywhere to first order: small random hidden weights (so gradients
-    reach every parameter) and the output bias at the logit of K; the start of a training."""
+    reach every parameter) and the output bias at the logit of K; the start of a training. With
+    spread = 0 the gain is K exactly, for any input (the output weights are 0)."""
     if not 0.0 < K < K_MAX:
         raise ValueError(f"K = {K}: a schedule starts inside (0, {K_MAX}) (3.49)")
     rng = np.random.default_rng(seed)

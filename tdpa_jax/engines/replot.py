@@ -63,7 +63,7 @@ def _history(path: Path) -> list[dict]:
 
 
 def tune_figures(folder: Path) -> dict:
-    from .tune import BEFORE_AFTER, HOLDOUT, before_after_title
+    from .tune import BEFORE_AFTER, HOLDOUT, SCHEDULE, before_after_title, schedule_figure
 
     summary = _json(folder / "summary.json")
     runs = sorted(folder.glob("seed-*/history.csv"))
@@ -80,8 +80,12 @@ def tune_figures(folder: Path) -> dict:
     if (folder / HOLDOUT).exists():
         with (folder / HOLDOUT).open() as f:
             rows = list(csv.DictReader(f))
-        figs["holdout_before_after.png"] = plots.holdout_figure(
-            {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "scenario"})
+        per_scenario = {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "scenario"}
+        figs["holdout_before_after.png"] = plots.holdout_figure(per_scenario)
+        if "comparison" in summary:
+            figs["comparison.png"] = plots.comparison_figure(per_scenario, list(summary["comparison"]))
+    if (folder / SCHEDULE).exists():
+        figs["schedule.png"] = schedule_figure(_json(folder / SCHEDULE))
     return figs
 
 

@@ -42,6 +42,7 @@ import csv
 import hashlib
 import io
 import json
+import re
 import time
 from pathlib import Path
 from typing import Annotated, Literal
@@ -112,6 +113,8 @@ class TuneSpec(_Strict):
     train: dict  # a sweep config (sweep.md): the training scenarios
     holdout: dict  # a sweep config: the held-out scenarios, judged with the exact PC law
     tune: dict[str, float]  # gain -> start value (the kind's tunable gains; K, k_R, K_T in (0, 2))
+    # a number for a schedule is that constant gain, exactly; gains not named stay at their start values
+    compare: dict[str, dict[str, float]] = {}  # label -> gains ([tune]'s names): held-out beside initial and tuned
     objective: ObjectiveSpec = ObjectiveSpec()
     optimizer: OptimizerSpec = OptimizerSpec()
     quick: QuickTuneSpec = QuickTuneSpec()
@@ -181,9 +184,15 @@ def parse_tune(raw: dict, base_dir: Path | None = None, quick: bool = False):
         if key not in support.tunables:
             raise StudyError(f"field 'tune.{key}': not a tunable parameter of '{train.kind}' studies; allowed: "
                              f"{', '.join(support.tunables)}")
-        convergent = support.tunables[key] in ("convergent", "schedule")
-        if not np.isfinite(value) or value <= 0 or (convergent and value >= 2):
-            raise StudyError(f"field 'tune.{key}': start value {value} must be {RANGES[support.tunables[key]]}")
+        _check_gain(f"tune.{key}", "start value", value, support.tunables[key])
+    for label, gains in spec.compare.items():
+        if not COMPARE_LABEL.fullmatch(label) or label in ("initial", "tuned"):
+            raise StudyError(f"field 'compare.{label}': a policy label is letters, digits and _ (not 'initial' or "
+                             "'tuned', the names of the tuning's own gains), 1 to 40 characters")
+        for key, value in gains.items():
+            if key not in spec.tune:
+                raise StudyError(f"field 'compare.{label}.{key}': not a tuned gain; allowed: {', '.join(spec.tune)}")
+            _check_gain(f"compare.{label}.{key}", "value", value, support.tunables[key])
     schedules = [key for key in spec.tune if support.tunables[key] == "schedule"]
     if schedules and spec.optimizer.training_seeds > 1:
         raise StudyError(f"field 'optimizer.training_seeds': {spec.optimizer.training_seeds} runs, but "
@@ -207,6 +216,15 @@ def parse_tune(raw: dict, base_dir: Path | None = None, quick: bool = False):
     return spec, train, holdout
 
 
+COMPARE_LABEL = re.compile(r"[A-Za-z0-9_]{1,40}")  # a holdout.csv column prefix: <label>_<term>
+
+
+def _check_gain(field: str, what: str, value, constraint: str):
+    convergent = constraint in ("convergent", "schedule")
+    if not np.isfinite(value) or value <= 0 or (convergent and value >= 2):
+        raise StudyError(f"field '{field}': {what} {value} must be {RANGES[constraint]}")
+
+
 def builtin_tunes() -> dict[str, Path]:
     return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.toml"))}
 
@@ -227,15 +245,16 @@ def load_tune(path_or_name: str, quick: bool = False, overrides: dict | None = N
 
 
 # ------------------------------------------------------------------ parameters and objective
-def to_unconstrained(values: dict[str, float]) -> dict:
+def to_unconstrained(values: dict[str, float], exactly_constant: bool = False) -> dict:
     """theta from gain values (inverse of ``constrain``); a schedule's start value K gives the parameters
-    of a schedule that is K everywhere to first order (``schedule.constant``)."""
+    of a schedule that is K everywhere to first order (``schedule.constant``), or exactly (no hidden
+    weights: a constant policy to compare with)."""
     from ..core import schedule
 
     out = {}
     for key, v in values.items():
         if key in SCHEDULES:
-            out[key] = schedule.constant(float(v))
+            out[key] = schedule.constant(float(v), spread=0.0 if exactly_constant else schedule.SPREAD)
         else:
             out[key] = float(np.log(v / (2.0 - v))) if key in CONVERGENT_GAINS else float(v + np.log(-np.expm1(-v)))
     return out
@@ -502,7 +521,67 @@ def _evaluate(problem: "Problem", theta_start, theta) -> tuple[dict, dict]:
             rows[f"{label}_{which}"] = {**_scalar_terms(terms), "objective": float(J)}
             if which == "holdout":
                 per_scenario.update({f"{label}_{k}": _per_scenario(v) for k, v in terms.items()})
+    for label, th in compare_thetas(problem.spec).items():  # the [compare] policies: held-out only
+        J, terms = problem.evaluate_holdout(th)
+        per_scenario.update({f"{label}_{k}": _per_scenario(v) for k, v in terms.items()})
     return rows, per_scenario
+
+
+def _comparison_entry(spec: TuneSpec, per_scenario: dict) -> dict:
+    """summary.json's "comparison" (the [compare] policies, the initial and the tuned gains), if any."""
+    if not spec.compare:
+        return {}
+    policies = [*spec.compare, "initial", "tuned"]
+    return {"comparison": comparison(per_scenario, policies), "paired_objective": paired_objective(per_scenario, policies)}
+
+
+def compare_thetas(spec: TuneSpec) -> dict:
+    """theta of each ``[compare]`` policy: its gains, the others at [tune]'s start values."""
+    return {label: {k: np.asarray(v) for k, v in to_unconstrained({**spec.tune, **gains}, exactly_constant=True).items()}
+            for label, gains in spec.compare.items()}
+
+
+def comparison(per_scenario: dict, policies) -> dict:
+    """{policy: {term: held-out mean (the passivity margin: its minimum)}} from holdout.csv's columns."""
+    terms = [k[len("initial_"):] for k in per_scenario if k.startswith("initial_")]
+    terms = sorted(terms, key=lambda t: t != "objective")  # the objective first
+    reduce = lambda term, v: float(np.min(v) if term == "min_passivity_margin" else np.mean(v))  # noqa: E731
+    return {p: {t: reduce(t, per_scenario[f"{p}_{t}"]) for t in terms if f"{p}_{t}" in per_scenario} for p in policies}
+
+
+def paired_objective(per_scenario: dict, policies, resamples: int = 2000) -> dict:
+    """The tuned gains against each other policy, scenario by scenario on the held-out set: the share of
+    scenarios where the tuned objective is lower, the mean difference (tuned - other) and its 95 %
+    bootstrap interval (resampling scenarios, seed 0): whether "tuned beats it" is more than chance."""
+    rng = np.random.default_rng(0)
+    tuned = np.asarray(per_scenario["tuned_objective"], float)
+    out = {}
+    for policy in policies:
+        if policy == "tuned":
+            continue
+        diff = tuned - np.asarray(per_scenario[f"{policy}_objective"], float)
+        means = diff[rng.integers(0, diff.size, (resamples, diff.size))].mean(axis=1)
+        out[policy] = {"tuned_lower_fraction": float(np.mean(diff < 0)), "mean_difference": float(diff.mean()),
+                       "ci95": [float(np.quantile(means, 0.025)), float(np.quantile(means, 0.975))]}
+    return out
+
+
+def comparison_markdown(table: dict, paired: dict, name: str, scenarios: int) -> bytes:
+    """comparison.md: one row a policy, one column a term (held-out means; the margin's minimum), and
+    the tuned gains' paired objective differences."""
+    terms = list(next(iter(table.values())))
+    lines = [f"# {name}: policies on the {scenarios} held-out scenarios (exact PC law)", "",
+             "Means over the held-out scenarios (`min_passivity_margin`: the minimum); lower is better for every "
+             "term but the margin. `initial` and `tuned` are the tuning's own gains, the others its `[compare]` "
+             "policies. Per scenario: holdout.csv; figure: comparison.png.", "",
+             "| policy | " + " | ".join(terms) + " |", "|---|" + "---|" * len(terms)]
+    lines += [f"| {p} | " + " | ".join(f"{row[t]:.4g}" for t in terms) + " |" for p, row in table.items()]
+    lines += ["", "The tuned gains against each policy, scenario by scenario (objective, tuned - other; 95 % "
+              "bootstrap interval of the mean over scenarios: an interval containing 0 is no evidence either way):", "",
+              "| against | tuned lower in | mean difference | 95 % interval |", "|---|---|---|---|"]
+    lines += [f"| {p} | {100 * r['tuned_lower_fraction']:.0f} % | {r['mean_difference']:.4g} | "
+              f"[{r['ci95'][0]:.4g}, {r['ci95'][1]:.4g}] |" for p, r in paired.items()]
+    return ("\n".join(lines) + "\n").encode()
 
 
 def _per_scenario(values) -> np.ndarray:
@@ -514,16 +593,23 @@ def _per_scenario(values) -> np.ndarray:
 HOLDOUT = "holdout.csv"  # every held-out scenario's objective and terms, initial and tuned gains
 
 
-def _holdout_files(per_scenario: dict) -> dict[str, bytes]:
-    """holdout.csv and holdout_before_after.png: the held-out distribution before and after tuning."""
+def _holdout_files(spec: TuneSpec, per_scenario: dict) -> dict[str, bytes]:
+    """holdout.csv and holdout_before_after.png: the held-out distribution before and after tuning; with
+    ``[compare]`` policies, comparison.md and comparison.png beside them."""
     from ..io import plots
 
     buf = io.StringIO()
     writer = csv.writer(buf)
     writer.writerow(["scenario", *per_scenario])
-    writer.writerows([i, *(repr(float(v[i])) for v in per_scenario.values())]
-                     for i in range(len(next(iter(per_scenario.values())))))
-    return {HOLDOUT: buf.getvalue().encode(), "holdout_before_after.png": plots.encode(plots.holdout_figure(per_scenario))}
+    n = len(next(iter(per_scenario.values())))
+    writer.writerows([i, *(repr(float(v[i])) for v in per_scenario.values())] for i in range(n))
+    files = {HOLDOUT: buf.getvalue().encode(), "holdout_before_after.png": plots.encode(plots.holdout_figure(per_scenario))}
+    if spec.compare:
+        policies = [*spec.compare, "initial", "tuned"]
+        files["comparison.md"] = comparison_markdown(comparison(per_scenario, policies),
+                                                     paired_objective(per_scenario, policies), spec.name, n)
+        files["comparison.png"] = plots.encode(plots.comparison_figure(per_scenario, policies))
+    return files
 
 
 def _combine_seeds(spec: TuneSpec, train, results: list, histories: list, problem: "Problem", out_dir: Path) -> dict:
@@ -546,13 +632,14 @@ def _combine_seeds(spec: TuneSpec, train, results: list, histories: list, proble
                   "holdout_improves": r["tuned_beats_initial_on_holdout"]} for k, r in enumerate(results)],
         "spread": {**{k: _spread([r["tuned_gains"][k] for r in results]) for k in spec.tune},
                    "tuned_holdout_objective": _spread(holdout_objectives)},
+        **_comparison_entry(spec, per_scenario),
     }
     from ..io import plots
 
     labelled = {f"seed {train.seed + k}": history for k, history in enumerate(histories)}
     files = {"summary.json": strict_json(summary) + b"\n",
              "tuning.png": plots.encode(plots.tuning_figure(labelled, sorted(median))),
-             **_before_after(spec, problem, theta_start, theta_median), **_holdout_files(per_scenario)}
+             **_before_after(spec, problem, theta_start, theta_median), **_holdout_files(spec, per_scenario)}
     for name, data in files.items():
         atomic_write(out_dir / name, data)
     return summary
@@ -623,6 +710,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
         "training_loss_last": history[-1]["loss"] if history else None,
         "evaluation": rows,
         "tuned_beats_initial_on_holdout": rows["tuned_holdout"]["objective"] < rows["initial_holdout"]["objective"],
+        **_comparison_entry(spec, per_scenario),
         "timing": _timing(seconds, evaluation_s),
     }
     files = {"summary.json": strict_json(result) + b"\n", "history.csv": _history_csv(history)}
@@ -630,7 +718,7 @@ def finalize(spec: TuneSpec, problem: Problem, theta_start, theta, history, out_
 
     files["tuning.png"] = plots.encode(plots.tuning_figure(history, sorted(tuned)))
     files.update(_before_after(spec, problem, theta_start, theta))
-    files.update(_holdout_files(per_scenario))
+    files.update(_holdout_files(spec, per_scenario))
     for name, data in files.items():
         atomic_write(Path(out_dir) / name, data)
     return result
@@ -670,7 +758,7 @@ def _history_csv(history: list[dict]) -> bytes:
     return buf.getvalue().encode()
 
 
-BEFORE_AFTER = "before_after.npz"  # the traces of before_after.png, "initial/<field>" and "tuned/<field>"
+BEFORE_AFTER = "before_after.npz"  # the traces of before_after.png, "<policy>/<field>" (initial, tuned, [compare])
 
 
 def _before_after(spec, problem: Problem, theta_start, theta) -> dict[str, bytes]:
@@ -682,12 +770,32 @@ def _before_after(spec, problem: Problem, theta_start, theta) -> dict[str, bytes
 
     loop = problem.holdout_loop._replace(config=problem.holdout_config._replace(record_every=10))
     first = jax.tree.map(lambda x: x[0], problem.holdout_params)
-    traces = {label: problem.support.trajectory(loop, first, constrain(th))
-              for label, th in (("initial", theta_start), ("tuned", theta))}
+    policies = {**compare_thetas(spec), "initial": theta_start, "tuned": theta}
+    traces = {label: problem.support.trajectory(loop, first, constrain(th)) for label, th in policies.items()}
     buf = io.BytesIO()
     np.savez_compressed(buf, **{f"{label}/{k}": v for label, trace in traces.items() for k, v in trace.items()})
-    return {"before_after.png": plots.encode(problem.support.figure(traces, before_after_title(spec.name))),
-            BEFORE_AFTER: buf.getvalue()}
+    files = {"before_after.png": plots.encode(problem.support.figure(traces, before_after_title(spec.name))),
+             BEFORE_AFTER: buf.getvalue()}
+    schedules = [k for k in theta if k in SCHEDULES]
+    if schedules and problem.support.schedule_inputs is not None:  # what the learned gains do
+        typical = problem.support.schedule_inputs(traces["tuned"], first)
+        record = {name: {"typical_inputs": typical[name],
+                         "policies": {label: np.asarray(th[name]).tolist() for label, th in policies.items()}}
+                  for name in schedules}
+        files[SCHEDULE] = strict_json(record) + b"\n"
+        files["schedule.png"] = plots.encode(schedule_figure(record))
+    return files
+
+
+SCHEDULE = "schedule.json"  # per learned schedule: its parameters per policy and its inputs' typical values
+
+
+def schedule_figure(record: dict):
+    """schedule.png from schedule.json's content: one row of panels a learned schedule."""
+    from ..io import plots
+
+    return plots.schedule_figure({name: ({k: np.asarray(v) for k, v in entry["policies"].items()}, entry["typical_inputs"])
+                                  for name, entry in record.items()})
 
 
 def before_after_title(name: str) -> str:

@@ -258,21 +258,85 @@ def holdout_figure(per_scenario: dict) -> "Figure":
     return fig
 
 
+def comparison_figure(per_scenario: dict, policies: list[str]) -> "Figure":
+    """Policies on the held-out set (a tuning's ``[compare]``, initial and tuned gains): per term, each
+    policy's distribution over the scenarios (box: quartiles; whiskers: 5-95 %; dot: mean).
+    ``per_scenario``: holdout.csv's columns, "<policy>_<term>" -> array."""
+    terms = [k[len("initial_"):] for k in per_scenario if k.startswith("initial_")]
+    terms = [t for t in terms if all(f"{p}_{t}" in per_scenario for p in policies)]
+    cols = min(4, len(terms))
+    rows = -(-len(terms) // cols)
+    fig, axes = _subplots(rows, cols, figsize=(3.6 * cols, 3.4 * rows), squeeze=False)
+    for ax, term in zip(axes.ravel(), terms):
+        data = [np.asarray(per_scenario[f"{p}_{term}"], float) for p in policies]
+        ax.boxplot(data, whis=(5, 95), showfliers=False)
+        ax.plot(range(1, len(policies) + 1), [np.mean(d) for d in data], "o", ms=4, color="k")
+        ax.set_xticks(range(1, len(policies) + 1), policies, rotation=30, ha="right", fontsize=8)
+        ax.set_title(term, fontsize=9)
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(terms):]:
+        ax.set_visible(False)
+    n = len(next(iter(per_scenario.values())))
+    fig.suptitle(f"policies on the {n} held-out scenarios, exact PC law (lower is better but for the margin)")
+    fig.tight_layout()
+    return fig
+
+
+def schedule_figure(schedules: dict) -> "Figure":
+    """What learned gain schedules do (core.schedule): per schedule (a row), the gain against each of its
+    inputs from 0 to 4x its typical value, the others held at theirs (physical: drift, energy, force,
+    delay in steps, e.g. the medians along a held-out run; dotted lines), one curve per labelled
+    parameter set.
+    ``schedules``: {name: ({label: parameters}, {feature: typical value})}."""
+    import jax.numpy as jnp
+
+    from ..core import schedule
+
+    names = schedule.FEATURES
+    fig, axes = _subplots(len(schedules), len(names), figsize=(3.6 * len(names), 3.4 * len(schedules)), squeeze=False)
+    for row, (gain_name, (policies, typical)) in zip(axes, schedules.items()):
+        for ax, name in zip(row, names):
+            label, low, high = schedule.FEATURE_AXES[name]
+            # around the operating point: up to 4x its typical value (the default range where that is 0)
+            values = np.linspace(low, 4.0 * typical[name] if typical[name] > 0 else high, 201)
+            for policy, theta in policies.items():
+                point = {**typical, name: values}
+                inputs = jnp.stack(jnp.broadcast_arrays(*schedule.feature_values(**point)), axis=-1)
+                ax.plot(values, np.asarray(schedule.gain(jnp.asarray(theta), inputs)), label=policy)
+            ax.axvline(typical[name], color="k", ls=":", lw=0.8)
+            ax.set_xlabel(label)
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3)
+        row[0].set_ylabel(f"{gain_name}: gain in (0, 2) (3.49)")
+        row[0].legend(fontsize=7)
+    fig.suptitle("learned gains against each input (0 to 4x its typical value), the others at their typical values (dotted)")
+    fig.tight_layout()
+    return fig
+
+
 def before_after_figure(traces: dict, title: str) -> "Figure":
-    """Master/slave positions and slave forces of one scenario, for each labelled run (first DoF)."""
-    fig, axes = _subplots(3, 1, figsize=(8, 8), sharex=True)
+    """Master/slave positions and slave forces of one scenario, for each labelled run (first DoF); where
+    the runs' compensator gains differ (a learned schedule), K(t) in a fourth panel."""
+    gains = [tr["drift_gain"] for tr in traces.values() if "drift_gain" in tr]
+    with_gain = len(gains) > 1 and any(not np.array_equal(g, gains[0]) for g in gains[1:])
+    fig, axes = _subplots(3 + with_gain, 1, figsize=(8, 8 + 2.5 * with_gain), sharex=True)
     for label, tr in traces.items():  # tr: field name -> recorded array
         t = tr["t"]
         line, = axes[0].plot(t, tr["x_slave"][:, 0], label=f"slave ({label})")
         axes[0].plot(t, tr["x_master"][:, 0], ":", color=line.get_color(), lw=0.8, label=f"master ({label})")
         axes[1].plot(t, tr["drift"][:, 0], label=label)
         axes[2].plot(t, tr["force_slave"][:, 0], lw=0.8, label=label)
+        if with_gain:
+            axes[3].plot(t, tr["drift_gain"], lw=0.8, label=label)
     rotary = next(iter(traces.values()))["x_master"].shape[-1] == 1  # the 1-DoF task is rotary (config.SimSpec.dof)
     unit_x, unit_f, force = ("rad", "N m", "torque") if rotary else ("m", "N", "force")
     axes[0].set_ylabel(f"(a) position [{unit_x}]")
     axes[1].set_ylabel(f"(b) drift x_err [{unit_x}]")
     axes[2].set_ylabel(f"(c) slave {force} [{unit_f}]")
-    axes[2].set_xlabel("time [s]")
+    if with_gain:
+        axes[3].set_ylabel("(d) compensator gain K")
+        axes[3].set_yscale("log")
+    axes[-1].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
@@ -284,7 +348,9 @@ def before_after_figure(traces: dict, title: str) -> "Figure":
 def se3_before_after_figure(traces: dict, title: str) -> "Figure":
     """SE(3) tuning: slave and master x positions, position and rotation drift, slave force norm of one
     scenario, for each labelled run (``se3_teleop.Output`` fields as numpy)."""
-    fig, axes = _subplots(4, 1, figsize=(8, 10), sharex=True)
+    gains = [tr["comp_gains"] for tr in traces.values() if "comp_gains" in tr]
+    with_gain = len(gains) > 1 and any(not np.array_equal(g, gains[0]) for g in gains[1:])
+    fig, axes = _subplots(4 + with_gain, 1, figsize=(8, 10 + 2.5 * with_gain), sharex=True)
     for label, tr in traces.items():
         t = tr["t"]
         line, = axes[0].plot(t, tr["p_slave"][:, 0], label=f"slave x ({label})")
@@ -292,7 +358,13 @@ def se3_before_after_figure(traces: dict, title: str) -> "Figure":
         axes[1].plot(t, 1e3 * tr["pos_drift"], label=label)
         axes[2].plot(t, 1e3 * tr["rot_drift"], label=label)
         axes[3].plot(t, np.linalg.norm(tr["wrench_slave"][:, 3:], axis=-1), lw=0.8, label=label)
-    for ax, label in zip(axes, ["(a) position [m]", "(b) |p_E| [mm]", "(c) angle(R_E) [mrad]", "(d) |f_s| [N]"]):
+        if with_gain:  # a learned schedule: k_R (solid) and K_T (dashed) over time
+            line, = axes[4].plot(t, tr["comp_gains"][:, 0], lw=0.8, label=f"k_R ({label})")
+            axes[4].plot(t, tr["comp_gains"][:, 1], "--", color=line.get_color(), lw=0.8, label=f"K_T ({label})")
+    labels = ["(a) position [m]", "(b) |p_E| [mm]", "(c) angle(R_E) [mrad]", "(d) |f_s| [N]", "(e) k_R, K_T"]
+    if with_gain:
+        axes[4].set_yscale("log")
+    for ax, label in zip(axes, labels):
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)

@@ -74,7 +74,9 @@ class TuneSupport(NamedTuple):
     law; ``figure({label: trajectory}, title) -> matplotlib Figure``; ``relaxation``: the loop has a smooth PC relaxation
     (``optimizer.temperature``); ``rotation``: the objective has rotational drift terms; ``configure(loop,
     tuned names) -> loop``: the loop's static switches for what is tuned (a "schedule" tunable, an array
-    of parameters inside (3.49) by its own construction, needs its branch of the loop compiled in)."""
+    of parameters inside (3.49) by its own construction, needs its branch of the loop compiled in);
+    ``schedule_inputs(trajectory, params) -> {tunable: {feature: value}}``: typical physical values of
+    each schedule's inputs along one recorded run (core.schedule.FEATURES), where the kind has schedules."""
 
     tunables: Mapping[str, str]
     objective: Callable
@@ -83,6 +85,7 @@ class TuneSupport(NamedTuple):
     relaxation: bool = False
     rotation: bool = False
     configure: Callable = lambda loop, names: loop
+    schedule_inputs: Callable | None = None
 
 
 def energy_verdicts():

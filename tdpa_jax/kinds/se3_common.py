@@ -162,6 +162,10 @@ def program(sweep, study, case_builder, make_slave, leaf_fields=LEAF_FIELDS, vec
 
 
 # ----------------------------------------------------------------------------- tuning
+# the SE(3) compensator's learned schedules: tunable -> the params field (and the config switch) of se3_teleop
+SCHEDULE_FIELDS = {"k_R_schedule": "schedule_rot", "K_T_schedule": "schedule_trans"}
+
+
 def with_gains(params, gains: dict, leaf_fields: dict):
     """One scenario's params with tuned gains set: k_R, K_T (scalar, K_T I_3) of (3.39)-(3.40), and
     slave gains by their case-field names (``leaf_fields``: field -> parameter path(s))."""
@@ -172,6 +176,8 @@ def with_gains(params, gains: dict, leaf_fields: dict):
             params = params._replace(k_rot=jnp.asarray(value, params.k_rot.dtype))
         elif name == "K_T":
             params = params._replace(K_trans=value * jnp.eye(3, dtype=params.K_trans.dtype))
+        elif name in SCHEDULE_FIELDS:  # a learned schedule's parameters (core.schedule)
+            params = params._replace(**{SCHEDULE_FIELDS[name]: value})
         else:
             for path in _paths(leaf_fields[name]):
                 leaf = getattr_path(params, path)
@@ -218,8 +224,10 @@ def loop_objective(slave, config, params, weights, segment: int | None = None):
         "passivity": jnp.maximum(-state.metrics.min_passivity_margin, 0.0),
     }
     J = sum(getattr(weights, k) * v for k, v in terms.items())
+    # reported beside the weighted terms (the policy comparison of a tuning, comparison.md)
     terms.update(peak_force_slave=state.metrics.peak_force_slave, peak_force_master=state.metrics.peak_force_master,
-                 min_passivity_margin=state.metrics.min_passivity_margin)
+                 min_passivity_margin=state.metrics.min_passivity_margin,
+                 pc_fraction_master=state.metrics.pc_steps_master / n, pc_fraction_slave=state.metrics.pc_steps_slave / n)
     return J, terms
 
 
@@ -246,8 +254,25 @@ def tune_support(leaf_fields: dict, slave_tunables: tuple[str, ...]) -> TuneSupp
 
         return plots.se3_before_after_figure(traces, title)
 
-    return TuneSupport(tunables={"k_R": "convergent", "K_T": "convergent", **{k: "positive" for k in slave_tunables}},
-                       objective=objective, trajectory=trajectory, figure=figure, rotation=True)
+    def configure(loop, names):  # the learned schedules' branches compiled in where they are tuned
+        return loop._replace(config=loop.config._replace(**{SCHEDULE_FIELDS[k]: True for k in names if k in SCHEDULE_FIELDS}))
+
+    return TuneSupport(tunables={"k_R": "convergent", "K_T": "convergent", **dict.fromkeys(SCHEDULE_FIELDS, "schedule"),
+                                 **{k: "positive" for k in slave_tunables}},
+                       objective=objective, trajectory=trajectory, figure=figure, rotation=True, configure=configure,
+                       schedule_inputs=schedule_inputs)
+
+
+def schedule_inputs(trajectory, params) -> dict:
+    """Typical values of the SE(3) schedules' inputs along a recorded run, per tunable: the medians of
+    |phi_E| (k_R) or |p_E| (K_T), of the slave PO's residual and of the master force, and the forward
+    channel's nominal delay in steps."""
+    forward = params.forward
+    common = {"energy": float(np.median(trajectory["margin_slave"])),
+              "force": float(np.median(np.linalg.norm(trajectory["wrench_master"][:, 3:], axis=-1))),
+              "delay": float(np.asarray(forward.delay_steps) + 0.5 * np.asarray(forward.jitter_steps))}
+    return {"k_R_schedule": {"drift": float(np.median(trajectory["rot_drift"])), **common},
+            "K_T_schedule": {"drift": float(np.median(trajectory["pos_drift"])), **common}}
 
 
 def sweep_support(case_builder, make_slave, slave_leaf_fields, metrics=SUMMARY_METRICS, report=REPORT,

@@ -145,8 +145,10 @@ def objective(config, params, weights, segment=None):
         "passivity": jnp.maximum(-s.min_passivity_margin, 0.0),
     }
     J = sum(getattr(weights, k) * v for k, v in terms.items())
+    # reported beside the weighted terms (the policy comparison of a tuning, comparison.md)
     terms.update(peak_slave_force=s.peak_slave_force, peak_master_force=s.peak_master_force,
-                 min_passivity_margin=s.min_passivity_margin)
+                 min_passivity_margin=s.min_passivity_margin, pc_fraction_master=s.pc_fraction_master,
+                 pc_fraction_slave=s.pc_fraction_slave, energy_injected=s.energy_injected)
     return J, terms
 
 
@@ -162,6 +164,18 @@ def _trajectory(loop, params, gains):
     params = apply_gains(params, gains, loop.config.dof)
     out = jax.jit(teleop.rollout, static_argnums=0)(loop.config, params)[2]
     return {k: np.asarray(v) for k, v in out._asdict().items()}
+
+
+def _schedule_inputs(trajectory, params):
+    """Typical values of core.schedule's inputs along a recorded run (per tunable): the medians of |x_err|_max, the
+    slave PO's residual and |F_m|_max, and the forward channel's nominal delay in steps (the received
+    sample's age without loss)."""
+    size = lambda x: np.abs(np.asarray(x)).reshape(len(x), -1).max(axis=1)  # noqa: E731
+    residual = np.asarray(trajectory["margin_slave"]).reshape(len(trajectory["margin_slave"]), -1).sum(axis=1)
+    forward = params.forward
+    return {"K_schedule": {"drift": float(np.median(size(trajectory["drift"]))), "energy": float(np.median(residual)),
+                           "force": float(np.median(size(trajectory["force_master"]))),
+                           "delay": float(np.asarray(forward.delay_steps) + 0.5 * np.asarray(forward.jitter_steps))}}
 
 
 def _study_figures(study, rows, traj):
@@ -202,5 +216,5 @@ KIND = StudyKind(
         categorical=CATEGORICAL,
     ),
     tune=TuneSupport(tunables=TUNABLES, objective=_tune_objective, trajectory=_trajectory, figure=_figure, relaxation=True,
-                     configure=_configure),
+                     configure=_configure, schedule_inputs=_schedule_inputs),
 )

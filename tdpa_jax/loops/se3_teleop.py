@@ -54,7 +54,7 @@ import jax
 import jax.numpy as jnp
 
 from ..devices import cartesian
-from ..core import channel, drift, geometric_pd, lie, passivity, verdicts
+from ..core import channel, drift, geometric_pd, lie, passivity, schedule, verdicts
 from ..core.numerics import safe_norm, safe_sqrt
 from ..core.scanning import recorded_scan
 
@@ -68,6 +68,8 @@ class SE3TeleopConfig(NamedTuple):
     coupled: bool = True  # coupled PO-PC (3.17)-(3.24); False: concatenated per DoF (3.13)-(3.16)
     master_filter: bool = False  # the proxy + spring-damper between the network and the master
     random_channel: bool = True  # False: no loss/jitter anywhere in the batch, skip the per-packet draws
+    schedule_rot: bool = False  # k_R(k) from core.schedule with params.schedule_rot (else the constant k_rot)
+    schedule_trans: bool = False  # K_T(k) I from core.schedule with params.schedule_trans
 
 
 class SlavePD(NamedTuple):
@@ -95,6 +97,8 @@ class SE3TeleopParams(NamedTuple):
     forward: channel.ChannelParams
     backward: channel.ChannelParams
     master_filter: MasterFilterParams  # used when SE3TeleopConfig.master_filter
+    schedule_rot: Any = None  # (schedule.size(),) learned k_R(k), used when SE3TeleopConfig.schedule_rot
+    schedule_trans: Any = None  # (schedule.size(),) learned K_T(k), used when SE3TeleopConfig.schedule_trans
 
 
 class SlaveSense(NamedTuple):
@@ -216,6 +220,8 @@ class Output(NamedTuple):
     v_ref: jnp.ndarray  # D V_sd, the slave termination's flow after the admittance PC
     wrench_port_slave: jnp.ndarray  # wrench_D, the slave port's effort in D (``port_maps``), paired with v_ref
     stored_energy: jnp.ndarray  # E_mech at the start of this step
+    comp_gains: jnp.ndarray  # (2,) k_R and K_T[0, 0] of this step's V_ad (a learned schedule's values)
+    margin_slave: jnp.ndarray  # the slave PO's W + dissipated after this step (summed over DoFs)
 
 
 class Summary(NamedTuple):
@@ -339,7 +345,8 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
                                                       params.backward, random)
     # 2. ports; the compensator twist (D~ frame) mapped into D by Ad_{g_E}^-1 (3.37)
     port_m = passivity.update_port(state.port_master, passivity.port_power(force_hat, v_master, coupled), dt)
-    v_drift_comp = drift.se3_velocity(g_drift, params.k_rot, params.K_trans, dt)
+    k_rot, K_trans = compensator_gains(config, params, state, g_drift)
+    v_drift_comp = drift.se3_velocity(g_drift, k_rot, K_trans, dt)
     v_in = ports.delayed_to_ref_twist @ (v_delayed + v_drift_comp)
     port_s = passivity.update_port(state.port_slave, -passivity.port_power(wrench_ref, v_in, coupled), dt)
     # 3. energies
@@ -416,8 +423,29 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
         pos_drift=pos_drift, rot_drift=rot_drift, drift_prev=g_drift, drift_now=g_drift_now,
         v_delayed=v_delayed, v_drift_comp=v_drift_comp, pc_active_master=pc_on_m, pc_active_slave=jnp.any(pc_s.active),
         v_port_master=v_master, wrench_port=wrench_port, v_ref=V_ref, wrench_port_slave=wrench_ref, stored_energy=e_stored,
+        comp_gains=jnp.stack([k_rot, K_trans[0, 0]]), margin_slave=port_s.residual.sum(),
     )
     return new_state, out
+
+
+def compensator_gains(config: SE3TeleopConfig, params: SE3TeleopParams, state: State, g_drift: lie.SE3):
+    """k_R and K_T of (3.39)-(3.40) this step: the params' constants, or where the config says so the
+    learned core.schedule gains (inside (3.49) for any parameters), each from its own part of the last
+    g_E (|phi_E| for k_R, |p_E| for K_T), the slave PO's residual, the master wrench the operator felt
+    and the received sample's age."""
+    k_rot, K_trans = params.k_rot, params.K_trans
+    if not (config.schedule_rot or config.schedule_trans):
+        return k_rot, K_trans
+    dtype = K_trans.dtype
+    age = (state.k - state.forward.held_stamp).astype(dtype)
+    residual, force = state.port_slave.residual, state.wrench_master[3:]
+    if config.schedule_rot:
+        inputs = schedule.features(lie.so3_log(g_drift.R), residual, force, age)
+        k_rot = schedule.gain(params.schedule_rot, inputs)
+    if config.schedule_trans:
+        inputs = schedule.features(g_drift.p, residual, force, age)
+        K_trans = schedule.gain(params.schedule_trans, inputs) * jnp.eye(3, dtype=dtype)
+    return k_rot, K_trans
 
 
 def summarize(state: State, config: SE3TeleopConfig) -> Summary:
