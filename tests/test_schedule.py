@@ -135,6 +135,7 @@ def test_bad_schedule_tuning_configs_are_named_before_compiling():
                          ({"optimizer": {**raw["optimizer"], "training_seeds": 3}}, "training_seeds': 3 runs"),
                          ({"compare": {"tuned": {"K_schedule": 0.1}}}, "compare.tuned': a policy label"),
                          ({"compare": {"a b": {"K_schedule": 0.1}}}, "compare.a b': a policy label"),
+                         ({"compare": {"initial_K": {"K_schedule": 0.1}}}, "compare.initial_K': a policy label"),
                          ({"compare": {"x": {"K": 0.1}}}, "compare.x.K': not a tuned gain; allowed: K_schedule"),
                          ({"compare": {"x": {"K_schedule": 0.0}}}, r"compare.x.K_schedule': value 0.0 must be in \(0, 2\)")):
         bad = copy.deepcopy(raw)

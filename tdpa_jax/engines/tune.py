@@ -186,9 +186,11 @@ def parse_tune(raw: dict, base_dir: Path | None = None, quick: bool = False):
                              f"{', '.join(support.tunables)}")
         _check_gain(f"tune.{key}", "start value", value, support.tunables[key])
     for label, gains in spec.compare.items():
-        if not COMPARE_LABEL.fullmatch(label) or label in ("initial", "tuned"):
+        # holdout.csv's columns are <policy>_<term>, and the terms are read off the initial_ columns
+        if not COMPARE_LABEL.fullmatch(label) or label in ("initial", "tuned") or label.startswith("initial_"):
             raise StudyError(f"field 'compare.{label}': a policy label is letters, digits and _ (not 'initial' or "
-                             "'tuned', the names of the tuning's own gains), 1 to 40 characters")
+                             "'tuned', the names of the tuning's own gains, nor starting with 'initial_'), 1 to 40 "
+                             "characters")
         for key, value in gains.items():
             if key not in spec.tune:
                 raise StudyError(f"field 'compare.{label}.{key}': not a tuned gain; allowed: {', '.join(spec.tune)}")
