@@ -146,15 +146,23 @@ def test_bad_schedule_tuning_configs_are_named_before_compiling():
 
 @pytest.mark.slow
 def test_tdpa_jax_tune_learns_a_schedule_and_reports_it(tmp_path):
-    """The built-in schedule tuning, quick: reverse mode (49 parameters), the training objective falls,
-    summary.json holds the learned parameters, the held-out runs stay passive and every K(k) the loop
+    """The built-in schedule tuning, quick: reverse mode (49 parameters), the training objective falls, a
+    killed run resumes to the same schedule, summary.json holds the learned parameters, the held-out runs stay passive and every K(k) the loop
     used on the held-out scenario 0 is inside (3.49)."""
     import json
 
     from tdpa_jax.engines import tune
 
     spec, train, holdout = tune.load_tune("tune-1dof-wall-schedule", quick=True)
-    result = tune.run_tune(spec, train, holdout, tmp_path, progress=False)
+    problem = tune.Problem(spec, train, holdout)
+    result = tune.run_tune(spec, train, holdout, tmp_path, progress=False, problem=problem)
+    # killed after two iterations (a checkpoint each) and rerun: the same schedule and history as uninterrupted
+    every = spec.model_copy(update={"optimizer": spec.optimizer.model_copy(update={"checkpoint_every": 1})})
+    assert tune.run_tune(every, train, holdout, tmp_path / "killed", progress=False, problem=problem,
+                         stop_after=2) == {"stopped_at": 2}
+    resumed = tune.run_tune(every, train, holdout, tmp_path / "killed", progress=False, problem=problem)
+    assert resumed["tuned_schedules"] == result["tuned_schedules"]
+    assert (tmp_path / "killed" / "history.csv").read_bytes() == (tmp_path / "history.csv").read_bytes()
     assert result["gradient_mode"] == "reverse"
     assert result["training_loss_last"] < result["training_loss_first"]
     learned = np.asarray(result["tuned_schedules"]["K_schedule"])
