@@ -344,6 +344,10 @@ def _tune(args) -> int:
     ev = result["evaluation"]
     print(f"tuned {result['tuned_gains']} (from {result['initial_gains']}); held-out objective "
           f"{ev['initial_holdout']['objective']:.4g} -> {ev['tuned_holdout']['objective']:.4g}; results in {args.out}")
+    if "comparison" in result:  # the [compare] policies on the same held-out scenarios
+        print("held-out objective per policy: " + ", ".join(f"{policy} {row['objective']:.4g}"
+                                                            for policy, row in result["comparison"].items())
+              + " (comparison.md)")
     return 0
 
 

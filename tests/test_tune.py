@@ -168,10 +168,14 @@ def test_cli_tune_runs_and_names_bad_input(tmp_path):
     text = (ROOT / "tdpa_jax" / "studies" / "tune" / "tune-1dof-wall.toml").read_text()
     text = text.replace("scenarios = 64", "scenarios = 2").replace("duration = 2.0", "duration = 0.3")
     text = text.replace("duration = 8.0", "duration = 0.3").replace("steps = 40", "steps = 2")
+    text += "\n[compare]\nfixed = { K = 0.01 }\n"  # a constant policy beside the three seeds' median
     (tmp_path / "t.toml").write_text(text)
     res = run_cli("tune", "t.toml", "--out", "out", "--no-progress", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    assert json.loads((tmp_path / "out" / "summary.json").read_text())["iterations"] == 2
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["iterations"] == 2 and list(summary["comparison"]) == ["fixed", "initial", "tuned"]
+    assert f"fixed {summary['comparison']['fixed']['objective']:.4g}" in res.stdout
+    assert (tmp_path / "out" / "comparison.md").exists() and (tmp_path / "out" / "comparison.png").exists()
     (tmp_path / "bad.toml").write_text(text.replace("K = 0.0025", "K = 3.0"))
     res = run_cli("tune", "bad.toml", "--out", "bad", cwd=tmp_path)
     assert res.returncode == 2 and "tune.K" in res.stderr and not (tmp_path / "bad").exists()
