@@ -3,7 +3,8 @@
   python3 bench/experiments/observer_variants.py
 
 cumulative W = E_in^remote - E_out + E_PC or recursive (passivity.observe), each with the PCs acting on
-any W < 0 or only on W < -0.25 passivity_tolerance (the loops' rounding allowance). Prints each case's PC
+any W < 0 or only on W < -verdicts.pc_allowance (the loops' rounding allowance), and the recursive one
+with a 1e-15 J allowance (how little it takes to move the trajectories). Prints each case's PC
 activity and final drift, and the first step at which the master PC's activity departs from the
 cumulative, no-tolerance variant (the thesis's law read literally).
 """
@@ -22,7 +23,7 @@ from tdpa_jax.kinds import scenario  # noqa: E402
 from tdpa_jax.loops import teleop  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
-RECURSIVE, TOLERANCE = passivity.observe, verdicts.passivity_tolerance
+RECURSIVE, ALLOWANCE = passivity.observe, verdicts.pc_allowance
 
 
 def cumulative(port, energy_in_remote):
@@ -36,14 +37,16 @@ def main():
     params, axes = scenario.study_params(study)
     cfg = scenario.loop_config(study)
     runs = {}
-    for name, observer, allowance in (("cumulative", cumulative, 0.0), ("recursive", RECURSIVE, 0.0),
-                                      ("cumulative+tolerance", cumulative, 1.0), ("recursive+tolerance", RECURSIVE, 1.0)):
+    none = lambda e, dtype: 0.0 * ALLOWANCE(e, dtype)  # noqa: E731
+    tiny = lambda e, dtype: 1e-15 + 0.0 * ALLOWANCE(e, dtype)  # noqa: E731
+    for name, observer, allowance in (("cumulative", cumulative, none), ("recursive", RECURSIVE, none),
+                                      ("cumulative+tolerance", cumulative, ALLOWANCE),
+                                      ("recursive+tolerance", RECURSIVE, ALLOWANCE), ("recursive+1e-15 J", RECURSIVE, tiny)):
         # the loop looks both up at trace time; clear_caches forces a new trace for each variant
-        passivity.observe = observer
-        verdicts.passivity_tolerance = lambda e, dtype, a=allowance: a * TOLERANCE(e, dtype)
+        passivity.observe, verdicts.pc_allowance = observer, allowance
         jax.clear_caches()
         runs[name] = teleop.batched_rollout(cfg, params, axes)
-    passivity.observe, verdicts.passivity_tolerance = RECURSIVE, TOLERANCE
+    passivity.observe, verdicts.pc_allowance = RECURSIVE, ALLOWANCE
     names = [case.name for case in study.cases]
     reference = runs["cumulative"][1].pc_active_master
     for name, (summary, traj) in runs.items():

@@ -58,6 +58,12 @@ def feature_values(drift, energy, force, delay):
             jnp.log1p(jnp.maximum(delay, 0.0) / DELAY_SCALE))
 
 
+def nominal_age(channel_params) -> float:
+    """The received sample's age in steps without loss: the base delay plus half the jitter (a typical
+    value of the delay input, for ``io.plots.schedule_figure``)."""
+    return float(np.asarray(channel_params.delay_steps) + 0.5 * np.asarray(channel_params.jitter_steps))
+
+
 def features(drift, residual, force, delay_steps):
     """The network's inputs (len(FEATURES),) from the previous step's signals (see the module)."""
     # sizes as max-abs (no square to overflow float32 at 1e20), log1p-compressed: any finite signal maps

@@ -105,6 +105,12 @@ def passivity_tolerance(energy_scale, dtype):
     return jnp.maximum(ENERGY_FLOOR, ROUNDING_ULPS * jnp.finfo(dtype).eps * energy_scale)
 
 
+def pc_allowance(energy_scale, dtype):
+    """The deficit the loops' PCs let pass as rounding (``passivity.pc_gain``'s tolerance): a quarter of
+    ``passivity_tolerance``, so a run's margin stays well inside the verdict's."""
+    return 0.25 * passivity_tolerance(energy_scale, dtype)
+
+
 def all_finite(summary):
     """The loop's own finite flag and every floating summary value finite, per run (a value with more
     axes than the flag, such as the contacts, must be finite in every entry)."""

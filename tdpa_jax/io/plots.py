@@ -258,6 +258,12 @@ def holdout_figure(per_scenario: dict) -> "Figure":
     return fig
 
 
+def _gains_differ(traces: dict, field: str) -> bool:
+    """Whether the labelled runs used different compensator gains (a learned schedule among them)."""
+    gains = [tr[field] for tr in traces.values() if field in tr]
+    return len(gains) > 1 and any(not np.array_equal(g, gains[0]) for g in gains[1:])
+
+
 def comparison_figure(per_scenario: dict, policies: list[str]) -> "Figure":
     """Policies on the held-out set (a tuning's ``[compare]``, initial and tuned gains): per term, each
     policy's distribution over the scenarios (box: quartiles; whiskers: 5-95 %; dot: mean).
@@ -317,8 +323,7 @@ def schedule_figure(schedules: dict) -> "Figure":
 def before_after_figure(traces: dict, title: str) -> "Figure":
     """Master/slave positions and slave forces of one scenario, for each labelled run (first DoF); where
     the runs' compensator gains differ (a learned schedule), K(t) in a fourth panel."""
-    gains = [tr["drift_gain"] for tr in traces.values() if "drift_gain" in tr]
-    with_gain = len(gains) > 1 and any(not np.array_equal(g, gains[0]) for g in gains[1:])
+    with_gain = _gains_differ(traces, "drift_gain")
     fig, axes = _subplots(3 + with_gain, 1, figsize=(8, 8 + 2.5 * with_gain), sharex=True)
     for label, tr in traces.items():  # tr: field name -> recorded array
         t = tr["t"]
@@ -348,8 +353,7 @@ def before_after_figure(traces: dict, title: str) -> "Figure":
 def se3_before_after_figure(traces: dict, title: str) -> "Figure":
     """SE(3) tuning: slave and master x positions, position and rotation drift, slave force norm of one
     scenario, for each labelled run (``se3_teleop.Output`` fields as numpy)."""
-    gains = [tr["comp_gains"] for tr in traces.values() if "comp_gains" in tr]
-    with_gain = len(gains) > 1 and any(not np.array_equal(g, gains[0]) for g in gains[1:])
+    with_gain = _gains_differ(traces, "comp_gains")
     fig, axes = _subplots(4 + with_gain, 1, figsize=(8, 10 + 2.5 * with_gain), sharex=True)
     for label, tr in traces.items():
         t = tr["t"]

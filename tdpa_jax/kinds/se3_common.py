@@ -267,10 +267,11 @@ def schedule_inputs(trajectory, params) -> dict:
     """Typical values of the SE(3) schedules' inputs along a recorded run, per tunable: the medians of
     |phi_E| (k_R) or |p_E| (K_T), of the slave PO's residual and of the master force, and the forward
     channel's nominal delay in steps."""
-    forward = params.forward
+    from ..core import schedule
+
     common = {"energy": float(np.median(trajectory["margin_slave"])),
               "force": float(np.median(np.linalg.norm(trajectory["wrench_master"][:, 3:], axis=-1))),
-              "delay": float(np.asarray(forward.delay_steps) + 0.5 * np.asarray(forward.jitter_steps))}
+              "delay": schedule.nominal_age(params.forward)}
     return {"k_R_schedule": {"drift": float(np.median(trajectory["rot_drift"])), **common},
             "K_T_schedule": {"drift": float(np.median(trajectory["pos_drift"])), **common}}
 

@@ -172,10 +172,11 @@ def _schedule_inputs(trajectory, params):
     sample's age without loss)."""
     size = lambda x: np.abs(np.asarray(x)).reshape(len(x), -1).max(axis=1)  # noqa: E731
     residual = np.asarray(trajectory["margin_slave"]).reshape(len(trajectory["margin_slave"]), -1).sum(axis=1)
-    forward = params.forward
+    from ..core import schedule
+
     return {"K_schedule": {"drift": float(np.median(size(trajectory["drift"]))), "energy": float(np.median(residual)),
                            "force": float(np.median(size(trajectory["force_master"]))),
-                           "delay": float(np.asarray(forward.delay_steps) + 0.5 * np.asarray(forward.jitter_steps))}}
+                           "delay": schedule.nominal_age(params.forward)}}
 
 
 def _study_figures(study, rows, traj):

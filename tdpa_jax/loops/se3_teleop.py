@@ -353,8 +353,8 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     fwd, energy_in_master_rx = channel.energy_phase(fwd, fwd_packet, port_m.energy_in, k)
     bwd, energy_in_slave_rx = channel.energy_phase(bwd, bwd_packet, port_s.energy_in, k)
     # 4. PCs: impedance with the master-port inertia, admittance with the slave's Lambda^-1 (3.21)
-    # rounding-level deficits pass (see passivity.pc_gain): a quarter of the verdict's tolerance
-    rounding = 0.25 * verdicts.passivity_tolerance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
+    # rounding-level deficits pass (see passivity.pc_gain)
+    rounding = verdicts.pc_allowance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
     pc_m = passivity.pc_correction(observed_m, v_master, port_inertia, dt, coupled, rounding)
     wrench_port = -force_hat - pc_m.correction

@@ -202,8 +202,8 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     # 4. passivity observers and controllers
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
     tau = config.pc_temperature
-    # rounding-level deficits pass (see passivity.pc_gain): a quarter of the verdict's tolerance
-    rounding = 0.25 * verdicts.passivity_tolerance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
+    # rounding-level deficits pass (see passivity.pc_gain)
+    rounding = verdicts.pc_allowance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
     pc_m = passivity.pc_correction(observed_m, v_master, euclidean.device_metric(params.master), dt, coupled,
                                    rounding, tau)
     force_master, saturated_master = euclidean.saturate(-force_hat - pc_m.correction, params.master)
