@@ -4,6 +4,7 @@
 #   run(command="bash bench/gpu_kinds.sh tune", carry=[".whl"])    # tune-sam-teleop: seconds an iteration
 #   run(command="bash bench/gpu_kinds.sh plant", carry=[".whl"])   # issue 19: MuJoCo plant vs raw mjx.step
 #   run(command="bash bench/gpu_kinds.sh studies19", carry=[".whl"])  # issue 19: the SAM studies on both plants
+#   run(command="bash bench/gpu_kinds.sh sweep22", carry=[".whl"])  # issue 22 item 1: the 10^6-scenario 1-DoF sweep
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic and their dependencies).
 # Results go to $OUT (the device tool's output folder) and are copied into bench/results/ by hand.
 set -euo pipefail
@@ -54,5 +55,16 @@ studies19)
     python3 -m tdpa_jax run sam-robustness --out /tmp/sam-robustness -q
     mkdir -p "$OUT/sam-robustness"
     cp /tmp/sam-robustness/summary.json /tmp/sam-robustness/delay.png "$OUT/sam-robustness/" 2>/dev/null || true
+    ;;
+sweep22)
+    # issue 22 item 1: the 10^6-scenario x 10 s 1-DoF sweep as a user types it (wall, compile included), then
+    # chunked against one in-memory batch of the same total in the same process
+    start=$(date +%s.%N)
+    python3 -m tdpa_jax sweep mc-1dof-stability --out /tmp/mc1 --precision float32 --no-progress \
+        --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10
+    echo "mc-1dof-stability 1e6 x 10 s wall: $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
+    cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_summary.json" 2>/dev/null || true
+    python3 bench/bench_sweep.py --scenarios 1000000 --chunk-size 131072 --precision float32 \
+        --json "$OUT/${card}_sweep_1e6_f32.json"
     ;;
 esac

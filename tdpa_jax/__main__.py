@@ -2,4 +2,5 @@ import sys
 
 from .cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when a spawned figure worker re-imports this module (plots.encode_all)
+    sys.exit(main())

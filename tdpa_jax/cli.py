@@ -153,8 +153,6 @@ def main(argv=None) -> int:
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
-    if args.command in ("run", "sweep", "check", "tune", "studies", "plot", "claims"):
-        _import_mjx_quietly()
     if args.command == "studies":
         for name, path in builtin_studies().items():
             study = resolve_study(str(path))
@@ -185,7 +183,7 @@ def main(argv=None) -> int:
         from .engines.replot import replot
 
         try:
-            written = replot(args.dir, args.format, args.out)
+            written = replot(args.dir, args.format, args.out, workers=_figure_workers())
         except StudyError as err:
             print(f"tdpa-jax: error: {err}", file=sys.stderr)
             return 2
@@ -202,7 +200,9 @@ def main(argv=None) -> int:
         if args.duration is not None:
             study = with_duration(study, args.duration)
         out = args.out if args.out is not None else Path("tdpa-runs") / study.name
-        study_runner(study)(study, out, figures=not args.no_figures, progress=say)  # checks --out before compiling
+        # figures: False, or the processes that draw the per-case ones (plots.encode_all)
+        figures = False if args.no_figures else _figure_workers()
+        study_runner(study)(study, out, figures=figures, progress=say)  # checks --out before compiling
     except StudyError as err:
         print(f"tdpa-jax: error: {err}", file=sys.stderr)
         return 2
@@ -297,23 +297,16 @@ def _compilation_cache(choice: str | None):
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(folder))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)  # only what is worth keeping
+    # every program, the small eager ones too: a warm default study 3.6 -> 2.9 s without figures (each
+    # of its ~30 eager operations compiles in ~20 ms; read back from the cache in well under one), at
+    # ~2.5 kB an entry. (No size cap: jax_compilation_cache_max_size needs the filelock package.)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
-def _import_mjx_quietly():
-    """Import MJX without its two notes about its optional Warp backend ("Failed to import warp /
-    mujoco_warp": expected, tdpa_jax runs MJX's JAX backend); anything else it prints is passed on.
-    Before any study is read (reading a SAM study loads the model); jax computes nothing here, so the
-    XLA flags set later (``_unfused_cpu_compilation``) still apply."""
-    import contextlib
-    import io
-
-    captured = io.StringIO()
-    with contextlib.redirect_stdout(captured):
-        import mujoco.mjx  # noqa: F401
-    for line in captured.getvalue().splitlines():
-        if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
-            print(line)
+def _figure_workers() -> int:
+    """The processes that draw a run's per-case figures: the CPUs this process may use. Measured on the
+    default study (9 case figures, 2 cores): figures 2.8 s -> 1.5 s, the run 7.0 s -> 5.1 s (bench/RESULTS.md)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def _unfused_cpu_compilation():

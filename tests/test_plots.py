@@ -116,3 +116,29 @@ def test_grid_axes_get_metric_lines_and_every_swept_axis_its_unit():
     np.testing.assert_allclose(none.get_xdata(), [0, 100, 200, 500])
     np.testing.assert_allclose(none.get_ydata(), 1e-3 * (2 + np.array([0, 100, 200, 500])))
     assert ax.get_yscale() == "log"  # the drift spans decades
+
+
+def _case_traj(T=50, n=1, scale=1.0):
+    keys = ("x_master", "x_slave", "x_delayed", "force_master", "force_slave")
+    energies = ("energy_in_slave", "energy_out_master", "energy_pc_master", "energy_in_master", "energy_out_slave",
+                "energy_pc_slave")
+    t = np.linspace(0, 1, T)
+    return {"t": t, **{k: scale * np.sin(t[:, None] * (i + 1)) * np.ones((T, n)) for i, k in enumerate(keys)},
+            **{k: scale * np.cumsum(np.ones((T, 1)), 0) for k in energies}, "energy_drift_comp": np.zeros(T)}
+
+
+def test_figures_drawn_by_worker_processes_are_the_same_files_in_the_same_order():
+    """io.figure_workers: deferred figures drawn by spawned workers while this process draws others give
+    exactly the bytes of drawing everything here, keyed in the caller's order (the CLI's default path)."""
+    from tdpa_jax.io.figure_workers import FigureWorkers
+
+    figures = {f"case-{i}.png": plots.deferred(plots.euclidean_case_figure, _case_traj(scale=i + 1), f"case {i}",
+                                               rotary=True) for i in range(5)}
+    figures["eager.png"] = plots.euclidean_case_figure(_case_traj(scale=9.0), "eager", rotary=False)
+    alone = plots.encode_all(figures, workers=1)
+    with FigureWorkers(3) as workers:
+        assert workers._pool is not None  # the workers did start (pytest's __main__ can be re-imported)
+        shared = plots.encode_all(figures, workers=workers)
+    assert list(shared) == list(figures)
+    assert shared == alone
+    assert len(set(alone.values())) == len(alone)  # six different figures, not one drawn six times

@@ -89,8 +89,9 @@ def tune_figures(folder: Path) -> dict:
     return figs
 
 
-def replot(folder: Path, fmt: str = "png", out_dir: Path | None = None) -> list[Path]:
-    """Redraw the figures of ``folder`` (a run, sweep or tuning output) into ``out_dir`` (default the folder)."""
+def replot(folder: Path, fmt: str = "png", out_dir: Path | None = None, workers: int = 1) -> list[Path]:
+    """Redraw the figures of ``folder`` (a run, sweep or tuning output) into ``out_dir`` (default the folder);
+    the per-case figures in ``workers`` processes (``plots.encode_all``)."""
     folder = Path(folder)
     if fmt not in plots.FORMATS:
         raise StudyError(f"--format {fmt!r}: allowed {', '.join(plots.FORMATS)}")
@@ -111,8 +112,8 @@ def replot(folder: Path, fmt: str = "png", out_dir: Path | None = None) -> list[
     check_out_dir(target)
     target.mkdir(parents=True, exist_ok=True)
     written = []
-    for name, fig in figs.items():
+    for name, data in plots.encode_all(figs, fmt, workers).items():
         path = target / Path(name).with_suffix(f".{fmt}").name
-        atomic_write(path, plots.encode(fig, fmt))
+        atomic_write(path, data)
         written.append(path)
     return written

@@ -101,7 +101,11 @@ def euclidean_case_figure(traj: dict, title: str, rotary: bool, wall: tuple | No
         if n > 1:
             axes[0, i].set_title("xyz"[i])
     fig.suptitle(title)
-    fig.tight_layout()
+    # fixed margins: the panels are the same in every case, and tight_layout's measuring pass was a third
+    # of each figure's time (nine of these in the default study)
+    width = 6 * n  # inches: margins in inches, so one and three axes look alike
+    fig.subplots_adjust(left=0.8 / width, right=1 - 0.15 / width, bottom=0.05, top=0.93 if n > 1 else 0.95,
+                        hspace=0.08, wspace=0.25)
     return fig
 
 
@@ -483,12 +487,36 @@ FORMATS = ("png", "pdf", "svg")
 
 
 def encode(fig, fmt: str = "png") -> bytes:
-    """A figure as the bytes of a ``fmt`` file (png at 90 dpi, or pdf / svg)."""
+    """A figure as the bytes of a ``fmt`` file (png at 90 dpi, or pdf / svg); ``fig`` may be ``deferred``."""
     import io
 
     buf = io.BytesIO()
-    fig.savefig(buf, dpi=90, format=fmt)
+    figure(fig).savefig(buf, dpi=90, format=fmt)
     return buf.getvalue()
+
+
+def deferred(draw, *args, **kwargs):
+    """A figure drawn only when it is encoded: ``draw(*args, **kwargs)`` (a module-level function and
+    picklable arguments), so that ``encode_all`` can draw it in another process. ``figure(entry)`` draws it."""
+    import functools
+
+    return functools.partial(draw, *args, **kwargs)
+
+
+def figure(entry):
+    """The Figure of a figures dict's entry: the entry itself, or a ``deferred`` one drawn now."""
+    return entry() if callable(entry) else entry
+
+
+def encode_all(figures: dict, fmt: str = "png", workers=1) -> dict[str, bytes]:
+    """Every entry's file bytes, in the dict's order; the ``deferred`` ones drawn by ``workers``
+    processes (an int, this one included, or a started ``figure_workers.FigureWorkers``)."""
+    from .figure_workers import FigureWorkers
+
+    if isinstance(workers, FigureWorkers):
+        return workers.encode_all(figures, fmt)
+    with FigureWorkers(workers) as started:
+        return started.encode_all(figures, fmt)
 
 
 def _is_numeric(series) -> bool:

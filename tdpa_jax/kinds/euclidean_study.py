@@ -14,6 +14,7 @@ import numpy as np
 
 from ..core import claims, verdicts
 from ..core.scanning import trajectory_arrays
+from ..io.figure_workers import FigureWorkers
 from ..io import plots, sizes
 from ..io.config import RUN_RECORD, StudyError, StudySpec, check_run_dir, operator_is_idle
 from ..io.storage import atomic_write, package_versions, provenance, strict_json
@@ -145,28 +146,29 @@ def compile_and_run(fn, params, batch: int, steps: int, progress=None, mjx: bool
 TRAJECTORIES = "trajectories.npz"  # every case's recorded trajectory (decimated by sim.record_every)
 
 
-def trajectory_files(study, rows: list[dict], traj: dict, figures=None) -> dict[str, bytes]:
-    """trajectories.npz, and with ``figures`` (a kind's ``figures(study, rows, traj)``) its PNGs: what
-    ``tdpa-jax plot`` redraws from the files alone."""
+def trajectory_files(study, rows: list[dict], traj: dict, figures=None, workers: int = 1) -> dict[str, bytes]:
+    """trajectories.npz, and with ``figures`` (a kind's ``figures(study, rows, traj)``) its PNGs, the
+    deferred ones drawn in ``workers`` processes (``plots.encode_all``): what ``tdpa-jax plot`` redraws
+    from the files alone."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, **traj)
+    np.savez(buf, **traj)  # uncompressed: deflate saved a third of the bytes and took half a second of the default study
     files = {TRAJECTORIES: buf.getvalue()}
     if figures is not None:
-        files.update({name: plots.encode(fig) for name, fig in figures(study, rows, traj).items()})
+        files.update(plots.encode_all(figures(study, rows, traj), workers=workers))
     return files
 
 
 def figures_of_study(study: StudySpec, rows: list[dict], traj: dict) -> dict:
     """The Euclidean study's figures: one per case (Figs. 3.7-3.15) and the overview."""
-    figs = {f"case-{case.name}.png": plots.euclidean_case_figure(
-                {k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}", rotary=study.sim.dof == 1,
+    figs = {f"case-{case.name}.png": plots.deferred(
+                plots.euclidean_case_figure, {k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}", rotary=study.sim.dof == 1,
                 wall=(case.wall.position, case.wall.normal) if case.wall.stiffness > 0 else None)
             for i, case in enumerate(study.cases)}
-    figs["overview.png"] = plots.overview_figure(traj, rows)
+    figs["overview.png"] = plots.deferred(plots.overview_figure, traj, rows)
     if "contact_count" in traj and np.any(traj["contact_count"] > 0):  # run_study puts the contacts beside the traces
         count = np.minimum(traj["contact_count"], traj["contact_onset_master"].shape[-1]).astype(int)
         contacts = {case.name: {k: traj[k][i][:count[i]].tolist() for k in CONTACT_LISTS} for i, case in enumerate(study.cases)}
-        figs["contacts.png"] = plots.contacts_figure(contacts, rows, rotary=study.sim.dof == 1)
+        figs["contacts.png"] = plots.deferred(plots.contacts_figure, contacts, rows, rotary=study.sim.dof == 1)
     return figs
 
 
@@ -196,32 +198,34 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
                  f"operator.frequency, or operator.waypoints")
     progress(f"study {study.name}: {batch} cases x {cfg.steps} steps (dof {cfg.dof}, "
              f"{'coupled' if cfg.coupled else 'concatenated'} PC; {sizes.describe_cost(batch, cfg.steps)})")
-    fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
-    (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps, progress)
-    rows = case_rows(study, summary)
-    contacts = contact_table(study, summary)
-    claim_list = claim_results(rows, contacts)
-    result = {"study": study.name, "description": study.description, "cases": rows, "contacts": contacts,
-              "claims": claim_list, "timing": timing, "versions": package_versions()}
-    progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s); "
-             f"{verdict_counts(rows)}")
-    config_columns = ("name", "rtt_ms", "compensator", "K", "passivity_tolerance")
-    still = [r["name"] for r in rows if r["name"] not in idle
-             and not any(v for k, v in r.items() if k not in config_columns and not isinstance(v, bool))]
-    if still:
-        progress(f"warning: every metric is 0 in {len(still)} case(s) ({', '.join(still[:5])}): nothing moved; "
-                 f"check the operator, the initial state and sim.duration against the delays")
-    if claim_list:
-        held = [c for c in claim_list if c["holds"]]
-        progress(f"thesis claims: {len(held)}/{len(claim_list)} hold"
-                 + (f" (not: {', '.join(c['claim'] for c in claim_list if not c['holds'])})" if len(held) < len(claim_list) else ""))
-    if out_dir is None:
+    # the figure workers start now (plots.encode_all), so their imports overlap the compilation and run
+    with FigureWorkers(int(figures) if out_dir is not None else 1) as workers:
+        fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
+        (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps, progress)
+        rows = case_rows(study, summary)
+        contacts = contact_table(study, summary)
+        claim_list = claim_results(rows, contacts)
+        result = {"study": study.name, "description": study.description, "cases": rows, "contacts": contacts,
+                  "claims": claim_list, "timing": timing, "versions": package_versions()}
+        progress(f"compiled in {timing['compile_s']:.1f} s, ran in {timing['run_s']:.2f} s ({timing['instance_steps_per_s']:.3g} instance-steps/s); "
+                 f"{verdict_counts(rows)}")
+        config_columns = ("name", "rtt_ms", "compensator", "K", "passivity_tolerance")
+        still = [r["name"] for r in rows if r["name"] not in idle
+                 and not any(v for k, v in r.items() if k not in config_columns and not isinstance(v, bool))]
+        if still:
+            progress(f"warning: every metric is 0 in {len(still)} case(s) ({', '.join(still[:5])}): nothing moved; "
+                     f"check the operator, the initial state and sim.duration against the delays")
+        if claim_list:
+            held = [c for c in claim_list if c["holds"]]
+            progress(f"thesis claims: {len(held)}/{len(claim_list)} hold"
+                     + (f" (not: {', '.join(c['claim'] for c in claim_list if not c['holds'])})" if len(held) < len(claim_list) else ""))
+        if out_dir is None:
+            return result
+        files = table_files(result, rows)
+        if trajectory is not None:
+            traj = trajectory_arrays(trajectory)
+            traj.update({k: np.asarray(getattr(summary, k)) for k in CONTACT_LISTS + ("contact_count",)})
+            files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None, workers))
+        write_all(out_dir, files, study)
+        progress(f"wrote {len(files)} files to {out_dir}")
         return result
-    files = table_files(result, rows)
-    if trajectory is not None:
-        traj = trajectory_arrays(trajectory)
-        traj.update({k: np.asarray(getattr(summary, k)) for k in CONTACT_LISTS + ("contact_count",)})
-        files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None))
-    write_all(out_dir, files, study)
-    progress(f"wrote {len(files)} files to {out_dir}")
-    return result

@@ -448,7 +448,7 @@ def figures_of_study(study: WbcStudySpec, rows: list[dict], traj: dict) -> dict:
     """One figure per case in the style of Figs. 4.4-4.15."""
     from ..io import plots
 
-    return {f"case-{case.name}.png": plots.wbc_case_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
+    return {f"case-{case.name}.png": plots.deferred(plots.wbc_case_figure, {k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
             for i, case in enumerate(study.cases)}
 
 
@@ -476,7 +476,7 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
         return result
     files = {**table_files(result, rows), "table.md": markdown_table(rows, comparison).encode()}
     traj = trajectory_arrays(records)
-    files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None))
+    files.update(trajectory_files(study, rows, traj, figures_of_study if figures else None, int(figures)))
     write_all(out_dir, files, study)
     progress(f"wrote {len(files)} files to {out_dir}")
     return result

@@ -281,7 +281,7 @@ def figures_of_study(study, rows: list[dict], traj: dict) -> dict:
     """The SE(3) loop's figures: one per case and, over three or more delays, the delay figure."""
     from ..io import plots
 
-    figs = {f"case-{case.name}.png": plots.se3_teleop_figure({k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
+    figs = {f"case-{case.name}.png": plots.deferred(plots.se3_teleop_figure, {k: v[i] for k, v in traj.items()}, f"{study.name}: {case.name}")
             for i, case in enumerate(study.cases)}
     if len({r["rtt_ms"] for r in rows}) > 2:
         figs["delay.png"] = plots.delay_figure(rows)
@@ -337,7 +337,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     if out_dir is not None:
         files = table_files(result, rows)
         traj = trajectory_arrays(records, skip=("drift_prev", "drift_now"))
-        files.update(trajectory_files(study, rows, traj, figures_of if figures else None))
+        files.update(trajectory_files(study, rows, traj, figures_of if figures else None, int(figures)))
         if extra_files is not None:
             files.update(extra_files(study, rows))
         write_all(out_dir, files, study)
