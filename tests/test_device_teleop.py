@@ -112,12 +112,23 @@ def test_bad_input_is_named_before_compiling(changes, message):
         device_study.build(kinds.parse_any_study(raw))
 
 
+# device limits low enough to clip (array leaves: no compilation of their own): the master without and
+# with the filter, the slave device (the shipped 100 N / 30 N m are never reached in this study)
+LIMITED = {"coupled-no-compensator": ("master", 0.3, 0.05), "coupled-se3-compensator-master-filter": ("master", 0.3, 0.05),
+           "concatenated-se3-compensator": ("slave", 0.4, 0.08)}
+
+
 @pytest.fixture(scope="module")
 def every_step():
     """The hug study's first 5 s, recorded every step (its thesis-pd case: the PD's one-step-late twist
-    feedforward, c = 1, on the coupled compensated case)."""
+    feedforward, c = 1, on the coupled compensated case), three cases with low device limits (LIMITED)."""
     raw = copy.deepcopy(RAW)
     raw["sim"].update(duration=5.0, record_every=1)
+    for case in raw["cases"]:
+        if case["name"] in LIMITED:
+            device, force, torque = LIMITED[case["name"]]
+            case[device] = {**raw["defaults"].get(device, {}), **case.get(device, {}),
+                            "force_limit": force, "torque_limit": torque}
     study = kinds.parse_any_study(raw)
     result, summary, records = device_study.run_device_study(study, None, progress=lambda *_: None, return_arrays=True)
     return study, result, summary, records
@@ -183,3 +194,28 @@ def test_thesis_form_pd_shows_the_master_oscillation(runs):
     default, thesis = rows["coupled-se3-compensator"], rows["coupled-se3-compensator-thesis-pd"]
     assert thesis["pc_onset_rate_master"] > 2 * default["pc_onset_rate_master"]
     assert thesis["master_wrench_rate_rms"] > 10 * default["master_wrench_rate_rms"]
+
+
+@pytest.mark.slow
+def test_device_limits_are_never_exceeded_and_the_observer_counts_the_applied_wrench(every_step):
+    """Issue 20 item 4 on SE(3): no device ever applies a force or torque beyond its limit (every step
+    recorded), the saturation fractions say which devices clipped, and where the master's own port wrench
+    was clipped the PO counted what the applied wrench did: the port's energies equal the applied
+    power's integral at every step. That master then cannot always apply the PC's correction, and the
+    verdict says so; with the filter (the device outside the network) and on the slave side passivity holds."""
+    study, result, summary, rec = every_step
+    rows = {row["name"]: row for row in result["cases"]}
+    norms = lambda w, part: np.linalg.norm(np.asarray(w)[..., 3:] if part == "force" else np.asarray(w)[..., :3], axis=-1)  # noqa: E731
+    for i, case in enumerate(study.cases):
+        device, force, torque = LIMITED.get(case.name, (None, np.inf, np.inf))
+        for side, wrench in (("master", rec.wrench_master[i]), ("slave", rec.wrench_slave[i])):
+            limited = side == device
+            assert norms(wrench, "force").max() <= (force if limited else np.inf) * (1 + 1e-12), (case.name, side)
+            assert norms(wrench, "torque").max() <= (torque if limited else np.inf) * (1 + 1e-12), (case.name, side)
+            assert (rows[case.name][f"saturation_fraction_{side}"] > 0.05) == limited, (case.name, side)
+    dt, i = study.sim.dt, NAMES.index("coupled-no-compensator")
+    applied = np.cumsum(dt * (np.asarray(rec.wrench_port[i]) * np.asarray(rec.v_port_master[i])).sum(-1))
+    port = np.asarray(rec.energy_out_master[i]) - np.asarray(rec.energy_in_master[i]) - np.asarray(rec.energy_pc_master[i])
+    np.testing.assert_allclose(port, applied, rtol=0, atol=1e-12)
+    assert rows["coupled-no-compensator"]["min_passivity_margin"] < -1e-6 and not rows["coupled-no-compensator"]["passive"]
+    assert rows["coupled-se3-compensator-master-filter"]["passive"] and rows["concatenated-se3-compensator"]["passive"]

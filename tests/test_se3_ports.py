@@ -91,3 +91,29 @@ def test_slave_port_power_is_the_rate_of_the_pd_springs_energy():
     rate = (energy(h) - energy(-h)) / (2 * h)
     np.testing.assert_allclose(float(wrench_ref @ V), float(rate), rtol=1e-6)
     assert abs(float(wrench_tool @ V) - float(rate)) > 0.05 * abs(float(rate))
+
+
+def test_device_saturation_keeps_direction_caps_each_part_and_has_finite_gradients():
+    """cartesian.saturate: an unlimited device applies the command exactly (identity Jacobian); a limited
+    one scales the force and torque parts back to their limits' norms, direction kept, each on its own;
+    the Jacobian is finite at a zero command and with inf limits (the where-guards)."""
+    import jax
+    import jax.numpy as jnp
+
+    from tdpa_jax.devices import cartesian
+
+    inertia = jnp.eye(6)
+    unlimited = cartesian.CartesianDeviceParams(inertia, inertia)
+    limited = cartesian.CartesianDeviceParams(inertia, inertia, 2.0, 0.5)
+    wrench = jnp.array([0.3, -0.4, 0.0, 3.0, 0.0, -4.0])  # |torque| 0.5 (at its limit), |force| 5
+    applied, saturated = cartesian.saturate(wrench, unlimited)
+    assert np.array_equal(applied, wrench) and not saturated
+    applied, saturated = cartesian.saturate(wrench, limited)
+    assert saturated
+    np.testing.assert_allclose(applied[:3], wrench[:3])  # at the limit, not beyond: untouched
+    np.testing.assert_allclose(np.linalg.norm(applied[3:]), 2.0)
+    np.testing.assert_allclose(applied[3:] / 2.0, wrench[3:] / 5.0)
+    for params, at in ((unlimited, wrench), (limited, wrench), (limited, jnp.zeros(6)), (unlimited, jnp.zeros(6))):
+        jac = jax.jacobian(lambda w: cartesian.saturate(w, params)[0])(at)
+        assert np.all(np.isfinite(jac))
+    np.testing.assert_allclose(jax.jacobian(lambda w: cartesian.saturate(w, unlimited)[0])(wrench), np.eye(6))

@@ -13,13 +13,32 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from ..core import geometric_pd, lie, trajectory
+from ..core.numerics import safe_norm
 
 
 class CartesianDeviceParams(NamedTuple):
     inertia: jnp.ndarray  # (6, 6) Lambda on [omega; v], symmetric positive definite
     damping: jnp.ndarray  # (6, 6) D, symmetric positive semi-definite
+    force_limit: jnp.ndarray = np.inf  # () [N] the actuators' peak |force part| of a commanded wrench (inf: none)
+    torque_limit: jnp.ndarray = np.inf  # () [N m] the peak |torque part|
+
+
+def saturate(wrench, params: CartesianDeviceParams):
+    """(applied wrench, saturated): the force and torque parts of a commanded body wrench [torque; force]
+    each scaled back to its limit's norm where it exceeds it (direction kept, as a device's Cartesian
+    current limit does). The where-guards keep gradients finite with unlimited (inf) devices."""
+    def part(x, limit):
+        norm = safe_norm(x)
+        over = norm > limit
+        scale = jnp.where(over, jnp.where(over, limit, 1.0) / jnp.where(over, norm, 1.0), 1.0)
+        return scale * x, over
+
+    torque, torque_over = part(wrench[:3], params.torque_limit)
+    force, force_over = part(wrench[3:], params.force_limit)
+    return jnp.concatenate([torque, force]), torque_over | force_over
 
 
 class CartesianState(NamedTuple):

@@ -26,6 +26,8 @@ class DeviceSlaveSpec(_Strict):
 
     inertia: Six = [1.0, 1.0, 1.0, 10.0, 10.0, 10.0]  # [kg m^2] x3, [kg] x3 (NOMINAL, LWR-like)
     damping: Six = [1.0, 1.0, 1.0, 10.0, 10.0, 10.0]
+    force_limit: Pos | None = None  # [N] the actuators' peak |force| (None: unlimited); the PD's command is scaled back
+    torque_limit: Pos | None = None  # [N m] the actuators' peak |torque| (None: unlimited)
     k_v: Pos = 1000.0  # [N/m]
     k_w: Pos = 50.0  # [N m/rad]
     K_D: Gain = [10.0, 10.0, 10.0, 150.0, 150.0, 150.0]  # on [omega; v]
@@ -62,14 +64,12 @@ def parse_device_study(raw: dict, file_names: bool = True) -> DeviceStudySpec:
 
 def case_params(i, case: DeviceCaseSpec, forward, backward):
     """The SE3TeleopParams of one case (its channel given)."""
-    from ..devices import cartesian
     from ..core import lie
     from ..loops import se3_teleop
 
     s = case.slave
     position = np.asarray(s.position, float)
-    slave = se3_teleop.DeviceSlaveParams(cartesian.CartesianDeviceParams(np.diag(s.inertia), np.diag(s.damping)),
-                                         lie.SE3(np.eye(3), position))
+    slave = se3_teleop.DeviceSlaveParams(se3_study.device_params(s), lie.SE3(np.eye(3), position))
     pd = se3_study.slave_pd(s.k_v, s.k_w, symmetric_gain("slave.K_D", s.K_D, True), case)
     return se3_study.case_params(case, pd, slave, forward, backward, position)
 

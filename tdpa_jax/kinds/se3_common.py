@@ -22,8 +22,8 @@ SUMMARY_METRICS = (
     "peak_force_slave", "peak_torque_slave", "min_passivity_margin", "energy_throughput", "energy_pc_master",
     "energy_pc_slave", "pc_fraction_master", "pc_fraction_slave", "pc_onset_rate_master", "master_wrench_rate_rms",
     "slave_feasible_fraction", "thrust_saturated_fraction", "torque_saturated_fraction", "actuator_limit_excess",
-    "peak_force_env", "energy_budget", "peak_stored_energy", "slave_termination_margin",
-    "slave_termination_received", "spring_sampling_energy", "finite",
+    "peak_force_env", "saturation_fraction_master", "saturation_fraction_slave", "energy_budget", "peak_stored_energy",
+    "slave_termination_margin", "slave_termination_received", "spring_sampling_energy", "finite",
 )
 CHECK_METRICS = ("pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drift_max", "peak_force_master",
                  "peak_torque_master", "peak_force_slave", "peak_torque_slave", "min_passivity_margin",

@@ -45,6 +45,17 @@ class MasterSpec(_Strict):
 
     inertia: Six = [1.0, 1.0, 1.0, 10.0, 10.0, 10.0]  # [kg m^2] x3, [kg] x3
     damping: Six = [1.0, 1.0, 1.0, 10.0, 10.0, 10.0]  # [N m s/rad] x3, [N s/m] x3
+    force_limit: Pos | None = None  # [N] the actuators' peak |force| (None: unlimited); commands beyond it are scaled back
+    torque_limit: Pos | None = None  # [N m] the actuators' peak |torque| (None: unlimited)
+
+
+def device_params(spec):
+    """The CartesianDeviceParams of a device spec (inertia, damping, optional force and torque limits)."""
+    from ..devices import cartesian
+
+    unlimited = lambda limit: np.inf if limit is None else float(limit)  # noqa: E731
+    return cartesian.CartesianDeviceParams(np.diag(spec.inertia), np.diag(spec.damping),
+                                           unlimited(spec.force_limit), unlimited(spec.torque_limit))
 
 
 class PoseOperatorSpec(_Strict):
@@ -195,7 +206,7 @@ def case_params(case: SE3CaseSpec, slave_pd, slave_params, forward, backward, to
     se3 = case.compensator == "se3"
     f = case.master_filter
     return se3_teleop.SE3TeleopParams(
-        master=cartesian.CartesianDeviceParams(np.diag(case.master.inertia), np.diag(case.master.damping)),
+        master=device_params(case.master),
         operator=cartesian.PoseOperatorParams(case.operator.k_v, case.operator.k_w,
                                               symmetric_gain("operator.K_D", case.operator.K_D, False),
                                               pose_waypoints(case.operator.reference)),
@@ -205,7 +216,7 @@ def case_params(case: SE3CaseSpec, slave_pd, slave_params, forward, backward, to
                                        case.wall.stiffness, case.wall.damping),
         forward=forward, backward=backward,
         master_filter=se3_teleop.MasterFilterParams(
-            cartesian.CartesianDeviceParams(np.diag(f.inertia), np.diag(f.damping)),
+            cartesian.CartesianDeviceParams(np.diag(f.inertia), np.diag(f.damping), np.inf, np.inf),  # a virtual body
             se3_teleop.SlavePD(f.k_v, f.k_w, symmetric_gain("master_filter.K_D", f.K_D, False), 1.0)))
 
 
@@ -250,7 +261,7 @@ def loop_config(study, pc: str, filtered: bool, random_channel: bool, **override
 SUMMARY_KEYS = ["pos_drift_final", "rot_drift_final", "pos_drift_max", "rot_drift_max", "peak_force_master",
                 "peak_torque_master", "peak_force_slave", "peak_torque_slave", "min_passivity_margin",
                 "pc_fraction_master", "pc_fraction_slave", "energy_throughput", "energy_pc_master", "energy_pc_slave",
-                "pc_onset_rate_master", "master_wrench_rate_rms", "peak_force_env"]
+                "pc_onset_rate_master", "master_wrench_rate_rms", "peak_force_env", "saturation_fraction_master"]
 
 
 def case_rows(study, summary, thrust_check: bool) -> list[dict]:
@@ -268,6 +279,8 @@ def case_rows(study, summary, thrust_check: bool) -> list[dict]:
                "twist_feedforward": getattr(case, "twist_feedforward", None)}
         row.update({k: float(s[k][i]) for k in SUMMARY_KEYS})
         row["thrust_feasible_fraction"] = float(s["slave_feasible_fraction"][i]) if thrust_check else None
+        if not thrust_check:  # a device slave: how often its force/torque limits clipped the PD (the SAM's actuators below)
+            row["saturation_fraction_slave"] = float(s["saturation_fraction_slave"][i])
         if thrust_check:  # the SAM: its plant and what saturated (slaves.sam.physics)
             row.update(plant=study.sim.plant, suspension=case.slave.suspension, payload_kg=case.slave.payload_kg,
                        **{k: float(s[k][i]) for k in ("thrust_saturated_fraction", "torque_saturated_fraction",

@@ -10,8 +10,13 @@ the master. Drift g_E = g_D~^-1 g_D (3.36). PO-PC coupled (3.17)-(3.24), with th
 and the slave's Lambda^-1, or concatenated (3.13)-(3.16), one per DoF of [omega; v]
 (``SE3TeleopConfig.coupled``).
 
-The slave is a model object (``Slave``): the SAM under its whole-body controller
-(``sam.teleop.SamSlave``) or a Cartesian device (``DeviceSlave``, the HUG-like slave of section 3.6.3).
+The slave is a model object: the SAM under its whole-body controller (``sam.teleop.SamSlave``) or a
+Cartesian device (``DeviceSlave``, the HUG-like slave of section 3.6.3), with ``init(params)``,
+``sense(params, state) -> SlaveSense``, ``limit(params, F_s) -> (applied F_s, saturated)`` (a device's
+force and torque limits; the SAM's are its actuators') and ``advance(...) -> (state, SlaveReport)``.
+The master device's limits (``cartesian.saturate``) clip the wrench it is commanded: the port's, or
+with the master filter the coupling's; where the port's is clipped, the PO counts what the applied
+wrench dissipated, as in ``teleop``.
 
 Frames (``port_maps``): each port's power is a wrench times a twist of one frame. Master port:
 F^ . V_m in the master body frame (= D~ on the slave side). Slave port: wrench_D . V_sd in D, the
@@ -138,6 +143,10 @@ class DeviceSlave(NamedTuple):
     def sense(self, params, state) -> SlaveSense:
         return SlaveSense(state.pose, state.twist, self.inertia_inv, params.device.inertia, None)
 
+    def limit(self, params, wrench):
+        """(applied, saturated): the PD's command within the device's force and torque limits."""
+        return cartesian.saturate(wrench, params.device)
+
     def advance(self, params, state, sense, wrench_control, wrench_env, dt):
         return cartesian.cartesian_step(state, wrench_control + wrench_env, params.device, dt), unlimited_report(wrench_env)
 
@@ -168,6 +177,8 @@ class Metrics(NamedTuple):
     torque_saturated_steps: jnp.ndarray  # SlaveReport's second actuator group (the first: not feasible)
     limit_excess: jnp.ndarray
     peak_force_env: jnp.ndarray  # |force part| of the environment's wrench on the tool [N]
+    saturated_steps_master: jnp.ndarray  # steps the master device's actuators clipped (force/torque_limit)
+    saturated_steps_slave: jnp.ndarray  # steps the slave's ``limit`` clipped the PD's command (a device slave)
     finite: jnp.ndarray
     audit: verdicts.EnergyAudit  # E_mech is ``stored_energy``
 
@@ -246,6 +257,8 @@ class Summary(NamedTuple):
     torque_saturated_fraction: jnp.ndarray  # of its second group (SAM: arm joints)
     actuator_limit_excess: jnp.ndarray  # the largest applied actuator force outside its range
     peak_force_env: jnp.ndarray
+    saturation_fraction_master: jnp.ndarray  # steps the master device's force/torque limit clipped its wrench
+    saturation_fraction_slave: jnp.ndarray  # steps a device slave's limit clipped F_s (0 for the SAM: its own actuators above)
     energy_budget: jnp.ndarray  # E_mech(0) + the operator's work + spring_sampling_energy (``verdicts``)
     peak_stored_energy: jnp.ndarray
     slave_termination_margin: jnp.ndarray
@@ -292,7 +305,7 @@ def init(slave, config: SE3TeleopConfig, params: SE3TeleopParams) -> State:
         g_delayed=g0, forward=ch(), backward=ch(), port_master=port(), port_slave=port(), wrench_master=jnp.zeros(6, dtype),
         pc_active_master=jnp.array(False),
         metrics=Metrics(jnp.array(jnp.inf, dtype), zero, zero, zero, zero, zero, zero, izero, izero, izero, zero, izero,
-                        izero, zero, zero, jnp.array(True), verdicts.init_audit(stored_energy(config, params, at_rest, at_rest, sense0, g0))),
+                        izero, zero, zero, izero, izero, jnp.array(True), verdicts.init_audit(stored_energy(config, params, at_rest, at_rest, sense0, g0))),
     )
 
 
@@ -333,8 +346,9 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     port_node = state.proxy if config.master_filter else state.master
     port_inertia = params.master_filter.proxy.inertia if config.master_filter else params.master.inertia
     # 1. samples: F_s toward the reference of step k-1 (tool frame T), the master twist
-    force_slave = geometric_pd.pd_wrench(state.g_ref, pd.twist_feedforward * state.V_ref, sense.pose, sense.twist,
-                                         pd.k_v, pd.k_w, pd.K_D)
+    # the slave's actuators apply (and the channel carries) the PD's command within their limits
+    force_slave, saturated_slave = slave.limit(params.slave, geometric_pd.pd_wrench(
+        state.g_ref, pd.twist_feedforward * state.V_ref, sense.pose, sense.twist, pd.k_v, pd.k_w, pd.K_D))
     g_drift = drift.se3_drift(state.g_delayed, state.g_ref)
     ports = port_maps(state.g_ref, sense.pose, g_drift)
     wrench_ref = ports.tool_to_ref_wrench @ force_slave  # the slave port's effort, in D like its flow V_sd
@@ -358,12 +372,19 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
     pc_m = passivity.pc_correction(observed_m, v_master, port_inertia, dt, coupled, rounding)
     wrench_port = -force_hat - pc_m.correction
+    dissipated_m = pc_m.dissipated
+    if not config.master_filter:  # the port is the device: its actuators apply the port's wrench within their limits
+        wrench_port, saturated_master = cartesian.saturate(wrench_port, params.master)
+        # where they clipped, the PC dissipated what the applied wrench did, not what it asked for (as in
+        # ``teleop``: a limited device cannot always passivate)
+        dissipated_m = jnp.where(saturated_master,
+                                 dt * passivity.port_power(-wrench_port - force_hat, v_master, coupled), dissipated_m)
     observed_s = passivity.observe(port_s, energy_in_master_rx)
     # the tool's Lambda^-1 seen from D (Ad_{g_DT} Lambda^-1 Ad_{g_DT}^T), so V_pc is a twist of D
     inertia_inv_ref = ports.tool_to_ref_twist @ sense.inertia_inv @ ports.tool_to_ref_twist.T
     pc_s = passivity.pc_correction(observed_s, wrench_ref, inertia_inv_ref, dt, coupled, rounding)
     V_ref = v_in - pc_s.correction
-    port_m = passivity.after_pc(port_m, observed_m, pc_m.dissipated, energy_in_slave_rx)
+    port_m = passivity.after_pc(port_m, observed_m, dissipated_m, energy_in_slave_rx)
     port_s = passivity.after_pc(port_s, observed_s, pc_s.dissipated, energy_in_master_rx)
     margin = jnp.minimum(port_m.residual.min(), port_s.residual.min())
     # 5. references (3.34)-(3.36)
@@ -376,6 +397,9 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     if config.master_filter:
         wrench_master, on_proxy = _coupling_wrenches(state.proxy, state.master, params.master_filter.coupling)
         proxy = cartesian.cartesian_step(state.proxy, wrench_port + on_proxy, params.master_filter.proxy, dt)
+        # the device's actuators clip the coupling's wrench on it; the proxy, a body in the controller,
+        # feels the coupling as computed
+        wrench_master, saturated_master = cartesian.saturate(wrench_master, params.master)
     else:
         wrench_master = wrench_port
     master = cartesian.cartesian_step(state.master, wrench_operator + wrench_master, params.master, dt)
@@ -408,6 +432,8 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
         torque_saturated_steps=m.torque_saturated_steps + report.torque_saturated.astype(jnp.int32),
         limit_excess=jnp.maximum(m.limit_excess, report.limit_excess),
         peak_force_env=jnp.maximum(m.peak_force_env, safe_norm(wrench_env[3:])),
+        saturated_steps_master=m.saturated_steps_master + saturated_master.astype(jnp.int32),
+        saturated_steps_slave=m.saturated_steps_slave + saturated_slave.astype(jnp.int32),
         finite=m.finite & jnp.all(jnp.isfinite(sense.twist)) & jnp.all(jnp.isfinite(master.twist)),
         audit=audit,
     )
@@ -465,6 +491,7 @@ def summarize(state: State, config: SE3TeleopConfig) -> Summary:
         slave_feasible_fraction=m.slave_feasible_steps / n,
         thrust_saturated_fraction=1.0 - m.slave_feasible_steps / n, torque_saturated_fraction=m.torque_saturated_steps / n,
         actuator_limit_excess=m.limit_excess, peak_force_env=m.peak_force_env,
+        saturation_fraction_master=m.saturated_steps_master / n, saturation_fraction_slave=m.saturated_steps_slave / n,
         **verdicts.audit_summary(m.audit), finite=m.finite,
     )
 

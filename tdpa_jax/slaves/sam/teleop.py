@@ -41,6 +41,10 @@ class SamSlave(NamedTuple):
         wb = wbc.whole_body(self.models.mx, self.models.sites, state.q, state.qd)
         return se3_teleop.SlaveSense(lie.SE3(wb.R_world_tool, wb.p_world_tool), wb.V, wb.Lambda_x_inv, wb.Lambda_x, wb)
 
+    def limit(self, params: SamSlaveParams, wrench):
+        """The PD's command as it is: the SAM's limits are its rotors' and joints' (``advance`` reports them)."""
+        return wrench, jnp.array(False)
+
     def advance(self, params: SamSlaveParams, state: physics.SamPlantState, sense, wrench_control, wrench_env, dt):
         wb = sense.cache
         F_n = wbc.secondary_force(state.q, state.qd, wb.manipulability_gradient, params.wbc)
