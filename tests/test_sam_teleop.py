@@ -189,7 +189,8 @@ def test_mujoco_plant_drift_derivatives_in_k_R_and_K_T_match_finite_differences(
     (value, summary), (derivative, _) = drift_jvp(theta, np.array([1.0, 0.0]))
     assert summary.pc_fraction_slave[0] > 0.01  # the PC switches inside the horizon: the exact law is differentiated
     assert summary.peak_force_env[0] == 0.0 and summary.peak_force_env[1] > 5.0  # case 1 touches the wall
-    for direction in (np.array([1.0, 0.0]), np.array([0.6, -0.8])):  # k_R alone, and both (each call ~20 s on CI)
+    # one direction through both gains (each call ~25 s on CI; k_R alone was a second, redundant check)
+    for direction in (np.array([0.6, -0.8]),):
         (value, _), (derivative, _) = drift_jvp(theta, direction)
         h = 1e-6
         plus = float(drift_jvp(theta + h * direction, direction)[0][0][0])

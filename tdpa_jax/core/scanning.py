@@ -26,6 +26,10 @@ def recorded_scan(step, state, steps: int, record_every: int, envelope: bool = F
     no output, so memory does not grow with the horizon. With ``envelope`` the trajectory is an
     ``Envelope`` (sample, window min, window max): three times the memory, no more steps.
     """
+    # jitted so that its trace is kept: eval_shape and the scans below trace it with the same avals,
+    # and the second trace is then a cache hit (an MJX step traced twice doubled the tracing time)
+    step = jax.jit(step)
+
     def no_record(state, _):
         return step(state)[0], None
 

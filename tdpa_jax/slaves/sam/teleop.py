@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from ...core import lie
@@ -38,7 +39,9 @@ class SamSlave(NamedTuple):
         return physics.init_plant(self.models.physics_mx, params.q0, jnp.zeros_like(params.q0))
 
     def sense(self, params: SamSlaveParams, state: physics.SamPlantState) -> se3_teleop.SlaveSense:
-        wb = wbc.whole_body(self.models.mx, self.models.sites, state.q, state.qd)
+        # jitted so the loop's init and its step share one trace of it (the whole-body pass is most of a
+        # SAM step's tracing time)
+        wb = jax.jit(wbc.whole_body, static_argnums=1)(self.models.mx, self.models.sites, state.q, state.qd)
         return se3_teleop.SlaveSense(lie.SE3(wb.R_world_tool, wb.p_world_tool), wb.V, wb.Lambda_x_inv, wb.Lambda_x, wb)
 
     def limit(self, params: SamSlaveParams, wrench):
