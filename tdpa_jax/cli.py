@@ -304,8 +304,9 @@ def _compilation_cache(choice: str | None):
 
 
 def _figure_workers() -> int:
-    """The processes that draw a run's per-case figures: the CPUs this process may use. Measured on the
-    default study (9 case figures, 2 cores): figures 2.8 s -> 1.5 s, the run 7.0 s -> 5.1 s (bench/RESULTS.md)."""
+    """The processes that draw a run's per-case figures (``io.figure_workers``): the CPUs this process may
+    use. On the default study, 2 cores: a warm run 6.1 s drawn in one process, 5.0 s in two
+    (``bench/bench_default_study.py``, bench/RESULTS.md)."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 

@@ -146,10 +146,10 @@ def compile_and_run(fn, params, batch: int, steps: int, progress=None, mjx: bool
 TRAJECTORIES = "trajectories.npz"  # every case's recorded trajectory (decimated by sim.record_every)
 
 
-def trajectory_files(study, rows: list[dict], traj: dict, figures=None, workers: int = 1) -> dict[str, bytes]:
+def trajectory_files(study, rows: list[dict], traj: dict, figures=None, workers=1) -> dict[str, bytes]:
     """trajectories.npz, and with ``figures`` (a kind's ``figures(study, rows, traj)``) its PNGs, the
-    deferred ones drawn in ``workers`` processes (``plots.encode_all``): what ``tdpa-jax plot`` redraws
-    from the files alone."""
+    deferred ones drawn by ``workers`` (a number of processes or started ``FigureWorkers``,
+    ``plots.encode_all``): what ``tdpa-jax plot`` redraws from the files alone."""
     buf = io.BytesIO()
     np.savez(buf, **traj)  # uncompressed: deflate saved a third of the bytes and took half a second of the default study
     files = {TRAJECTORIES: buf.getvalue()}

@@ -279,9 +279,9 @@ def case_rows(study, summary, thrust_check: bool) -> list[dict]:
                "twist_feedforward": getattr(case, "twist_feedforward", None)}
         row.update({k: float(s[k][i]) for k in SUMMARY_KEYS})
         row["thrust_feasible_fraction"] = float(s["slave_feasible_fraction"][i]) if thrust_check else None
-        if not thrust_check:  # a device slave: how often its force/torque limits clipped the PD (the SAM's actuators below)
+        if not thrust_check:  # a device slave: how often its force/torque limits clipped the PD
             row["saturation_fraction_slave"] = float(s["saturation_fraction_slave"][i])
-        if thrust_check:  # the SAM: its plant and what saturated (slaves.sam.physics)
+        else:  # the SAM: its plant and what saturated (slaves.sam.physics)
             row.update(plant=study.sim.plant, suspension=case.slave.suspension, payload_kg=case.slave.payload_kg,
                        **{k: float(s[k][i]) for k in ("thrust_saturated_fraction", "torque_saturated_fraction",
                                                       "actuator_limit_excess")})
