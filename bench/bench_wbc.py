@@ -1,7 +1,7 @@
 """Closed-loop whole-body control step of the SAM (ch4-wbc controller no. 3), or with ``--loop teleop``
 the full SE(3) teleoperation step (ch5-sam-teleop with the compensator: master, channel both ways,
 coupled PCs, SE(3) compensator, WBC, the plant), on each plant (``--plants``: the MuJoCo plant, two MJX
-passes a step: the controller's linearised pass and ``mjx.step`` on the plant model; the controller-model
+passes a step: the controller's (``wbc.whole_body``) and ``mjx.step`` on the plant model; the controller-model
 plant, one pass), beside raw ``mjx.step`` on the MuJoCo plant's model (rotors, payload body; zero control),
 same batch, same process: instance-steps/s and their ratios. Each batch gets distinct initial states.
 

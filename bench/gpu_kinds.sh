@@ -5,6 +5,7 @@
 #   run(command="bash bench/gpu_kinds.sh plant", carry=[".whl"])   # issue 19: MuJoCo plant vs raw mjx.step
 #   run(command="bash bench/gpu_kinds.sh studies19", carry=[".whl"])  # issue 19: the SAM studies on both plants
 #   run(command="bash bench/gpu_kinds.sh sweep22", carry=[".whl"])  # issue 22 item 1: the 10^6-scenario 1-DoF sweep
+#   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])    # issue 22 item 2: whole-body parts and the teleop step at 65536
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic and their dependencies).
 # Results go to $OUT (the device tool's output folder) and are copied into bench/results/ by hand.
 set -euo pipefail
@@ -66,5 +67,11 @@ sweep22)
     cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_summary.json" 2>/dev/null || true
     python3 bench/bench_sweep.py --scenarios 1000000 --chunk-size 131072 --precision float32 \
         --json "$OUT/${card}_sweep_1e6_f32.json"
+    ;;
+wbc22)
+    # issue 22 item 2: each part alone at the issue's batch, then the teleoperation step on both plants beside raw mjx.step
+    python3 bench/bench_wbc_parts.py --batch 65536 --json "$OUT/${card}_wbc_parts_65536_f32.json"
+    python3 bench/bench_wbc.py --loop teleop --batches 16384,65536 --steps 200 --precision float32 \
+        --json "$OUT/${card}_bench_teleop_plants_f32.json"
     ;;
 esac

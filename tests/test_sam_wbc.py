@@ -117,6 +117,8 @@ def test_whole_body_terms_match_the_c_api_construction(sam):
         ref = reference_terms(model, q, qd)
         V, V_n = ref["Jbar"][:6] @ qd, ref["Jbar"][6:] @ qd
         np.testing.assert_allclose(wb.J_tool_dot, ref["Jbar_dot"][:6], atol=1e-7)
+        np.testing.assert_allclose(wb.bias, c_api(model, q, qd)[1], atol=1e-9)
+        np.testing.assert_allclose(wb.gravity, c_api(model, q, np.zeros(13))[1], atol=1e-9)  # G = bias - C qd
         np.testing.assert_allclose(wb.N, ref["Jbar"][6:], atol=1e-8 * np.abs(ref["Jbar"][6:]).max())
         mu_xn_Vn = (ref["mu"] @ np.r_[np.zeros(6), V_n])[:6]
         mu_nx_V = (ref["mu"] @ np.r_[V, np.zeros(7)])[6:]
@@ -128,6 +130,18 @@ def test_whole_body_terms_match_the_c_api_construction(sam):
         fd = (manipulability(model, q + e) - manipulability(model, q - e)) / (2 * h)
         np.testing.assert_allclose(wb.manipulability, manipulability(model, q), rtol=1e-10)
         np.testing.assert_allclose(wb.manipulability_gradient, fd, rtol=1e-6, atol=1e-8)
+
+
+def test_nullspace_basis_dot_is_the_basis_derivative():
+    """Z-dot u of ``nullspace_basis_dot`` (the product rule through J^+) against a central difference of Z
+    along J + h J-dot, for random full-rank J (no MJX: the algebra alone)."""
+    rng = np.random.default_rng(12)
+    S = jnp.asarray(wbc.basis_selection())
+    for _ in range(3):
+        J, J_dot, u = rng.normal(size=(6, 13)), rng.normal(size=(6, 13)), rng.normal(size=13)
+        h = 1e-6
+        fd = (wbc.nullspace_basis(J + h * J_dot, S) - wbc.nullspace_basis(J - h * J_dot, S)) @ u / (2 * h)
+        np.testing.assert_allclose(wbc.nullspace_basis_dot(J, J_dot, S, u), fd, atol=1e-7 * (1 + np.abs(fd).max()))
 
 
 def test_skew_symmetry_joint_and_cartesian(sam):

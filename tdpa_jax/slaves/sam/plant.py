@@ -116,6 +116,38 @@ def site_jacobian(mx, d, site: int):
     return jnp.concatenate([R.T @ jacr.T, R.T @ jacp.T], axis=0)
 
 
+def _ancestor_dofs(mx, body: int) -> np.ndarray:
+    """(nv,) bool: the dofs whose motion moves ``body`` (those of the body and its ancestors)."""
+    chain = {body}
+    while body > 0:
+        body = int(mx.body_parentid[body])
+        chain.add(body)
+    return np.isin(np.asarray(mx.dof_bodyid), sorted(chain))
+
+
+def site_jacobian_dot(mx, d_vel, site: int, J_site):
+    """d/dt of ``site_jacobian`` along the velocity of ``d_vel`` (a pass through ``mjx.com_vel``), (6, nv).
+
+    No derivative is taken: for hinge and slide joints the time derivative of a dof's motion axis is
+    cdof-dot = cvel x cdof (what ``mjx.com_vel`` stores), so, as in ``mj_jacDot``, the world Jacobians'
+    derivatives are jacr-dot = cdof-dot_ang and jacp-dot = cdof-dot_lin + cdof-dot_ang x r + cdof_ang x r-dot
+    (r the point's offset from the subtree's centre of mass, r-dot the point's velocity). The site frame adds R-dot^T = -[omega]x R^T,
+    omega the site's body-frame angular velocity. Linear in the velocity: with qvel = e_k it is dJ/dq_k.
+    """
+    R = d_vel.site_xmat[site]
+    body = mx.site_bodyid[site]
+    mask = jnp.asarray(_ancestor_dofs(mx, body), R.dtype)[:, None]
+    offset = d_vel.site_xpos[site] - d_vel.subtree_com[mx.body_rootid[body]]
+    cvel = d_vel.cvel[body]
+    point_velocity = cvel[3:] - jnp.cross(offset, cvel[:3])  # the site's linear velocity (as mjx's jac_dot)
+    cdof, cdof_dot = d_vel.cdof, d_vel.cdof_dot
+    jacr_dot = mask * cdof_dot[:, :3]
+    jacp_dot = mask * (cdof_dot[:, 3:] + jnp.cross(cdof_dot[:, :3], offset) + jnp.cross(cdof[:, :3], point_velocity))
+    world_dot = jnp.concatenate([R.T @ jacr_dot.T, R.T @ jacp_dot.T], axis=0)
+    omega = J_site[:3] @ d_vel.qvel
+    return world_dot - jnp.concatenate([jnp.cross(omega, J_site[:3].T).T, jnp.cross(omega, J_site[3:].T).T], axis=0)
+
+
 class Dynamics(NamedTuple):
     M: jnp.ndarray  # (13, 13), armature included
     bias: jnp.ndarray  # (13,) c(q, qd) + G(q)

@@ -1,7 +1,7 @@
 """Closed-loop whole-body control of the SAM in MJX: tracking of a scripted tool pose (section 4.5).
 
-One control step: ``wbc.whole_body`` (one linearised MJX pass) -> Cartesian PD (4.16) -> secondary
-task (4.19) -> torques (4.6)-(4.9) -> the plant (``physics.advance``): thrust allocation (4.11) and
+One control step: ``wbc.whole_body`` (one MJX position pass, one linearised velocity pass) -> Cartesian
+PD (4.16) -> secondary task (4.19) -> torques (4.6)-(4.9) -> the plant (``physics.advance``): thrust allocation (4.11) and
 either semi-implicit Euler from the same M and bias (the controller-model plant) or ``mjx.step`` of the
 MuJoCo plant with saturating rotors and motors and the scenario's model error. Metrics are accumulated on the fly (means and extremes of Table 4.3's
 quantities); a decimated trajectory is recorded for figures.

@@ -1,8 +1,8 @@
 """The SAM as the slave of the SE(3) P-F loop (thesis chapter 5): ``se3_teleop`` with the whole-body
 controller of chapter 4 driving the tool.
 
-Per step the slave model computes everything of (4.1)-(4.9) from one linearised MJX pass on the
-controller's model (``wbc.whole_body``): the tool pose and twist, Lambda_x(q)^-1 for the coupled
+Per step the slave model computes everything of (4.1)-(4.9) from one MJX position pass and one
+linearised velocity pass on the controller's model (``wbc.whole_body``): the tool pose and twist, Lambda_x(q)^-1 for the coupled
 admittance PC (3.21), and tau = (4.6)-(4.9) with the loop's tool wrench F_s and the secondary task
 (4.19). The plant (``physics.advance``) realises tau: the controller-model plant integrates
 semi-implicit Euler with tau + J^T F_env from the same pass (the loop's plane wall); the MuJoCo plant

@@ -1,14 +1,14 @@
 """Dynamically decoupled whole-body control of the SAM (thesis sections 4.2.2 and 4.4.2).
 
-One MJX position pass per control step, linearised once (``jax.linearize``), gives M, J and
-everything built from them together with their directional derivatives:
+One MJX position pass per control step (kinematics, composite inertias: M, J) and one velocity pass
+linearised in qd (``jax.linearize``) give everything of (4.1)-(4.9) and (4.17); no derivative is taken
+through the position pass or the null-space algebra:
 
-- along qd: J-dot and N-dot (so Jbar-dot of (4.4)) without ever forming dM/dq or dJ/dq;
-- along e_10 (LWR joint 4): dJ/dq_10, for the manipulability gradient of (4.19).
-
-The Christoffel-consistent C(q, qd) enters only as products C w = 1/2 d c(q, qd)/d qd . w (c, the
-bias minus gravity, is quadratic in qd with symmetric Christoffel symbols, so this is exact): one
-jvp of the velocity pass per vector.
+- J-dot and dJ/dq_10 (LWR joint 4, for the manipulability gradient of (4.19)) from the velocity
+  kinematics (cdof-dot = cvel x cdof), as MuJoCo's ``mj_jacDot`` computes them;
+- the Christoffel-consistent C(q, qd) only as products: C w = 1/2 d c(q, qd)/d qd . w (c, the bias minus
+  gravity, is quadratic in qd with symmetric Christoffel symbols, so this is exact) and C^T w its
+  transpose; N-dot is eliminated from mu (4.4) by M-dot = C + C^T (see ``whole_body``).
 
 Symbols -> names: J -> ``J_tool`` (6, n); J_2 (4.18) -> ``secondary_selection()``; Z (n-6, n) ->
 ``Z``; N (4.2) -> ``N``; Jbar (4.1) = [J; N] (never formed: its inverse is [M^-1 J^T Lambda_x, Z^T]);
@@ -78,7 +78,7 @@ def dynamic_nullspace_map(Z, M):
 
 
 class WholeBody(NamedTuple):
-    """The controller's quantities at (q, qd), all from one linearised pass."""
+    """The controller's quantities at (q, qd), from one position pass and one linearised velocity pass."""
 
     M: jnp.ndarray  # (n, n)
     bias: jnp.ndarray  # (n,) c(q, qd) + G(q)
@@ -102,51 +102,62 @@ class WholeBody(NamedTuple):
     damping_force: jnp.ndarray  # (n,) D qd, the nominal model's joint damping, which ``torques`` compensates
 
 
-def coriolis_products(velocity_bias_at, qd, W):
-    """C(q, qd) w for each row w of W: 1/2 of the jvp of the bias in qd (exact: c is quadratic in qd)."""
-    _, tangent = jax.linearize(velocity_bias_at, qd)
-    return 0.5 * jax.vmap(tangent)(W)
+def nullspace_basis_dot(J, J_dot, selection, u):
+    """Z-dot u for Z = S (I - J^T A^-1 J), A = J J^T: the derivative of ``nullspace_basis`` along the
+    motion that changes J at the rate J-dot, applied to a vector u (the product rule, no matrix inverse formed)."""
+    A = J @ J.T
+    a = jnp.linalg.solve(A, J @ u)  # A^-1 J u
+    A_dot_a = J_dot @ (J.T @ a) + J @ (J_dot.T @ a)
+    projector_dot_u = -(J_dot.T @ a + J.T @ jnp.linalg.solve(A, J_dot @ u - A_dot_a))
+    return selection @ projector_dot_u
 
 
 def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joint: int = MANIPULABILITY_JOINT) -> WholeBody:
-    """Every quantity of (4.1)-(4.9) and (4.17) at (q, qd) from one MJX position pass.
+    """Every quantity of (4.1)-(4.9) and (4.17) at (q, qd) from one MJX position pass and one linearised
+    velocity pass; no derivative is taken through the position pass.
 
-    mu (4.4) is used only through products: with Jbar^-1 = [M^-1 J^T Lambda_x, Z^T] (which follows
-    from J Z^T = 0 and N Z^T = I), the vectors w_1 = Jbar^-1 [0; V_n] = Z^T V_n and
-    w_2 = Jbar^-1 [V; 0] = qd - w_1 give mu_xn V_n = Lambda_x (J M^-1 C w_1 - J-dot w_1) and
-    mu_nx V = Lambda_n (N M^-1 C w_2 - N-dot w_2).
+    - J-dot and dJ/dq_10 from the velocity kinematics (``plant.site_jacobian_dot``: with qvel = qd and e_10).
+    - The velocity pass c(q, v) + G(q), linearised in v at qd once: its tangent along v is 2 C(q, qd) v (c is
+      quadratic in qd with symmetric Christoffel symbols, so C = 1/2 dc/dqd exactly), its transpose 2 C^T.
+      So c = C qd and G = bias - c come without a second pass at qd = 0.
+    - mu (4.4) only through products: with Jbar^-1 = [M^-1 J^T Lambda_x, Z^T] (from J Z^T = 0, N Z^T = I),
+      w_1 = Jbar^-1 [0; V_n] = Z^T V_n and w_2 = Jbar^-1 [V; 0] = qd - w_1 give
+      mu_xn V_n = Lambda_x (J M^-1 C w_1 - J-dot w_1) and mu_nx V = Lambda_n (N M^-1 C w_2 - N-dot w_2). In the
+      second, N w_2 = 0, Lambda_n N M^-1 = Z and Lambda_n N-dot w_2 = Z-dot M w_2 + Z M-dot w_2 (differentiating
+      Lambda_n N = Z M), and M-dot = C + C^T (M-dot - 2C skew-symmetric), so mu_nx V = -Z-dot M w_2 - Z C^T w_2:
+      the C w_2 terms cancel.
+    - N-dot is never formed; N (4.2) itself only for the torques' projection N^T (4.8).
     """
     n = q.shape[-1]
     S = jnp.asarray(basis_selection(n) if selection is None else selection, q.dtype)
+    d = plant.position_pass(mx, q)
+    M = mjx.full_m(mx, d)
+    J = plant.site_jacobian(mx, d, sites.tool)
+    Z = nullspace_basis(J, S)
+    N = dynamic_nullspace_map(Z, M)
 
-    def positional(q):
-        d = plant.position_pass(mx, q)
-        M = mjx.full_m(mx, d)
-        J = plant.site_jacobian(mx, d, sites.tool)
-        Z = nullspace_basis(J, S)
-        N = dynamic_nullspace_map(Z, M)
-        return (J, N), (d, M, Z)
+    def velocity_pass(v):
+        d_vel = mjx.com_vel(mx, d.replace(qvel=v))
+        return mjx.rne(mx, d_vel).qfrc_bias, d_vel
 
-    (J, N), linear, (d, M, Z) = jax.linearize(positional, q, has_aux=True)
-    directions = jnp.stack([qd, jnp.zeros_like(q).at[manipulability_joint].set(1.0)])
-    (J_dots, N_dots) = jax.vmap(linear)(directions)
-    J_dot, N_dot, dJ_dq10 = J_dots[0], N_dots[0], J_dots[1]
+    bias, twice_C, d_vel = jax.linearize(velocity_pass, qd, has_aux=True)  # twice_C(w) = 2 C(q, qd) w
+    J_dot = plant.site_jacobian_dot(mx, d_vel, sites.tool, J)
+    e_joint = jnp.zeros_like(q).at[manipulability_joint].set(1.0)
+    dJ_dq10 = plant.site_jacobian_dot(mx, mjx.com_vel(mx, d.replace(qvel=e_joint)), sites.tool, J)
 
-    def bias_at(v):
-        return plant.velocity_bias(mx, d, v)
+    V, V_n = J @ qd, N @ qd
+    w1 = Z.T @ V_n
+    w2 = qd - w1
+    C_qd, C_w1 = 0.5 * jax.vmap(twice_C)(jnp.stack([qd, w1]))  # C qd = c: the bias without gravity
+    (twice_Ct_w2,) = jax.linear_transpose(twice_C, qd)(w2)
+    gravity = bias - C_qd
 
-    bias, gravity = bias_at(qd), bias_at(jnp.zeros_like(qd))
     M_chol = jsl.cho_factor(M)
     Lambda_x_inv = J @ jsl.cho_solve(M_chol, J.T)
     Lambda_x = jnp.linalg.inv(Lambda_x_inv)
     Lambda_n = Z @ M @ Z.T
-    V, V_n = J @ qd, N @ qd
-    w1 = Z.T @ V_n
-    w2 = qd - w1
-    C_w = coriolis_products(bias_at, qd, jnp.stack([w1, w2]))
-    Minv_C_w = jsl.cho_solve(M_chol, C_w.T).T
-    mu_xn_Vn = Lambda_x @ (J @ Minv_C_w[0] - J_dot @ w1)
-    mu_nx_V = Lambda_n @ (N @ Minv_C_w[1] - N_dot @ w2)
+    mu_xn_Vn = Lambda_x @ (J @ jsl.cho_solve(M_chol, C_w1) - J_dot @ w1)
+    mu_nx_V = -nullspace_basis_dot(J, J_dot, S, M @ w2) - Z @ (0.5 * twice_Ct_w2)
 
     JJt = J @ J.T
     w = jnp.sqrt(jnp.linalg.det(JJt))

@@ -1,0 +1,94 @@
+"""Where the whole-body controller's time goes (issue 22 item 2): each part jitted and vmapped alone over
+one batch of distinct states, one call, instance-calls/s, beside raw ``mjx.step`` on the same model.
+
+Parts: ``mjx.step``; MJX's position pass (kinematics, com, crb) + full M; ``plant.dynamics`` (M, bias,
+gravity, tool Jacobian); ``wbc.whole_body``. Before/after a change: run it from each checkout in turn on
+the same quiet machine (``PYTHONPATH=<old checkout> python bench/bench_wbc_parts.py``), as bench/RESULTS.md does.
+
+    python bench/bench_wbc_parts.py [--batch 1024] [--precision float32|float64] [--fusion on|off] [--json OUT]
+"""
+import argparse
+import json
+import os
+import time
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--batch", type=int, default=1024)
+parser.add_argument("--precision", choices=["float32", "float64"], default="float32")
+parser.add_argument("--fusion", choices=["on", "off"], default="on",
+                    help="off: XLA fusion disabled, as the CLI does for MJX programs on a CPU-only machine")
+parser.add_argument("--repeats", type=int, default=5)
+parser.add_argument("--json", default=None)
+args = parser.parse_args()
+os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
+if args.fusion == "off":
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_disable_hlo_passes=fusion").strip()
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+from tdpa_jax.slaves.sam import plant, wbc  # noqa: E402
+
+model = plant.load_model()
+mx, sites = plant.put(model)
+n = model.nv
+
+
+def raw_step(q, qd):
+    d = mjx.make_data(mx).replace(qpos=q, qvel=qd)
+    return mjx.step(mx, d).qpos
+
+
+def position_and_m(q, qd):
+    return mjx.full_m(mx, plant.position_pass(mx, q))
+
+
+def dynamics(q, qd):
+    return plant.dynamics(mx, sites, q, qd)
+
+
+def whole_body(q, qd):
+    return wbc.whole_body(mx, sites, q, qd)
+
+
+home = np.asarray(model.key_qpos[0])
+rng = np.random.default_rng(0)
+q = jnp.asarray(home + 0.05 * rng.normal(size=(args.batch, n)))
+qd = jnp.asarray(0.2 * rng.normal(size=(args.batch, n)))
+
+parts = {
+    "mjx.step": (raw_step, (q, qd)),
+    "position pass + full M": (position_and_m, (q, qd)),
+    "plant.dynamics": (dynamics, (q, qd)),
+    "wbc.whole_body": (whole_body, (q, qd)),
+}
+
+rows = []
+raw_rate = None
+for name, (fn, fn_args) in parts.items():
+    jitted = jax.jit(jax.vmap(fn))
+    t0 = time.perf_counter()
+    compiled = jitted.lower(*fn_args).compile()
+    compile_s = time.perf_counter() - t0
+    out = jax.block_until_ready(compiled(*fn_args))
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(out)), f"{name}: non-finite output"
+    times = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*fn_args))
+        times.append(time.perf_counter() - t0)
+    rate = args.batch / float(np.median(times))
+    raw_rate = raw_rate or rate
+    rows.append({"part": name.strip(), "instance_calls_per_s": rate, "ratio_to_mjx_step": rate / raw_rate,
+                 "compile_s": compile_s})
+    print(f"{name:42s} {rate:10.3e}/s  x{rate / raw_rate:6.2f} of mjx.step  (compile {compile_s:5.1f} s)", flush=True)
+
+import tdpa_jax  # noqa: E402
+
+info = {"source": os.path.dirname(tdpa_jax.__file__), "device": str(jax.devices()[0]), "backend": jax.default_backend(), "jax": jax.__version__,
+        "precision": args.precision, "fusion": args.fusion, "batch": args.batch, "rows": rows}
+if args.json:
+    with open(args.json, "w") as f:
+        json.dump(info, f, indent=2)
