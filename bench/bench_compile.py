@@ -43,8 +43,12 @@ if args.one:
         cli._compilation_cache(os.environ["BENCH_CACHE_DIR"])
 
     result = run(study, None, figures=False, progress=lambda *_: None)
+    import hashlib
+
+    # the rows' numbers, so that runs (traced, read back from the trace cache, older code) can be compared
+    digest = hashlib.sha256(json.dumps(result["cases"], sort_keys=True, default=str).encode()).hexdigest()
     print(json.dumps({"study": args.one, "backend": jax.default_backend(), "device": str(jax.devices()[0]),
-                      "jax": jax.__version__, "cases": len(study.cases), **result["timing"]}))
+                      "jax": jax.__version__, "cases": len(study.cases), "cases_sha256": digest[:16], **result["timing"]}))
     sys.exit(0)
 
 import os
@@ -68,7 +72,8 @@ for name in args.studies.split(","):
                                                                    "xla_flags": args.xla_flags}
         rows.append(row)
         print(f"{name:18s} {attempt:6s} compile {row['compile_s']:7.1f} s  run {row['run_s']:7.2f} s  "
-              f"process {wall:7.1f} s  ({row['backend']})", flush=True)
+              f"process {wall:7.1f} s  ({row['backend']}; trace cache {row.get('trace_cache', '-')}; "
+              f"rows {row['cases_sha256']})", flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

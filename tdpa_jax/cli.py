@@ -9,6 +9,7 @@
                  --num-processes N --process-id I]] [--no-progress]
   tdpa-jax check CONFIG --baseline FILE [--update-baseline] [--quick]
   tdpa-jax tune CONFIG --out DIR [--quick] [--precision ...] [--no-progress]   tune gains by gradient (optax); rerun to resume
+  tdpa-jax cache [--clear]      where the compilation cache is, what it holds; --clear empties it
 
 STUDY is a built-in name or a TOML path, of any study kind (``tdpa_jax.kinds``); a sweep's or
 check's CONFIG starts from such a study (``base``). Bad input exits with status 2 and a message
@@ -16,9 +17,12 @@ naming the field and the allowed range, before anything is compiled or written.
 
 Compiled programs are kept in JAX's persistent compilation cache, by default in
 ``$XDG_CACHE_HOME/tdpa-jax/xla`` (``~/.cache/tdpa-jax/xla``): a rerun skips XLA's compilation (the
-MJX programs take minutes on a CPU). ``--compilation-cache DIR`` or the environment variable
+MJX programs take minutes on a CPU), and a study's lowered program is kept beside them in ``traces/``
+(``io.trace_cache``): a rerun skips tracing too. ``--compilation-cache DIR`` or the environment variable
 ``TDPA_JAX_COMPILATION_CACHE`` choose another folder, ``off`` (or ``--no-compilation-cache``) disables
-it; a ``JAX_COMPILATION_CACHE_DIR`` already set in the environment is left alone.
+it; a ``JAX_COMPILATION_CACHE_DIR`` already set in the environment is the folder. Nothing caps its size
+(every changed config adds programs, a SAM study's a few MB): ``tdpa-jax cache`` says what it holds,
+``tdpa-jax cache --clear`` empties it.
 """
 from __future__ import annotations
 
@@ -111,7 +115,35 @@ def _parser() -> argparse.ArgumentParser:
     cl.add_argument("--out", type=Path, required=True, help="folder for points.csv, claims.md, claims_map.png, summary.json")
     cl.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
     cl.add_argument("--no-figures", action="store_true", help="no claims_map.png")
+    cache = add("cache", help="where the compilation cache is and what it holds (--clear: empty it)",
+                epilog="example: tdpa-jax cache --clear (the next run of each study compiles afresh)")
+    cache.add_argument("--clear", action="store_true", help="delete the compiled programs and traces (nothing else)")
     return p
+
+
+def _cache_files(folder: Path) -> dict[str, list[Path]]:
+    """The files of a compilation cache folder that the cache wrote: XLA's executables (JAX names them
+    ``*-cache``, with ``*-atime`` stamps) and the traced programs (``traces/*.jaxexport``)."""
+    return {"compiled programs": sorted(folder.glob("*-cache")) + sorted(folder.glob("*-atime")),
+            "traced programs": sorted((folder / "traces").glob("*.jaxexport"))}
+
+
+def _cache(args) -> int:
+    folder = _cache_folder(args.compilation_cache)
+    if folder is None:
+        print("the compilation cache is off (--compilation-cache off or $TDPA_JAX_COMPILATION_CACHE=off)")
+        return 0
+    files = _cache_files(folder)
+    size = lambda paths: sum(p.stat().st_size for p in paths if p.exists())
+    print(f"compilation cache: {folder}")
+    for what, paths in files.items():
+        print(f"  {what}: {len([p for p in paths if not p.name.endswith('-atime')])} ({size(paths) / 1e6:.1f} MB)")
+    if args.clear:
+        freed = size([p for paths in files.values() for p in paths])
+        for p in (p for paths in files.values() for p in paths):
+            p.unlink(missing_ok=True)
+        print(f"cleared: {freed / 1e6:.1f} MB freed (other files in {folder} left alone)")
+    return 0
 
 
 def _claims(args) -> int:
@@ -195,6 +227,8 @@ def main(argv=None) -> int:
         return _tune(args)
     if args.command == "claims":
         return _claims(args)
+    if args.command == "cache":
+        return _cache(args)
     try:
         study = resolve_study(args.study, parse_overrides(args.set))
         if args.duration is not None:
@@ -277,18 +311,25 @@ def study_runner(study):
     return kind.run
 
 
-def _compilation_cache(choice: str | None):
-    """Point JAX's persistent compilation cache at ``choice`` (a folder or "off"), else $TDPA_JAX_COMPILATION_CACHE,
-    else the user cache folder; a JAX_COMPILATION_CACHE_DIR set by the user wins over the default."""
-    from .io.config import StudyError
-
+def _cache_folder(choice: str | None) -> Path | None:
+    """The compilation cache folder for ``choice`` (a folder or "off"), else $TDPA_JAX_COMPILATION_CACHE,
+    else a JAX_COMPILATION_CACHE_DIR set by the user, else the user cache folder; None: off."""
     choice = choice if choice is not None else os.environ.get(CACHE_ENV)
     if choice is None and os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        return
+        return Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).expanduser()
     if choice is not None and choice.strip().lower() in ("off", "none", "0", ""):
-        return
-    folder = Path(choice).expanduser() if choice is not None else (
+        return None
+    return Path(choice).expanduser() if choice is not None else (
         Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "tdpa-jax" / "xla")
+
+
+def _compilation_cache(choice: str | None):
+    """Point JAX's persistent compilation cache at ``_cache_folder(choice)``."""
+    from .io.config import StudyError
+
+    folder = _cache_folder(choice)
+    if folder is None:
+        return
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:

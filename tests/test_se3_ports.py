@@ -32,7 +32,7 @@ def zero_delay_rollout(raw: dict, build_with_slave):
     case.update(name="zero-delay-drift", compensator="none")
     raw["cases"] = [case]
     study = kinds.parse_any_study(raw)
-    batches, make_slave, _ = build_with_slave(study)
+    batches, make_slave = build_with_slave(study)[:2]
     (_, params, in_axes, cfg), = batches.values()
     params = jax.tree.map(lambda x, axis: x if axis is None else x[0], params, in_axes, is_leaf=lambda x: x is None)
     slave = make_slave(params)

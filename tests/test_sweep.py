@@ -168,6 +168,8 @@ def test_sigkill_mid_chunk_then_resume_is_identical(reference_run):
     res = run_cli("sweep", "sweep.toml", "--out", "killed", "--no-progress", cwd=d)
     assert res.returncode == 0, res.stderr
     pd.testing.assert_frame_equal(pd.read_parquet(d / "killed" / "results.parquet"), ref)
+    # the resumed run read its program back from the trace cache (io.trace_cache), the same numbers
+    assert json.loads((d / "killed" / "summary.json").read_text())["timing"]["trace_cache"] == "hit"
     # a changed config refuses to resume into the same directory, before compiling
     (d / "changed.toml").write_text(_sweep_text(scenarios=192, chunk=32, duration=2.0).replace("seed = 3", "seed = 4"))
     res = run_cli("sweep", "changed.toml", "--out", "killed", "--no-progress", cwd=d)

@@ -30,6 +30,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ..io import trace_cache
 from ..kinds import scenario
 from ..io.config import StudyError, check_out_dir
 from ..io.storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
@@ -119,7 +120,8 @@ class ChunkRunner:
     def __init__(self, sweep: SweepSpec, chunk_size: int | None = None, devices=None, precision: str | None = None):
         self.sweep = sweep
         self.dtype = np.dtype(precision) if precision else None  # default: jax's default float
-        self.program = sweep.study_kind().sweep.program(sweep, sweep_study(sweep))  # the kind's chunks
+        self.study = sweep_study(sweep)  # the base study with the sweep's [sim] and defaults
+        self.program = sweep.study_kind().sweep.program(sweep, self.study)  # the kind's chunks
         self.steps = self.program.steps
         self.devices = list(devices if devices is not None else jax.local_devices())
         size = min(chunk_size or sweep.chunk_size, sweep.scenarios)  # never pad beyond the scenarios there are
@@ -131,6 +133,7 @@ class ChunkRunner:
         self.sharding = NamedSharding(self.mesh, PartitionSpec("batch"))
         self.compiled = None
         self.compile_s = 0.0
+        self.trace_cache = "off"  # hit / miss once compiled (io.trace_cache)
 
     def _sharded_rollout(self, axes):
         """Each device runs the vmapped rollout on its own slice of the chunk (shard_map), i.e. the
@@ -140,6 +143,19 @@ class ChunkRunner:
         spec = PartitionSpec("batch")
         return jax.jit(jax.shard_map(self.program.rollout(axes), mesh=self.mesh, in_specs=(spec,), out_specs=spec,
                                      check_vma=False))
+
+    def _compile(self, params):
+        """(The chunk program compiled for ``params``, the trace cache's status): read back from the trace
+        cache where a persistent compilation cache is set and the sweep, its models and devices match."""
+        rollout = self._sharded_rollout(jax.tree_util.tree_map(lambda _: 0, params))
+        cache = trace_cache.folder()
+        if cache is None:
+            return rollout.lower(params).compile(), "off"
+        identity = {"program": "engines.sweep.ChunkRunner", "sweep": self.sweep.model_dump(mode="json"),
+                    "study": self.study.model_dump(mode="json"), "config": trace_cache.fingerprint(self.program.loop.config),
+                    "closes_over": self.program.identity,
+                    "devices": [d.device_kind for d in self.devices]}
+        return trace_cache.compiled(rollout, params, identity, cache)
 
     def params(self, ids: np.ndarray):
         """(numpy Params of every leaf batched, the sampled values) for scenario ids."""
@@ -159,8 +175,7 @@ class ChunkRunner:
         params = jax.tree_util.tree_map(lambda x: scenario._as_jnp(cast(np.asarray(x))), host)
         params = jax.device_put(params, self.sharding)
         if self.compiled is None:
-            axes = jax.tree_util.tree_map(lambda _: 0, params)
-            self.compiled = self._sharded_rollout(axes).lower(params).compile()
+            self.compiled, self.trace_cache = self._compile(params)
             self.compile_s = time.perf_counter() - t0  # draws and rollout, excluded from throughput
         return ids, values, self.compiled(params)
 
@@ -324,7 +339,7 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
     if missing:  # other hosts are still running
         return {"incomplete_chunks": missing}
     return finalize(sweep, out_dir, {"run_s": elapsed, "compile_s": runner.compile_s, "scenarios_run": ran,
-                                     "steps": runner.steps,
+                                     "steps": runner.steps, "trace_cache": runner.trace_cache,
                                      "devices": [str(d) for d in runner.devices]})
 
 

@@ -60,8 +60,8 @@ def study_problem(study):
         from ..kinds.sam_teleop_study import build_with_slave
     else:
         raise ValueError(f"study '{study.name}' is of kind {kind!r}; SE(3) tuning needs 'cartesian-teleop' or 'sam-teleop'")
-    groups, make_slave, _ = build_with_slave(study)
-    return groups, make_slave
+    built = build_with_slave(study)
+    return built.groups, built.make_slave
 
 
 def with_gains(params: se3_teleop.SE3TeleopParams, gains: dict):

@@ -62,6 +62,7 @@ class ChunkProgram(NamedTuple):
     steps: int  # time steps a scenario
     check_size: Callable  # (per-device batch, itemsize or None) -> None, or StudyError naming chunk_size
     loop: Loop  # what the tuner differentiates
+    identity: Any = None  # what rollout closes over beyond the sweep's config and this package (io.trace_cache: model digests)
 
 
 class TuneSupport(NamedTuple):

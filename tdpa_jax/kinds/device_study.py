@@ -148,10 +148,10 @@ def figures_of_study(study, rows: list[dict], traj: dict) -> dict:
 
 
 def build_with_slave(study: DeviceStudySpec):
-    """(groups as ``build``, make_slave, a description): what ``se3_study.run`` and ``tune_se3`` need."""
+    """``se3_study.Built``: the groups as ``build``, the device slave (a module function: nothing closed over)."""
     from ..loops.se3_teleop import make_device_slave
 
-    return build(study), make_device_slave, "two Cartesian devices on SE(3)"
+    return se3_study.Built(build(study), make_device_slave, "two Cartesian devices on SE(3)")
 
 
 def run_device_study(study: DeviceStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):

@@ -15,7 +15,7 @@ import numpy as np
 from ..core import claims, verdicts
 from ..core.scanning import trajectory_arrays
 from ..io.figure_workers import FigureWorkers
-from ..io import plots, sizes
+from ..io import plots, sizes, trace_cache
 from ..io.config import RUN_RECORD, StudyError, StudySpec, check_run_dir, operator_is_idle
 from ..io.storage import atomic_write, package_versions, provenance, strict_json
 from ..loops import teleop
@@ -128,18 +128,25 @@ def run_record(study, files: list[str]) -> dict:
             **provenance(), "files": files + [RUN_RECORD]}
 
 
-def compile_and_run(fn, params, batch: int, steps: int, progress=None, mjx: bool = False):
+def compile_and_run(fn, params, batch: int, steps: int, progress=None, mjx: bool = False, trace_key: dict | None = None):
     """AOT-compile ``fn(params)``, run it once; (outputs, timing dict). Shared by every study kind.
-    ``progress`` gets a line before the compilation (``base.compiling_line``; ``mjx``: an MJX program)."""
+    ``progress`` gets a line before the compilation (``base.compiling_line``; ``mjx``: an MJX program).
+    ``trace_key``: what ``fn`` was built from beyond this package's code (``trace_cache.compiled``'s
+    ``identity``); with it, and a persistent compilation cache set, a rerun reads the lowered program
+    back instead of tracing it (timing's ``trace_cache``: hit, miss or off)."""
     if progress is not None:
         progress(compiling_line(mjx))
     t0 = time.perf_counter()
-    compiled = fn.lower(params).compile()
+    cache = trace_cache.folder() if trace_key is not None else None
+    if cache is None:
+        compiled, traced = fn.lower(params).compile(), "off"
+    else:
+        compiled, traced = trace_cache.compiled(fn, params, trace_key, cache)
     t1 = time.perf_counter()
     outputs = jax.block_until_ready(compiled(params))
     t2 = time.perf_counter()
     timing = {"compile_s": t1 - t0, "run_s": t2 - t1, "instance_steps_per_s": batch * steps / max(t2 - t1, 1e-12),
-              "backend": jax.default_backend()}
+              "backend": jax.default_backend(), "trace_cache": traced}
     return outputs, timing
 
 
@@ -201,7 +208,9 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     # the figure workers start now (plots.encode_all), so their imports overlap the compilation and run
     with FigureWorkers(int(figures) if out_dir is not None else 1) as workers:
         fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
-        (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps, progress)
+        (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps, progress, trace_key={
+            "program": "loops.teleop.batched_rollout", "config": trace_cache.fingerprint(cfg),
+            "in_axes": trace_cache.fingerprint(in_axes)})
         rows = case_rows(study, summary)
         contacts = contact_table(study, summary)
         claim_list = claim_results(rows, contacts)

@@ -105,9 +105,12 @@ def make_slave(models):
 
 
 def build_with_slave(study: TeleopStudySpec):
-    """(groups as ``build``, make_slave, a description): what ``se3_study.run`` and ``tune_se3`` need."""
-    batches, model = build(study)
-    return batches, make_slave(model), "SAM teleoperation on SE(3), MJX"
+    """``se3_study.Built``: the groups as ``build``, the SAM slave on the study's models (their digests
+    name what the slave closes over)."""
+    from ..io.trace_cache import models_identity
+
+    batches, models = build(study)
+    return se3_study.Built(batches, make_slave(models), "SAM teleoperation on SE(3), MJX", models_identity(models))
 
 
 def run_teleop_study(study: TeleopStudySpec, out_dir: Path | None, figures: bool = True, progress=print, return_arrays=False):

@@ -89,7 +89,9 @@ def _program(sweep, study) -> ChunkProgram:
     def check_size(batch, itemsize):
         return None  # a scenario carries its state and running sums only (record_every = 0): no buffer to size
 
-    return ChunkProgram(params, rollout, config.steps, check_size, Loop(config))
+    from ..io.trace_cache import models_identity
+
+    return ChunkProgram(params, rollout, config.steps, check_size, Loop(config), models_identity(models))
 
 
 REPORT = SweepReport(

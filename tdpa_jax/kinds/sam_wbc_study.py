@@ -460,12 +460,15 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
     config = config._replace(record_envelope=True)  # figures draw each window's min and max
     from ..core.scanning import trajectory_arrays
     from .euclidean_study import compile_and_run, table_files, trajectory_files, write_all
+    from ..io import trace_cache
     from ..slaves.sam import physics, simulate
 
     progress(f"study {study.name}: {len(study.cases)} cases x {config.steps} steps (SAM whole-body control, MJX, "
              f"plant {study.sim.plant})")
-    (summary, records), timing = compile_and_run(simulate.batched_rollout(physics.put(models), config, in_axes), params,
-                                                 len(study.cases), config.steps, progress, mjx=True)
+    (summary, records), timing = compile_and_run(
+        simulate.batched_rollout(physics.put(models), config, in_axes), params, len(study.cases), config.steps, progress,
+        mjx=True, trace_key={"program": "slaves.sam.simulate.batched_rollout", "models": trace_cache.models_identity(models),
+                             "config": trace_cache.fingerprint(config), "in_axes": trace_cache.fingerprint(in_axes)})
     rows = case_rows(study, summary, ratios)
     comparison = thesis_comparison(study, rows)
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows,

@@ -158,7 +158,9 @@ def program(sweep, study, case_builder, make_slave, leaf_fields=LEAF_FIELDS, vec
         sizes.check_batch(batch, cfg.steps, cfg.max_delay_steps + 1, 6 + (1 if cfg.coupled else 6) + 1, 0, 0, trace,
                           "chunk_size", itemsize=itemsize)
 
-    return ChunkProgram(params, rollout, cfg.steps, check_size, Loop(cfg, make_case_slave))
+    from ..io.trace_cache import models_identity
+
+    return ChunkProgram(params, rollout, cfg.steps, check_size, Loop(cfg, make_case_slave), models_identity(model))
 
 
 # ----------------------------------------------------------------------------- tuning

@@ -26,7 +26,7 @@ filter, the same bound on the proxy and on the device with the coupling's dampin
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Callable, Literal, NamedTuple
 
 import numpy as np
 from pydantic import Field
@@ -301,13 +301,23 @@ def figures_of_study(study, rows: list[dict], traj: dict) -> dict:
     return figs
 
 
+class Built(NamedTuple):
+    """A study's compiled groups and its slave, everything checked and nothing compiled: what ``run``
+    and ``tune_se3`` need (each kind's ``build_with_slave``)."""
+
+    groups: dict  # {(pc, filter): (indices, params, in_axes, config)}
+    make_slave: Callable  # se3_teleop's slave model of one scenario's params
+    description: str
+    slave_identity: Any = None  # what make_slave closes over beyond this package's code (io.trace_cache)
+
+
 def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, progress=print,
         return_arrays=False, extra_files=None, figures_of=figures_of_study):
-    """``build(study) -> (groups, make_slave, description)``; compile each group, run, write the outputs
+    """``build(study) -> Built``; compile each group, run, write the outputs
     (``figures_of(study, rows, traj)``: the kind's figures; ``extra_files(study, rows)``: its other files)."""
     if out_dir is not None:
         check_run_dir(Path(out_dir), study.name)
-    batches, make_slave, what = build(study)
+    batches, make_slave, what, slave_identity = build(study)
     # the figures draw each window's min and max (scanning.Envelope), so their peaks are the metrics'
     batches = {key: (indices, params, in_axes, cfg._replace(record_envelope=True))
                for key, (indices, params, in_axes, cfg) in batches.items()}
@@ -315,7 +325,7 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
 
     from ..loops import se3_teleop
     from ..core.scanning import trajectory_arrays
-    from ..io import sizes
+    from ..io import sizes, trace_cache
     from .registry import kind_of
     from .euclidean_study import compile_and_run, table_files, trajectory_files, verdict_counts, write_all
 
@@ -327,22 +337,28 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
     progress(f"study {study.name}: {len(study.cases)} cases x {study.sim.steps} steps ({what}), "
              f"{len(batches)} compiled batch{'es' if len(batches) > 1 else ''}; "
              f"{sizes.describe_cost(len(study.cases), study.sim.steps)}")
-    order, summaries, records, timing = [], [], [], {"compile_s": 0.0, "run_s": 0.0}
+    order, summaries, records, traced, timing = [], [], [], [], {"compile_s": 0.0, "run_s": 0.0}
     for indices, params, in_axes, cfg in batches.values():
         if all(axis is None for axis in jax.tree.leaves(in_axes, is_leaf=lambda x: x is None)):  # a batch of one
             params, in_axes = jax.tree.map(lambda x: np.asarray(x)[None], params), jax.tree.map(lambda _: 0, params)
-        (summary, rec), t = compile_and_run(se3_teleop.batched_rollout(make_slave, cfg, in_axes), params, len(indices),
-                                            cfg.steps, progress, mjx=kind_of(study).mjx)
+        (summary, rec), t = compile_and_run(
+            se3_teleop.batched_rollout(make_slave, cfg, in_axes), params, len(indices), cfg.steps, progress,
+            mjx=kind_of(study).mjx, trace_key={
+                "program": "loops.se3_teleop.batched_rollout", "slave": [make_slave.__module__, make_slave.__qualname__],
+                "slave_identity": slave_identity, "config": trace_cache.fingerprint(cfg),
+                "in_axes": trace_cache.fingerprint(in_axes)})
         order += indices
         summaries.append(summary)
         records.append(rec)
         timing["compile_s"] += t["compile_s"]
         timing["run_s"] += t["run_s"]
         timing["backend"] = t.get("backend")
+        traced.append(t["trace_cache"])
     inverse = np.argsort(order)
     summary = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[inverse], *summaries)
     records = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[inverse], *records)
     timing["instance_steps_per_s"] = len(study.cases) * study.sim.steps / max(timing["run_s"], 1e-12)
+    timing["trace_cache"] = traced[0] if len(set(traced)) == 1 else ", ".join(traced)  # one per compiled batch
     rows = case_rows(study, summary, thrust_check)
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows, "timing": timing,
               "versions": package_versions(("tdpa_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"))}
