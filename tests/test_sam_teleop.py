@@ -186,19 +186,18 @@ def drift_jvp():
 def test_mujoco_plant_drift_derivatives_in_k_R_and_K_T_match_finite_differences(drift_jvp):
     """Case 0 (no contact): the jvp against central differences; the contact and cable cases: finite."""
     theta = np.array([0.02, 0.02])
-    (value, summary), (derivative, _) = drift_jvp(theta, np.array([1.0, 0.0]))
+    # one direction through both gains (each call ~25 s on CI); the primal summary does not depend on it
+    direction = np.array([0.6, -0.8])
+    (value, summary), (derivative, _) = drift_jvp(theta, direction)
     assert summary.pc_fraction_slave[0] > 0.01  # the PC switches inside the horizon: the exact law is differentiated
     assert summary.peak_force_env[0] == 0.0 and summary.peak_force_env[1] > 5.0  # case 1 touches the wall
-    # one direction through both gains (each call ~25 s on CI; k_R alone was a second, redundant check)
-    for direction in (np.array([0.6, -0.8]),):
-        (value, _), (derivative, _) = drift_jvp(theta, direction)
-        h = 1e-6
-        plus = float(drift_jvp(theta + h * direction, direction)[0][0][0])
-        minus = float(drift_jvp(theta - h * direction, direction)[0][0][0])
-        fd = (plus - minus) / (2 * h)
-        assert np.all(np.isfinite(np.asarray(value))) and np.all(np.isfinite(np.asarray(derivative)))
-        assert abs(float(derivative[0])) > 0
-        np.testing.assert_allclose(float(derivative[0]), fd, rtol=1e-3, atol=1e-9)
+    h = 1e-6
+    plus = float(drift_jvp(theta + h * direction, direction)[0][0][0])
+    minus = float(drift_jvp(theta - h * direction, direction)[0][0][0])
+    fd = (plus - minus) / (2 * h)
+    assert np.all(np.isfinite(np.asarray(value))) and np.all(np.isfinite(np.asarray(derivative)))
+    assert abs(float(derivative[0])) > 0
+    np.testing.assert_allclose(float(derivative[0]), fd, rtol=1e-3, atol=1e-9)
 
 
 @pytest.mark.slow
