@@ -45,6 +45,7 @@ MUTATIONS = [
     ('wbc: dJ/dq10 along qd', 'tdpa_jax/slaves/sam/wbc.py', 'd.replace(qvel=e_joint)', 'd.replace(qvel=qd)', ["tests/test_sam_wbc.py::test_whole_body_terms_match_the_c_api_construction", "tests/test_sam_wbc.py::test_nullspace_basis_dot_is_the_basis_derivative"]),
     ("trace cache: shapes not in the key", "tdpa_jax/io/trace_cache.py", 'list(np.shape(x)), str(jax', '0, str(jax', ["tests/test_trace_cache.py"]),
     ("trace cache: tree structure not in the key", "tdpa_jax/io/trace_cache.py", '"arguments": [str(tree),', '"arguments": ["",', ["tests/test_trace_cache.py"]),
+    ("trace cache: the loop config not in a program's identity", "tdpa_jax/io/trace_cache.py", '"config": fingerprint(config),', '"config": None,', ["tests/test_trace_cache.py"]),
     ("trace cache: identity not in the key", "tdpa_jax/io/trace_cache.py", '        "identity": identity,', '        "identity": None,', ["tests/test_trace_cache.py"]),
     ("trace cache: package not in the key", "tdpa_jax/io/trace_cache.py", '        "package": package_digest(),', '        "package": None,', ["tests/test_trace_cache.py"]),
     ("trace cache: stored key not compared", "tdpa_jax/io/trace_cache.py", '        if stored_key != key:', '        if False:', ["tests/test_trace_cache.py"]),

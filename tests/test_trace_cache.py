@@ -133,8 +133,13 @@ def test_a_study_rerun_reads_its_program_back_and_cache_clear_empties_it(tmp_pat
         runs.append(json.loads((tmp_path / out / "summary.json").read_text()))
     assert [r["timing"]["trace_cache"] for r in runs] == ["miss", "hit"]
     assert runs[0]["cases"] == runs[1]["cases"]
+    # a static setting of the loop (its config, not its arguments) is another program
+    other = run_cli("run", "ch3-1dof-wall", "--duration", "0.5", "--no-figures", "--out", tmp_path / "other",
+                    "--set", "sim.record_every=20", "--compilation-cache", cache, cwd=tmp_path)
+    assert other.returncode == 0, other.stderr
+    assert json.loads((tmp_path / "other" / "summary.json").read_text())["timing"]["trace_cache"] == "miss"
     listing = run_cli("cache", "--compilation-cache", cache, cwd=tmp_path)
-    assert listing.returncode == 0 and "traced programs: 1 " in listing.stdout + listing.stderr
+    assert listing.returncode == 0 and "traced programs: 2 " in listing.stdout + listing.stderr
     (cache / "notes.txt").write_text("mine")
     assert run_cli("cache", "--clear", "--compilation-cache", cache, cwd=tmp_path).returncode == 0
     assert sorted(p.name for p in cache.rglob("*") if p.is_file()) == ["notes.txt"]

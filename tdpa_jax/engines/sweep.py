@@ -148,14 +148,11 @@ class ChunkRunner:
         """(The chunk program compiled for ``params``, the trace cache's status): read back from the trace
         cache where a persistent compilation cache is set and the sweep, its models and devices match."""
         rollout = self._sharded_rollout(jax.tree_util.tree_map(lambda _: 0, params))
-        cache = trace_cache.folder()
-        if cache is None:
-            return rollout.lower(params).compile(), "off"
-        identity = {"program": "engines.sweep.ChunkRunner", "sweep": self.sweep.model_dump(mode="json"),
-                    "study": self.study.model_dump(mode="json"), "config": trace_cache.fingerprint(self.program.loop.config),
-                    "closes_over": self.program.identity,
-                    "devices": [d.device_kind for d in self.devices]}
-        return trace_cache.compiled(rollout, params, identity, cache)
+        identity = trace_cache.program_identity(
+            "engines.sweep.ChunkRunner", self.program.loop.config, sweep=self.sweep.model_dump(mode="json"),
+            study=self.study.model_dump(mode="json"), closes_over=self.program.identity,
+            devices=[d.device_kind for d in self.devices])
+        return trace_cache.compile_program(rollout, params, identity)
 
     def params(self, ids: np.ndarray):
         """(numpy Params of every leaf batched, the sampled values) for scenario ids."""

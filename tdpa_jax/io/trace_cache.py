@@ -71,6 +71,12 @@ def fingerprint(static) -> list:
     return [str(tree), [leaf(x) for x in leaves]]
 
 
+def program_identity(program: str, config, in_axes=None, **closes_over) -> dict:
+    """The ``identity`` of rollout ``program`` built on the static ``config`` and ``in_axes``, with whatever
+    else it closes over (``models_identity`` of its MuJoCo models, the specs it was built from)."""
+    return {"program": program, "config": fingerprint(config), "in_axes": fingerprint(in_axes), **closes_over}
+
+
 def models_identity(models) -> dict | str | None:
     """``model_digest`` of a MuJoCo model, or of each model of a NamedTuple of them (``SamModels``), None
     for None: what a program built on them closes over."""
@@ -167,6 +173,15 @@ def _write(path: Path, key: str, exported, out_tree) -> str | None:
         return None
     except (OSError, ImportError, ValueError, TypeError, pickle.PicklingError) as err:
         return f"{type(err).__name__}: {err}"
+
+
+def compile_program(fn, args, identity: dict | None):
+    """(``fn`` compiled for ``args``, status): through ``compiled`` in ``folder()``; "off" (``fn.lower(args).compile()``)
+    where ``identity`` is None or no persistent compilation cache is set."""
+    cache = folder() if identity is not None else None
+    if cache is None:
+        return fn.lower(args).compile(), "off"
+    return compiled(fn, args, identity, cache)
 
 
 def compiled(fn, args, identity: dict, cache: Path):

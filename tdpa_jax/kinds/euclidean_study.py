@@ -137,11 +137,7 @@ def compile_and_run(fn, params, batch: int, steps: int, progress=None, mjx: bool
     if progress is not None:
         progress(compiling_line(mjx))
     t0 = time.perf_counter()
-    cache = trace_cache.folder() if trace_key is not None else None
-    if cache is None:
-        compiled, traced = fn.lower(params).compile(), "off"
-    else:
-        compiled, traced = trace_cache.compiled(fn, params, trace_key, cache)
+    compiled, traced = trace_cache.compile_program(fn, params, trace_key)
     t1 = time.perf_counter()
     outputs = jax.block_until_ready(compiled(params))
     t2 = time.perf_counter()
@@ -208,9 +204,8 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     # the figure workers start now (plots.encode_all), so their imports overlap the compilation and run
     with FigureWorkers(int(figures) if out_dir is not None else 1) as workers:
         fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
-        (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps, progress, trace_key={
-            "program": "loops.teleop.batched_rollout", "config": trace_cache.fingerprint(cfg),
-            "in_axes": trace_cache.fingerprint(in_axes)})
+        (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps, progress, 
+            trace_key=trace_cache.program_identity("loops.teleop.batched_rollout", cfg, in_axes))
         rows = case_rows(study, summary)
         contacts = contact_table(study, summary)
         claim_list = claim_results(rows, contacts)

@@ -467,8 +467,8 @@ def run_wbc_study(study: WbcStudySpec, out_dir: Path | None, figures: bool = Tru
              f"plant {study.sim.plant})")
     (summary, records), timing = compile_and_run(
         simulate.batched_rollout(physics.put(models), config, in_axes), params, len(study.cases), config.steps, progress,
-        mjx=True, trace_key={"program": "slaves.sam.simulate.batched_rollout", "models": trace_cache.models_identity(models),
-                             "config": trace_cache.fingerprint(config), "in_axes": trace_cache.fingerprint(in_axes)})
+        mjx=True, trace_key=trace_cache.program_identity("slaves.sam.simulate.batched_rollout", config, in_axes,
+                                                         models=trace_cache.models_identity(models)))
     rows = case_rows(study, summary, ratios)
     comparison = thesis_comparison(study, rows)
     result = {"study": study.name, "kind": study.kind, "description": study.description, "cases": rows,

@@ -343,10 +343,9 @@ def run(study, out_dir: Path | None, build, thrust_check: bool, figures=True, pr
             params, in_axes = jax.tree.map(lambda x: np.asarray(x)[None], params), jax.tree.map(lambda _: 0, params)
         (summary, rec), t = compile_and_run(
             se3_teleop.batched_rollout(make_slave, cfg, in_axes), params, len(indices), cfg.steps, progress,
-            mjx=kind_of(study).mjx, trace_key={
-                "program": "loops.se3_teleop.batched_rollout", "slave": [make_slave.__module__, make_slave.__qualname__],
-                "slave_identity": slave_identity, "config": trace_cache.fingerprint(cfg),
-                "in_axes": trace_cache.fingerprint(in_axes)})
+            mjx=kind_of(study).mjx, trace_key=trace_cache.program_identity(
+                "loops.se3_teleop.batched_rollout", cfg, in_axes, slave=[make_slave.__module__, make_slave.__qualname__],
+                slave_identity=slave_identity))
         order += indices
         summaries.append(summary)
         records.append(rec)
