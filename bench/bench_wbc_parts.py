@@ -1,8 +1,9 @@
 """Where the whole-body controller's time goes (issue 22 item 2): each part jitted and vmapped alone over
 one batch of distinct states, one call, instance-calls/s, beside raw ``mjx.step`` on the same model.
 
-Parts: ``mjx.step``; MJX's position pass (kinematics, com, crb) + full M; ``plant.dynamics`` (M, bias,
-gravity, tool Jacobian); ``wbc.whole_body``. Before/after a change: run it from each checkout in turn on
+Parts: ``mjx.step``; MJX's position pass (kinematics, com, crb) + full M; M, bias, gravity and the tool
+Jacobian from MJX (``plant.mjx_dynamics``, before session 17 ``plant.dynamics``) and from ``rigid_tree``
+(``plant.dynamics``, where the checkout has it); ``wbc.whole_body``. Before/after a change: run it from each checkout in turn on
 the same quiet machine (``PYTHONPATH=<old checkout> python bench/bench_wbc_parts.py``), as bench/RESULTS.md does.
 
     python bench/bench_wbc_parts.py [--batch 1024] [--precision float32|float64] [--fusion on|off] [--json OUT]
@@ -45,7 +46,11 @@ def position_and_m(q, qd):
     return mjx.full_m(mx, plant.position_pass(mx, q))
 
 
-def dynamics(q, qd):
+def mjx_dynamics(q, qd):
+    return getattr(plant, "mjx_dynamics", plant.dynamics)(mx, sites, q, qd)
+
+
+def tree_dynamics(q, qd):
     return plant.dynamics(mx, sites, q, qd)
 
 
@@ -58,16 +63,15 @@ rng = np.random.default_rng(0)
 q = jnp.asarray(home + 0.05 * rng.normal(size=(args.batch, n)))
 qd = jnp.asarray(0.2 * rng.normal(size=(args.batch, n)))
 
-parts = {
-    "mjx.step": (raw_step, (q, qd)),
-    "position pass + full M": (position_and_m, (q, qd)),
-    "plant.dynamics": (dynamics, (q, qd)),
-    "wbc.whole_body": (whole_body, (q, qd)),
-}
+parts = {"mjx.step": raw_step, "position pass + full M": position_and_m, "dynamics (MJX)": mjx_dynamics}
+if hasattr(plant, "mjx_dynamics"):  # a checkout with rigid_tree
+    parts["dynamics (rigid_tree)"] = tree_dynamics
+parts["wbc.whole_body"] = whole_body
 
 rows = []
 raw_rate = None
-for name, (fn, fn_args) in parts.items():
+fn_args = (q, qd)
+for name, fn in parts.items():
     jitted = jax.jit(jax.vmap(fn))
     t0 = time.perf_counter()
     compiled = jitted.lower(*fn_args).compile()

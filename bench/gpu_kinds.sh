@@ -5,7 +5,8 @@
 #   run(command="bash bench/gpu_kinds.sh plant", carry=[".whl"])   # issue 19: MuJoCo plant vs raw mjx.step
 #   run(command="bash bench/gpu_kinds.sh studies19", carry=[".whl"])  # issue 19: the SAM studies on both plants
 #   run(command="bash bench/gpu_kinds.sh sweep22", carry=[".whl"])  # issue 22 item 1: the 10^6-scenario 1-DoF sweep
-#   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])    # issue 22 item 2: whole-body parts and the teleop step at 65536
+#   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])
+#   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"]), then at once (warm) "... before", carry=[".whl", ".old"]    # issue 22 item 2: whole-body parts and the teleop step at 65536
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic, flatbuffers and their
 # dependencies; ignored by git, so build it in a new checkout, ~34 MB):
 #   mkdir -p .whl && cd .whl && python3 -m pip download --no-deps --python-version 3.12 --only-binary=:all: \
@@ -79,5 +80,20 @@ wbc22)
     python3 bench/bench_wbc_parts.py --batch 65536 --json "$OUT/${card}_wbc_parts_65536_f32.json"
     python3 bench/bench_wbc.py --loop teleop --batches 16384,65536 --steps 200 --precision float32 \
         --json "$OUT/${card}_bench_teleop_plants_f32.json"
+    ;;
+tree22)
+    # issue 22 item 2 after rigid_tree (session 17): the parts at the issue's batch, then the teleoperation
+    # step on both plants beside raw mjx.step
+    python3 bench/bench_wbc_parts.py --batch 65536 --json "$OUT/${card}_wbc_parts_65536_f32_tree.json"
+    python3 bench/bench_wbc.py --loop teleop --batches 16384,65536 --steps 200 --precision float32 \
+        --json "$OUT/${card}_bench_teleop_plants_f32_tree.json"
+    ;;
+before)
+    # the same benchmarks from an older checkout of tdpa_jax/ in .old/ (git archive <rev> tdpa_jax | tar -x -C .old;
+    # carry=[".whl", ".old"]), on the same warm machine, for before/after pairs
+    export PYTHONPATH=/tmp/site:$PWD/.old
+    python3 bench/bench_wbc_parts.py --batch 65536 --json "$OUT/${card}_wbc_parts_65536_f32_before.json"
+    python3 bench/bench_wbc.py --loop teleop --batches 65536 --steps 200 --precision float32 \
+        --json "$OUT/${card}_bench_teleop_plants_f32_before.json"
     ;;
 esac

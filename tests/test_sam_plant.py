@@ -1,4 +1,4 @@
-"""The SAM model and its MJX quantities against MuJoCo's C functions (float64)."""
+"""The SAM model, and its MJX quantities (the second oracle of rigid_tree, test_sam_tree.py) against MuJoCo's C functions (float64)."""
 import jax
 import mujoco
 import numpy as np
@@ -15,7 +15,7 @@ def model():
 @pytest.fixture(scope="module")
 def mjx_dynamics(model):
     mx, sites = plant.put(model)
-    return jax.jit(lambda q, qd: plant.dynamics(mx, sites, q, qd)), sites.tool
+    return jax.jit(lambda q, qd: plant.mjx_dynamics(mx, sites, q, qd)), sites.tool
 
 
 def _random_states(model, n, seed=0):

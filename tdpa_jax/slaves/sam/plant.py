@@ -1,8 +1,10 @@
-"""The SAM plant in MJX: the dynamics quantities of the whole-body controller, and its integration.
+"""The SAM plant: the dynamics quantities of the whole-body controller, and its integration.
 
 For the 13 generalized coordinates of ``models/sam.xml`` beside this module (base rx, ry, rz hinges, base x, y, z
 slides, LWR joints 1-7; see the model file for frames):
 
+- ``dynamics``: M, the bias, G, the tool pose and Jacobian from ``rigid_tree`` (the controller's own
+  computation); ``mjx_dynamics`` the same from MJX's passes below (the tests' second oracle).
 - ``position_pass(mx, q)``: one MJX kinematics + composite-rigid-body pass (what M(q) and the
   Jacobians need); ``velocity_bias(mx, d, qd)`` adds the velocity pass and RNE: the bias
   c(q, qd) + G(q) (2.27), and G(q) alone at qd = 0.
@@ -26,6 +28,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import mjx
+
+from . import rigid_tree
 
 # package data (pyproject's package-data): found in a wheel or any install, not only in the source tree
 DEFAULT_MODEL = Path(str(files("tdpa_jax.slaves.sam").joinpath("models", "sam.xml")))
@@ -116,38 +120,6 @@ def site_jacobian(mx, d, site: int):
     return jnp.concatenate([R.T @ jacr.T, R.T @ jacp.T], axis=0)
 
 
-def _ancestor_dofs(mx, body: int) -> np.ndarray:
-    """(nv,) bool: the dofs whose motion moves ``body`` (those of the body and its ancestors)."""
-    chain = {body}
-    while body > 0:
-        body = int(mx.body_parentid[body])
-        chain.add(body)
-    return np.isin(np.asarray(mx.dof_bodyid), sorted(chain))
-
-
-def site_jacobian_dot(mx, d_vel, site: int, J_site):
-    """d/dt of ``site_jacobian`` along the velocity of ``d_vel`` (a pass through ``mjx.com_vel``), (6, nv).
-
-    No derivative is taken: for hinge and slide joints the time derivative of a dof's motion axis is
-    cdof-dot = cvel x cdof (what ``mjx.com_vel`` stores), so, as in ``mj_jacDot``, the world Jacobians'
-    derivatives are jacr-dot = cdof-dot_ang and jacp-dot = cdof-dot_lin + cdof-dot_ang x r + cdof_ang x r-dot
-    (r the point's offset from the subtree's centre of mass, r-dot the point's velocity). The site frame adds R-dot^T = -[omega]x R^T,
-    omega the site's body-frame angular velocity. Linear in the velocity: with qvel = e_k it is dJ/dq_k.
-    """
-    R = d_vel.site_xmat[site]
-    body = mx.site_bodyid[site]
-    mask = jnp.asarray(_ancestor_dofs(mx, body), R.dtype)[:, None]
-    offset = d_vel.site_xpos[site] - d_vel.subtree_com[mx.body_rootid[body]]
-    cvel = d_vel.cvel[body]
-    point_velocity = cvel[3:] - jnp.cross(offset, cvel[:3])  # the site's linear velocity (as mjx's jac_dot)
-    cdof, cdof_dot = d_vel.cdof, d_vel.cdof_dot
-    jacr_dot = mask * cdof_dot[:, :3]
-    jacp_dot = mask * (cdof_dot[:, 3:] + jnp.cross(cdof_dot[:, :3], offset) + jnp.cross(cdof[:, :3], point_velocity))
-    world_dot = jnp.concatenate([R.T @ jacr_dot.T, R.T @ jacp_dot.T], axis=0)
-    omega = J_site[:3] @ d_vel.qvel
-    return world_dot - jnp.concatenate([jnp.cross(omega, J_site[:3].T).T, jnp.cross(omega, J_site[3:].T).T], axis=0)
-
-
 class Dynamics(NamedTuple):
     M: jnp.ndarray  # (13, 13), armature included
     bias: jnp.ndarray  # (13,) c(q, qd) + G(q)
@@ -158,7 +130,22 @@ class Dynamics(NamedTuple):
 
 
 def dynamics(mx, sites: Sites, q, qd) -> Dynamics:
-    """The plant quantities at (q, qd) (without derivatives; the controller uses ``wbc.whole_body``)."""
+    """The plant quantities at (q, qd) from ``rigid_tree`` (what ``wbc.whole_body`` computes them with; without
+    derivatives)."""
+    kin = rigid_tree.kinematics(mx, q)
+    terms = rigid_tree.body_terms(mx, kin)
+    return Dynamics(
+        M=rigid_tree.mass_matrix(mx, terms),
+        bias=rigid_tree.bias(mx, kin, terms, qd),
+        gravity=rigid_tree.bias(mx, kin, terms, jnp.zeros_like(qd)),
+        R_world_tool=kin.site_rot[sites.tool],
+        p_world_tool=kin.site_pos[sites.tool],
+        J_tool=rigid_tree.site_jacobian(mx, kin, sites.tool),
+    )
+
+
+def mjx_dynamics(mx, sites: Sites, q, qd) -> Dynamics:
+    """``dynamics`` from MJX's general passes: the second oracle of the tests and the benchmarks' baseline."""
     d = position_pass(mx, q)
     return Dynamics(
         M=mjx.full_m(mx, d),

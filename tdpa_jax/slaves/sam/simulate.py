@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from ...core import geometric_pd, lie, trajectory
 from ...core.numerics import safe_norm
 from ...core.scanning import recorded_scan
-from . import physics, plant, wbc
+from . import physics, plant, rigid_tree, wbc
 
 
 class TrackingConfig(NamedTuple):
@@ -112,12 +112,12 @@ class TrackingSummary(NamedTuple):
 
 def init(models: physics.OnDevice, params: TrackingParams) -> TrackingState:
     """The initial state; ``models`` carry the scenario's parameters (``_with_params``, as in ``step``)."""
-    d = plant.position_pass(models.mx, params.q0)
+    kin = rigid_tree.kinematics(models.mx, params.q0)
     dtype = params.q0.dtype
     zero = jnp.zeros((), dtype)
     return TrackingState(
         plant=physics.init_plant(models.physics_mx, params.q0, params.qd0), k=jnp.zeros((), jnp.int32),
-        g0=lie.SE3(d.site_xmat[models.sites.tool], d.site_xpos[models.sites.tool]),
+        g0=lie.SE3(kin.site_rot[models.sites.tool], kin.site_pos[models.sites.tool]),
         sums=Sums(jnp.zeros(3, dtype), jnp.zeros(3, dtype), *([zero] * 7)),
         extremes=Extremes(zero, zero, jnp.array(-jnp.inf, dtype), jnp.array(-jnp.inf, dtype), zero, zero, jnp.array(True)),
     )

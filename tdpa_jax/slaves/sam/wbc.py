@@ -1,11 +1,12 @@
 """Dynamically decoupled whole-body control of the SAM (thesis sections 4.2.2 and 4.4.2).
 
-One MJX position pass per control step (kinematics, composite inertias: M, J) and one velocity pass
-linearised in qd (``jax.linearize``) give everything of (4.1)-(4.9) and (4.17); no derivative is taken
-through the position pass or the null-space algebra:
+One position pass per control step (kinematics, the bodies' Jacobians: M, J) and one velocity pass
+linearised in qd (``jax.linearize``), both from ``rigid_tree`` (the hinge/slide tree of the MJCF computed
+directly, MuJoCo's C functions matched to 1e-12; MJX's general passes cost ~5x more), give everything of
+(4.1)-(4.9) and (4.17); no derivative is taken through the position pass or the null-space algebra:
 
 - J-dot and dJ/dq_10 (LWR joint 4, for the manipulability gradient of (4.19)) from the velocity
-  kinematics (cdof-dot = cvel x cdof), as MuJoCo's ``mj_jacDot`` computes them;
+  kinematics (joint axes' rates omega x a), as MuJoCo's ``mj_jacDot`` computes them;
 - the Christoffel-consistent C(q, qd) only as products: C w = 1/2 d c(q, qd)/d qd . w (c, the bias minus
   gravity, is quadratic in qd with symmetric Christoffel symbols, so this is exact) and C^T w its
   transpose; N-dot is eliminated from mu (4.4) by M-dot = C + C^T (see ``whole_body``).
@@ -27,9 +28,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
-from mujoco import mjx
-
-from . import plant
+from . import plant, rigid_tree
 
 N_BASE = 6
 MANIPULABILITY_JOINT = 9  # q_10 of (4.19), LWR joint 4 (0-based index 9)
@@ -113,10 +112,10 @@ def nullspace_basis_dot(J, J_dot, selection, u):
 
 
 def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joint: int = MANIPULABILITY_JOINT) -> WholeBody:
-    """Every quantity of (4.1)-(4.9) and (4.17) at (q, qd) from one MJX position pass and one linearised
-    velocity pass; no derivative is taken through the position pass.
+    """Every quantity of (4.1)-(4.9) and (4.17) at (q, qd) from one position pass and one linearised
+    velocity pass (``rigid_tree``); no derivative is taken through the position pass.
 
-    - J-dot and dJ/dq_10 from the velocity kinematics (``plant.site_jacobian_dot``: with qvel = qd and e_10).
+    - J-dot and dJ/dq_10 from the velocity kinematics (``rigid_tree.site_jacobian_dot`` along qd and e_10).
     - The velocity pass c(q, v) + G(q), linearised in v at qd once: its tangent along v is 2 C(q, qd) v (c is
       quadratic in qd with symmetric Christoffel symbols, so C = 1/2 dc/dqd exactly), its transpose 2 C^T.
       So c = C qd and G = bias - c come without a second pass at qd = 0.
@@ -130,20 +129,17 @@ def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joi
     """
     n = q.shape[-1]
     S = jnp.asarray(basis_selection(n) if selection is None else selection, q.dtype)
-    d = plant.position_pass(mx, q)
-    M = mjx.full_m(mx, d)
-    J = plant.site_jacobian(mx, d, sites.tool)
+    kin = rigid_tree.kinematics(mx, q)
+    terms = rigid_tree.body_terms(mx, kin)
+    M = rigid_tree.mass_matrix(mx, terms)
+    J = rigid_tree.site_jacobian(mx, kin, sites.tool)
     Z = nullspace_basis(J, S)
     N = dynamic_nullspace_map(Z, M)
 
-    def velocity_pass(v):
-        d_vel = mjx.com_vel(mx, d.replace(qvel=v))
-        return mjx.rne(mx, d_vel).qfrc_bias, d_vel
-
-    bias, twice_C, d_vel = jax.linearize(velocity_pass, qd, has_aux=True)  # twice_C(w) = 2 C(q, qd) w
-    J_dot = plant.site_jacobian_dot(mx, d_vel, sites.tool, J)
+    bias, twice_C = jax.linearize(lambda v: rigid_tree.bias(mx, kin, terms, v), qd)  # twice_C(w) = 2 C(q, qd) w
+    J_dot = rigid_tree.site_jacobian_dot(mx, kin, sites.tool, qd, J)
     e_joint = jnp.zeros_like(q).at[manipulability_joint].set(1.0)
-    dJ_dq10 = plant.site_jacobian_dot(mx, mjx.com_vel(mx, d.replace(qvel=e_joint)), sites.tool, J)
+    dJ_dq10 = rigid_tree.site_jacobian_dot(mx, kin, sites.tool, e_joint, J)
 
     V, V_n = J @ qd, N @ qd
     w1 = Z.T @ V_n
@@ -163,8 +159,8 @@ def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joi
     w = jnp.sqrt(jnp.linalg.det(JJt))
     dw = w * jnp.trace(jnp.linalg.solve(JJt, J @ dJ_dq10.T))  # d sqrt(det A) = w/2 tr(A^-1 dA)
     return WholeBody(
-        M=M, bias=bias, gravity=gravity, R_world_tool=d.site_xmat[sites.tool], p_world_tool=d.site_xpos[sites.tool],
-        J_tool=J, J_tool_dot=J_dot, J_platform=plant.site_jacobian(mx, d, sites.platform), Z=Z, N=N,
+        M=M, bias=bias, gravity=gravity, R_world_tool=kin.site_rot[sites.tool], p_world_tool=kin.site_pos[sites.tool],
+        J_tool=J, J_tool_dot=J_dot, J_platform=rigid_tree.site_jacobian(mx, kin, sites.platform), Z=Z, N=N,
         Lambda_x=Lambda_x, Lambda_x_inv=Lambda_x_inv, Lambda_n=Lambda_n, V=V, V_n=V_n, mu_xn_Vn=mu_xn_Vn, mu_nx_V=mu_nx_V,
         manipulability=w, manipulability_gradient=dw, damping_force=mx.dof_damping * qd,
     )
