@@ -6,7 +6,7 @@ Jacobian from MJX (``plant.mjx_dynamics``, before session 17 ``plant.dynamics``)
 (``plant.dynamics``, where the checkout has it); ``wbc.whole_body``. Before/after a change: run it from each checkout in turn on
 the same quiet machine (``PYTHONPATH=<old checkout> python bench/bench_wbc_parts.py``), as bench/RESULTS.md does.
 
-    python bench/bench_wbc_parts.py [--batch 1024] [--precision float32|float64] [--fusion on|off] [--json OUT]
+    python bench/bench_wbc_parts.py [--batch 1024] [--precision float32|float64] [--fusion on|off] [--parts a,b] [--json OUT]
 """
 import argparse
 import json
@@ -19,6 +19,7 @@ parser.add_argument("--precision", choices=["float32", "float64"], default="floa
 parser.add_argument("--fusion", choices=["on", "off"], default="on",
                     help="off: XLA fusion disabled, as the CLI does for MJX programs on a CPU-only machine")
 parser.add_argument("--repeats", type=int, default=5)
+parser.add_argument("--parts", default=None, help="comma-separated names (or parts of names) to run; default all")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
@@ -67,6 +68,8 @@ parts = {"mjx.step": raw_step, "position pass + full M": position_and_m, "dynami
 if hasattr(plant, "mjx_dynamics"):  # a checkout with rigid_tree
     parts["dynamics (rigid_tree)"] = tree_dynamics
 parts["wbc.whole_body"] = whole_body
+if args.parts:
+    parts = {name: fn for name, fn in parts.items() if name == "mjx.step" or any(key in name for key in args.parts.split(","))}
 
 rows = []
 raw_rate = None

@@ -6,7 +6,8 @@
 #   run(command="bash bench/gpu_kinds.sh studies19", carry=[".whl"])  # issue 19: the SAM studies on both plants
 #   run(command="bash bench/gpu_kinds.sh sweep22", carry=[".whl"])  # issue 22 item 1: the 10^6-scenario 1-DoF sweep
 #   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])
-#   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"]), then at once (warm) "... before", carry=[".whl", ".old"]    # issue 22 item 2: whole-body parts and the teleop step at 65536
+#   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"])   # issue 22 item 2 after rigid_tree: parts, teleop step
+#   run(command="bash bench/gpu_kinds.sh before .old", carry=[".whl", ".old"])   # the same from an older checkout in .old/
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic, flatbuffers and their
 # dependencies; ignored by git, so build it in a new checkout, ~34 MB):
 #   mkdir -p .whl && cd .whl && python3 -m pip download --no-deps --python-version 3.12 --only-binary=:all: \
@@ -89,11 +90,14 @@ tree22)
         --json "$OUT/${card}_bench_teleop_plants_f32_tree.json"
     ;;
 before)
-    # the same benchmarks from an older checkout of tdpa_jax/ in .old/ (git archive <rev> tdpa_jax | tar -x -C .old;
-    # carry=[".whl", ".old"]), on the same warm machine, for before/after pairs
-    export PYTHONPATH=/tmp/site:$PWD/.old
-    python3 bench/bench_wbc_parts.py --batch 65536 --json "$OUT/${card}_wbc_parts_65536_f32_before.json"
+    # the same benchmarks from an older checkout of tdpa_jax/ in the folder $2 (default .old; made with
+    # git archive <rev> tdpa_jax | tar -x -C .old, carried: carry=[".whl", ".old"]), for before/after pairs
+    # in the same call or on the same warm machine
+    old=${2:-.old}
+    export PYTHONPATH=/tmp/site:$PWD/$old
+    tag=$(basename "$old" | tr -d .)
+    python3 bench/bench_wbc_parts.py --batch 65536 --parts whole_body,dynamics --json "$OUT/${card}_wbc_parts_65536_f32_$tag.json"
     python3 bench/bench_wbc.py --loop teleop --batches 65536 --steps 200 --precision float32 \
-        --json "$OUT/${card}_bench_teleop_plants_f32_before.json"
+        --json "$OUT/${card}_bench_teleop_plants_f32_$tag.json"
     ;;
 esac

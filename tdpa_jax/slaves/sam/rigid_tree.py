@@ -46,8 +46,9 @@ class Kinematics(NamedTuple):
 
 
 def _structure(mx):
-    """Static arrays: per dof its body, hinge flag and qpos address; the masks of which dofs move which body
-    (``moves[b, k]``) and which dofs precede dof j on its chain (``precedes[j, k]``, k < j)."""
+    """Static masks: which dofs move which body (``moves[b, k]``: dof k's body is b or above it), which dofs
+    precede dof j on its chain (``precedes[j, k]``: k moves j's body and k < j, as MuJoCo numbers dofs from the
+    root), and which dofs are hinges (``hinge[k]``, the rest slides)."""
     parent = np.asarray(mx.body_parentid)
     dof_body = np.asarray(mx.dof_bodyid)
     nbody, nv = parent.shape[0], dof_body.shape[0]

@@ -2,8 +2,9 @@
 
 One position pass per control step (kinematics, the bodies' Jacobians: M, J) and one velocity pass
 linearised in qd (``jax.linearize``), both from ``rigid_tree`` (the hinge/slide tree of the MJCF computed
-directly, MuJoCo's C functions matched to 1e-12; MJX's general passes cost ~5x more), give everything of
-(4.1)-(4.9) and (4.17); no derivative is taken through the position pass or the null-space algebra:
+directly, MuJoCo's C functions matched to 1e-12; ~5x faster than MJX's general passes and a fifth of
+their compile time, bench/RESULTS.md), give everything of (4.1)-(4.9) and (4.17); no derivative is taken
+through the position pass or the null-space algebra:
 
 - J-dot and dJ/dq_10 (LWR joint 4, for the manipulability gradient of (4.19)) from the velocity
   kinematics (joint axes' rates omega x a), as MuJoCo's ``mj_jacDot`` computes them;
