@@ -236,3 +236,27 @@ def test_sweeping_k_with_a_fixed_non_gain_compensator_is_rejected():
     with pytest.raises(config.StudyError, match="ignores K"):
         _parse(text)
     assert _parse(text.replace('[params]', '[defaults]\ncompensator = "gain"\n[params]')).scenarios == 96
+
+
+@pytest.mark.parametrize("process_index", [0, 1])
+def test_only_process_0_prepares_a_shared_output_directory(tmp_path, monkeypatch, process_index):
+    """In a two-process sweep each process holds only its own lock, so a temp file in the directory may be the
+    other process's write in flight: process 0 alone removes stale temp files, before a barrier that every
+    process passes before writing (the race was seen as a flaky two-process test: a deleted manifest temp)."""
+    import jax
+    from jax.experimental import multihost_utils
+
+    from tdpa_jax.engines import sweep as sweep_engine
+
+    spec = _parse(_sweep_text())
+    out = tmp_path / "out"
+    sweep_engine.prepare_out_dir(spec, out)  # the manifest, as process 0 wrote it
+    in_flight = out / ".results.parquet.x1y2.tmp"
+    in_flight.write_bytes(b"")
+    barriers = []
+    monkeypatch.setattr(jax, "process_count", lambda: 2)
+    monkeypatch.setattr(jax, "process_index", lambda: process_index)
+    monkeypatch.setattr(multihost_utils, "sync_global_devices", barriers.append)
+    sweep_engine._prepare_shared_out_dir(spec, out, None)
+    assert len(barriers) == 1
+    assert in_flight.exists() == (process_index == 1)

@@ -285,15 +285,34 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
         raise StudyError(str(err)) from None
 
 
+def _prepare_shared_out_dir(sweep: SweepSpec, out_dir: Path, precision: str | None) -> None:
+    """``prepare_out_dir`` and the removal of a killed run's temp files, by process 0 alone while the others wait;
+    then the others check its manifest. Each process holds only its own lock, so otherwise one process's
+    cleanup could delete another's half-written manifest or chunk (found as a flaky two-process test)."""
+    def prepare_and_clean():
+        prepare_out_dir(sweep, out_dir, precision)
+        for directory in (out_dir, out_dir / "chunks"):
+            if directory.is_dir():
+                remove_stale_temp_files(directory)  # left by a killed run; no process writes before the barrier
+
+    if jax.process_count() == 1:
+        prepare_and_clean()
+        return
+    from jax.experimental import multihost_utils
+
+    if jax.process_index() == 0:
+        prepare_and_clean()
+    multihost_utils.sync_global_devices("tdpa_jax.engines.sweep: output directory prepared")
+    if jax.process_index() != 0:
+        prepare_out_dir(sweep, out_dir, precision)  # reads and checks process 0's manifest
+
+
 def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress: bool, precision: str | None) -> dict:
     import pyarrow.parquet as pq
     from tqdm.auto import tqdm  # a widget in a notebook, text elsewhere
 
-    prepare_out_dir(sweep, out_dir, precision)
+    _prepare_shared_out_dir(sweep, out_dir, precision)
     run_hash = results_hash(sweep, precision)
-    for directory in (out_dir, out_dir / "chunks"):
-        if directory.is_dir():
-            remove_stale_temp_files(directory)  # left by a killed run; we hold the lock
     n, size = sweep.scenarios, sweep.chunk_size
     chunks = [c for c in range(-(-n // size)) if c % jax.process_count() == jax.process_index()]
     todo = chunks_to_run(sweep, out_dir, chunks, run_hash, say=lambda msg: tqdm.write(msg, file=sys.stderr))
