@@ -204,7 +204,8 @@ def run_study(study: StudySpec, out_dir: Path | None, figures: bool = True, prog
     # the figure workers start now (plots.encode_all), so their imports overlap the compilation and run
     with FigureWorkers(int(figures) if out_dir is not None else 1) as workers:
         fn = jax.jit(functools.partial(teleop.batched_rollout, cfg, in_axes=in_axes))
-        (summary, trajectory), timing = compile_and_run(fn, params, batch, cfg.steps, progress, 
+        (summary, trajectory), timing = compile_and_run(
+            fn, params, batch, cfg.steps, progress,
             trace_key=trace_cache.program_identity("loops.teleop.batched_rollout", cfg, in_axes))
         rows = case_rows(study, summary)
         contacts = contact_table(study, summary)

@@ -120,13 +120,20 @@ def kinematics(mx, q) -> Kinematics:
     )
 
 
+def _linear_columns(kin: Kinematics, hinge, points):
+    """Every dof's linear Jacobian column at each point, unmasked, (npoint, nv, 3): a_k x (x - p_k) for a
+    hinge, a_k for a slide."""
+    hinge_f = jnp.asarray(hinge, points.dtype)[:, None]
+    lever = points[:, None, :] - kin.anchor[None]
+    return hinge_f * jnp.cross(kin.axis[None], lever) + (1.0 - hinge_f) * kin.axis[None]
+
+
 def point_jacobians(mx, kin: Kinematics, points, bodies):
     """World Jacobians of points fixed to bodies: (jacp, jacr), each (npoint, 3, nv) (``mj_jac``)."""
     moves, _, hinge = _structure(mx)
     mask = jnp.asarray(moves[np.asarray(bodies)], points.dtype)[:, None, :]
-    lever = points[:, None, :] - kin.anchor[None]  # (npoint, nv, 3)
     hinge_f = jnp.asarray(hinge, points.dtype)[:, None]
-    linear = hinge_f * jnp.cross(kin.axis[None], lever) + (1.0 - hinge_f) * kin.axis[None]
+    linear = _linear_columns(kin, hinge, points)
     angular = jnp.broadcast_to(hinge_f * kin.axis, linear.shape)
     return mask * jnp.swapaxes(linear, 1, 2), mask * jnp.swapaxes(angular, 1, 2)
 
@@ -138,9 +145,7 @@ def _axis_rates(mx, kin: Kinematics, qd):
     precedes = jnp.asarray(precedes, qd.dtype)
     hinge_f = jnp.asarray(hinge, qd.dtype)[:, None]
     frame_omega = precedes @ (hinge_f * kin.axis * qd[:, None])
-    lever = kin.anchor[:, None, :] - kin.anchor[None]  # [j, k] = p_j - p_k
-    columns = hinge_f[None] * jnp.cross(kin.axis[None], lever) + (1.0 - hinge_f[None]) * kin.axis[None]
-    anchor_velocity = jnp.einsum("jk,jkc,k->jc", precedes, columns, qd)
+    anchor_velocity = jnp.einsum("jk,jkc,k->jc", precedes, _linear_columns(kin, hinge, kin.anchor), qd)
     return jnp.cross(frame_omega, kin.axis), anchor_velocity
 
 
@@ -206,7 +211,7 @@ def site_jacobian_dot(mx, kin: Kinematics, site: int, qd, J_site):
     (omega the site's angular velocity in its own frame)."""
     R = kin.site_rot[site]
     point, body = kin.site_pos[site][None], [int(np.asarray(mx.site_bodyid)[site])]
-    jacp, _ = point_jacobians(mx, kin, point, body)
+    jacp = (R @ J_site[3:])[None]  # the world Jacobian back from the site frame
     jacp_dot, jacr_dot = point_jacobian_dots(mx, kin, point, body, qd, jacp)
     world_dot = jnp.concatenate([R.T @ jacr_dot[0], R.T @ jacp_dot[0]], axis=0)
     omega = J_site[:3] @ qd
