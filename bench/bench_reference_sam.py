@@ -40,8 +40,9 @@ parser.add_argument("--components", action="store_true",
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
-if "xla_disable_hlo_passes" not in os.environ.get("XLA_FLAGS", ""):  # MJX on XLA:CPU (see cli.py)
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_disable_hlo_passes=fusion").strip()
+from tdpa_jax.cli import cpu_mjx_xla_flags  # noqa: E402  (imports no jax)
+
+os.environ["XLA_FLAGS"] = cpu_mjx_xla_flags(os.environ.get("XLA_FLAGS", ""))  # MJX on XLA:CPU, as the CLI does
 
 import jax  # noqa: E402
 import mujoco  # noqa: E402

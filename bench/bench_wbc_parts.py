@@ -17,14 +17,16 @@ parser = argparse.ArgumentParser()
 parser.add_argument("--batch", type=int, default=1024)
 parser.add_argument("--precision", choices=["float32", "float64"], default="float32")
 parser.add_argument("--fusion", choices=["on", "off"], default="on",
-                    help="off: XLA fusion disabled, as the CLI does for MJX programs on a CPU-only machine")
+                    help="off: the CLI's flags for MJX programs on a CPU-only machine (fusion and LLVM's expensive passes off)")
 parser.add_argument("--repeats", type=int, default=5)
 parser.add_argument("--parts", default=None, help="comma-separated names (or parts of names) to run; default all")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
 if args.fusion == "off":
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_disable_hlo_passes=fusion").strip()
+    from tdpa_jax.cli import cpu_mjx_xla_flags  # imports no jax
+
+    os.environ["XLA_FLAGS"] = cpu_mjx_xla_flags(os.environ.get("XLA_FLAGS", ""))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -351,17 +351,29 @@ def _figure_workers() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
-def _unfused_cpu_compilation():
-    """On a CPU-only machine, compile the MJX programs with XLA fusion off (before jax is imported).
+# XLA flags for the MJX programs on a CPU-only machine (``cpu_mjx_xla_flags``): fusion off (the SAM
+# rollouts compile in the same time and run about 4x faster unfused), and LLVM's expensive passes off
+# (the SAM studies' first compile about 10 % shorter, the same numbers bit for bit and the same run time,
+# bench/RESULTS.md session 18)
+CPU_MJX_XLA_FLAGS = ("--xla_disable_hlo_passes=fusion", "--xla_llvm_disable_expensive_passes=true")
 
-    Measured on this project's CPU: the SAM whole-body rollout compiles in the same time and runs
-    about 4x faster unfused. Never on a GPU, where fusion is what makes it fast; and not for the
-    1-DoF/3-DoF studies, whose committed regression baselines were made with the default flags."""
+
+def cpu_mjx_xla_flags(flags: str) -> str:
+    """``flags`` (an XLA_FLAGS value) with each of ``CPU_MJX_XLA_FLAGS`` added unless the user set it."""
+    for flag in CPU_MJX_XLA_FLAGS:
+        if flag.split("=")[0] not in flags:
+            flags = (flags + " " + flag).strip()
+    return flags
+
+
+def _unfused_cpu_compilation():
+    """On a CPU-only machine, compile the MJX programs with ``CPU_MJX_XLA_FLAGS`` (before jax is imported).
+
+    Never on a GPU, where fusion is what makes it fast; and not for the 1-DoF/3-DoF studies, whose
+    committed regression baselines were made with the default flags."""
     gpu = any(importlib.util.find_spec(p) for p in ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin"))
     if os.environ.get("JAX_PLATFORMS", "").strip().lower() == "cpu" or not gpu:
-        flags = os.environ.get("XLA_FLAGS", "")
-        if "xla_disable_hlo_passes" not in flags:
-            os.environ["XLA_FLAGS"] = (flags + " --xla_disable_hlo_passes=fusion").strip()
+        os.environ["XLA_FLAGS"] = cpu_mjx_xla_flags(os.environ.get("XLA_FLAGS", ""))
 
 
 def _tune(args) -> int:

@@ -2,12 +2,15 @@ import os
 import subprocess
 import sys
 
-# The in-process tests compile MJX programs on the CPU: with XLA fusion off they compile in the same
-# time and run about 4x faster (tdpa_jax.cli._unfused_cpu_compilation). Set before jax is imported;
+# The in-process tests compile MJX programs on the CPU with the CLI's flags for them (fusion off: they
+# compile in the same time and run about 4x faster; LLVM's expensive passes off: shorter compiles, the
+# same numbers; tdpa_jax.cli.CPU_MJX_XLA_FLAGS). Set before jax is imported (tdpa_jax.cli imports no jax);
 # the CLI subprocesses get the user's flags back (run_cli), so the committed 1-DoF baselines are
 # checked under the default flags, as a user's CI would.
+from tdpa_jax.cli import cpu_mjx_xla_flags  # noqa: E402
+
 USER_XLA_FLAGS = os.environ.get("XLA_FLAGS")
-os.environ["XLA_FLAGS"] = ((USER_XLA_FLAGS or "") + " --xla_disable_hlo_passes=fusion").strip()
+os.environ["XLA_FLAGS"] = cpu_mjx_xla_flags(USER_XLA_FLAGS or "")
 
 # The CLI subprocesses share one fresh persistent compilation cache for the session (tdpa_jax.cli):
 # a second compilation of the same program is skipped, and nothing is written to the user's cache.

@@ -62,6 +62,21 @@ def recorded_scan(step, state, steps: int, record_every: int, envelope: bool = F
     return state, trajectory
 
 
+def batched_from_start(start, run_from, in_axes):
+    """``params -> run_from(params, start(params))`` vmapped over ``in_axes`` (a tree of 0 / None), the initial
+    state broadcast to the whole batch in between.
+
+    Same numbers as ``vmap(lambda p: run_from(p, start(p)))``, traced faster: vmap's rule for ``lax.scan``
+    batches the scan's body again for as long as carries that entered unbatched (a zero, a model constant)
+    come out batched, and each pass re-traces the whole body (the SAM step: four passes of ~1.4 s of its
+    inner scan on a CPU). With every carry batched at the start one pass suffices."""
+    def run(params):
+        state = jax.vmap(start, in_axes=(in_axes,))(params)  # out_axes 0: unbatched leaves broadcast
+        return jax.vmap(run_from, in_axes=(in_axes, 0))(params, state)
+
+    return run
+
+
 def _extreme(dtype, sign: int):
     """The largest (sign +1) or smallest (-1) value of ``dtype``: the identity of min / max."""
     if jnp.issubdtype(dtype, jnp.bool_):

@@ -61,7 +61,7 @@ import jax.numpy as jnp
 from ..devices import cartesian
 from ..core import channel, drift, geometric_pd, lie, passivity, schedule, verdicts
 from ..core.numerics import safe_norm, safe_sqrt
-from ..core.scanning import recorded_scan
+from ..core.scanning import batched_from_start, recorded_scan
 
 
 class SE3TeleopConfig(NamedTuple):
@@ -496,19 +496,23 @@ def summarize(state: State, config: SE3TeleopConfig) -> Summary:
     )
 
 
-def rollout(slave, config: SE3TeleopConfig, params: SE3TeleopParams):
-    """(final state, Summary, Output trajectory or None; a ``scanning.Envelope`` of them with record_envelope)."""
+def rollout(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State | None = None):
+    """(final state, Summary, Output trajectory or None; a ``scanning.Envelope`` of them with record_envelope),
+    from ``state`` (default: ``init``)."""
     body = functools.partial(step, slave, config, params)
-    state, records = recorded_scan(body, init(slave, config, params), config.steps, config.record_every,
-                                     config.record_envelope)
+    state = init(slave, config, params) if state is None else state
+    state, records = recorded_scan(body, state, config.steps, config.record_every, config.record_envelope)
     return state, summarize(state, config), records
 
 
 def batched_rollout(make_slave, config: SE3TeleopConfig, in_axes: SE3TeleopParams):
     """A jitted function params -> (Summary, trajectory), vmapped over ``in_axes`` (0 / None leaves);
     ``make_slave(params)`` builds the slave model inside the trace (e.g. with per-case plant parameters)."""
-    def run(params):
-        _, summary, records = rollout(make_slave(params), config, params)
+    def start(params):
+        return init(make_slave(params), config, params)
+
+    def run_from(params, state):
+        _, summary, records = rollout(make_slave(params), config, params, state)
         return summary, records
 
-    return jax.jit(jax.vmap(run, in_axes=(in_axes,)))
+    return jax.jit(batched_from_start(start, run_from, in_axes))

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from ...core import geometric_pd, lie, trajectory
 from ...core.numerics import safe_norm
-from ...core.scanning import recorded_scan
+from ...core.scanning import batched_from_start, recorded_scan
 from . import physics, plant, rigid_tree, wbc
 
 
@@ -186,20 +186,23 @@ def summarize(state: TrackingState, steps: int) -> TrackingSummary:
     )
 
 
-def rollout(models: physics.OnDevice, config: TrackingConfig, params: TrackingParams):
+def rollout(models: physics.OnDevice, config: TrackingConfig, params: TrackingParams, state: TrackingState | None = None):
     """(final state, TrackingSummary, TrackingRecord trajectory or None; a ``scanning.Envelope`` of them with
-    record_envelope)."""
+    record_envelope), from ``state`` (default: ``init``)."""
     models = _with_params(models, params)
     body = functools.partial(step, models, config, params)
-    state, records = recorded_scan(body, init(models, params), config.steps, config.record_every,
-                                     config.record_envelope)
+    state = init(models, params) if state is None else state
+    state, records = recorded_scan(body, state, config.steps, config.record_every, config.record_envelope)
     return state, summarize(state, config.steps), records
 
 
 def batched_rollout(models: physics.OnDevice, config: TrackingConfig, in_axes: TrackingParams):
     """A jitted function params -> (TrackingSummary, trajectory), vmapped over ``in_axes`` (0 / None leaves)."""
-    def run(params):
-        _, summary, records = rollout(models, config, params)
+    def start(params):
+        return init(_with_params(models, params), params)
+
+    def run_from(params, state):
+        _, summary, records = rollout(models, config, params, state)
         return summary, records
 
-    return jax.jit(jax.vmap(run, in_axes=(in_axes,)))
+    return jax.jit(batched_from_start(start, run_from, in_axes))
