@@ -1,4 +1,4 @@
-"""core.scanning: the batched rollout with its initial state broadcast gives vmap's numbers."""
+"""core.scanning: the batched rollout with its initial state broadcast gives vmap's numbers; the CLI's CPU flags for MJX programs."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,3 +38,16 @@ def test_batched_from_start_is_vmap_of_the_whole_rollout():
     one = jax.jit(lambda p: run_from(p, start(p)))({**params, "gain": params["gain"][3]})
     for g, e in zip(jax.tree.leaves(got), jax.tree.leaves(one)):
         np.testing.assert_allclose(np.asarray(g)[3], np.asarray(e), rtol=1e-14, atol=0)
+
+
+def test_the_cpu_flags_for_mjx_programs_keep_what_the_user_set():
+    """cli.cpu_mjx_xla_flags adds fusion off and LLVM's expensive passes off, each unless the user's
+    XLA_FLAGS already set it, and keeps the user's other flags."""
+    from tdpa_jax.cli import CPU_MJX_XLA_FLAGS, cpu_mjx_xla_flags
+
+    assert cpu_mjx_xla_flags("").split() == list(CPU_MJX_XLA_FLAGS)
+    assert {"--xla_disable_hlo_passes=fusion", "--xla_llvm_disable_expensive_passes=true"} <= set(CPU_MJX_XLA_FLAGS)
+    user = "--xla_force_host_platform_device_count=4 --xla_llvm_disable_expensive_passes=false"
+    flags = cpu_mjx_xla_flags(user).split()
+    assert flags[:2] == user.split() and flags[2:] == ["--xla_disable_hlo_passes=fusion"]
+    assert cpu_mjx_xla_flags(cpu_mjx_xla_flags("")) == cpu_mjx_xla_flags("")  # idempotent
