@@ -52,6 +52,8 @@ MUTATIONS = [
     ("tree: inertia frame's rotation dropped", 'tdpa_jax/slaves/sam/rigid_tree.py', '    inertia_rot = xmat @ jnp.stack([quat_to_mat(quat) for quat in cast("body_iquat")])', '    inertia_rot = xmat', ["tests/test_sam_tree.py"]),
     ('tree: armature dropped', 'tdpa_jax/slaves/sam/rigid_tree.py', ' + jnp.diag(jnp.asarray(mx.dof_armature, terms.mass.dtype))', '', ["tests/test_sam_tree.py"]),
     ("sweep: every process cleans the shared directory", "tdpa_jax/engines/sweep.py", "        prepare_out_dir(sweep, out_dir, precision)  # reads and checks process 0's manifest", "        prepare_and_clean()", ["tests/test_sweep.py::test_only_process_0_prepares_a_shared_output_directory"]),
+    ("scan: the broadcast start state taken from instance 0", "tdpa_jax/core/scanning.py", "        return jax.vmap(run_from, in_axes=(in_axes, 0))(params, state)", "        return jax.vmap(run_from, in_axes=(in_axes, None))(params, jax.tree.map(lambda x: x[0], state))", ["tests/test_scanning.py"]),
+    ("scan: a user's XLA flag overridden", "tdpa_jax/cli.py", '        if flag.split("=")[0] not in flags:', "        if flag not in flags:", ["tests/test_scanning.py"]),
     ("sweep: no barrier after preparing", "tdpa_jax/engines/sweep.py", '    multihost_utils.sync_global_devices("tdpa_jax.engines.sweep: output directory prepared")', "    pass", ["tests/test_sweep.py::test_only_process_0_prepares_a_shared_output_directory"]),
     ("trace cache: shapes not in the key", "tdpa_jax/io/trace_cache.py", 'list(np.shape(x)), str(jax', '0, str(jax', ["tests/test_trace_cache.py"]),
     ("trace cache: tree structure not in the key", "tdpa_jax/io/trace_cache.py", '"arguments": [str(tree),', '"arguments": ["",', ["tests/test_trace_cache.py"]),

@@ -8,7 +8,7 @@ from tdpa_jax.core.scanning import batched_from_start, recorded_scan
 
 def _toy(params):
     """A rollout whose carries start unbatched (a step counter, a zero accumulator) and become batched
-    through the batched gain, and a per-instance start that depends on a shared leaf."""
+    through the batched gain, beside one that starts batched (x, from the batched x0)."""
     def start(p):
         return {"k": jnp.array(0, jnp.int32), "x": p["x0"] * jnp.ones(2), "acc": jnp.zeros(())}
 
@@ -25,8 +25,8 @@ def _toy(params):
 
 
 def test_batched_from_start_is_vmap_of_the_whole_rollout():
-    params = {"x0": jnp.array(0.5), "shared": jnp.array(0.97), "gain": jnp.linspace(0.1, 1.0, 5)}
-    in_axes = {"x0": None, "shared": None, "gain": 0}
+    params = {"x0": jnp.linspace(0.5, -0.3, 5), "shared": jnp.array(0.97), "gain": jnp.linspace(0.1, 1.0, 5)}
+    in_axes = {"x0": 0, "shared": None, "gain": 0}
     start, run_from = _toy(params)
     expected = jax.jit(jax.vmap(lambda p: run_from(p, start(p)), in_axes=(in_axes,)))(params)
     got = jax.jit(batched_from_start(start, run_from, in_axes))(params)
@@ -35,7 +35,7 @@ def test_batched_from_start_is_vmap_of_the_whole_rollout():
         assert g.shape == e.shape and g.shape[0] == 5
         np.testing.assert_array_equal(np.asarray(g), np.asarray(e))
     # every instance is its own unbatched rollout
-    one = jax.jit(lambda p: run_from(p, start(p)))({**params, "gain": params["gain"][3]})
+    one = jax.jit(lambda p: run_from(p, start(p)))({**params, "x0": params["x0"][3], "gain": params["gain"][3]})
     for g, e in zip(jax.tree.leaves(got), jax.tree.leaves(one)):
         np.testing.assert_allclose(np.asarray(g)[3], np.asarray(e), rtol=1e-14, atol=0)
 
