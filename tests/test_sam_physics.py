@@ -127,6 +127,32 @@ def test_cable_rest_lengths_balance_the_weight():
 
 
 @pytest.mark.slow
+def test_the_initial_state_gives_mj_forwards_suspension_force_and_the_same_first_step():
+    """init_state evaluates only INIT_STAGES of the forward pass: its suspension measurement (qfrc_passive
+    without the joint damping) is MuJoCo C's after mj_forward, and mjx.step from it is bit for bit the
+    step from a fully forwarded state (on the cable-suspended model with the wall, moving)."""
+    study = wbc_study("mujoco", [{"name": "x", "suspension": "cables"}])
+    models = sam_wbc_study.sam_models(study)
+    q0 = sam_wbc_study.initial_q(models.controller, study.cases[0])
+    model = physics.build_model(plant.DEFAULT_MODEL, physics.PlantOptions(suspension="cables", wall=True), q0, 0.001)
+    rng = np.random.default_rng(3)
+    qd0 = 0.05 * rng.standard_normal(model.nv)
+    data = mujoco.MjData(model)
+    data.qpos[:], data.qvel[:] = q0, qd0
+    mujoco.mj_forward(model, data)
+    mx = mjx.put_model(model)
+    state = jax.jit(lambda q, qd: physics.init_state(mx, q, qd))(q0, qd0)
+    np.testing.assert_allclose(state.suspension_force, data.qfrc_passive + model.dof_damping * qd0,
+                               rtol=1e-12, atol=1e-12 * np.abs(data.qfrc_passive).max())
+    assert np.abs(state.suspension_force[:6]).max() > 100.0  # the cables hold the platform
+
+    full = jax.jit(lambda q, qd: mjx.forward(mx, mjx.make_data(mx).replace(qpos=q, qvel=qd)))(q0, qd0)
+    step = jax.jit(lambda d: mjx.step(mx, d.replace(ctrl=d.ctrl + 1.0)))
+    for a, b in zip(jax.tree.leaves(step(state.data)), jax.tree.leaves(step(full))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.slow
 def test_static_press_contact_force_matches_mujoco_c():
     """The tool pressed 5 mm into a wall: the tool wrench from MJX's contact force against MuJoCo's C
     mj_contactForce on the same state and model."""

@@ -302,10 +302,19 @@ class PhysicsState(NamedTuple):
     suspension_force: jnp.ndarray  # (nv,) the cables' generalized force at the last step's state (0: free)
 
 
+# The stages of mj_forward the initial state needs: the first suspension measurement is qfrc_passive (the
+# cables' tension), which needs the poses, the tendons and the transmission, then the velocity stage.
+# mjx.step recomputes every derived field from qpos/qvel, so leaving out the inertia, collision,
+# constraint, actuation and acceleration stages here changes no step (tests/test_sam_physics.py) and
+# takes them out of the compiled program's start: the SAM studies' first compile several seconds shorter.
+INIT_STAGES = (mjx.kinematics, mjx.com_pos, mjx.tendon, mjx.transmission, mjx.fwd_velocity)
+
+
 def init_state(mx, q0, qd0) -> PhysicsState:
-    """The plant at (q0, qd0), forward dynamics evaluated once (the first suspension measurement)."""
+    """The plant at (q0, qd0) with what the first suspension measurement needs evaluated (``INIT_STAGES``)."""
     d = mjx.make_data(mx).replace(qpos=q0, qvel=qd0)
-    d = mjx.forward(mx, d)
+    for stage in INIT_STAGES:
+        d = stage(mx, d)
     return PhysicsState(d, d.qfrc_passive + mx.dof_damping * qd0)
 
 
