@@ -353,7 +353,7 @@ def _figure_workers() -> int:
 
 # XLA flags for the MJX programs on a CPU-only machine (``cpu_mjx_xla_flags``): fusion off (the SAM
 # rollouts compile in the same time and run about 4x faster unfused), and LLVM's expensive passes off
-# (the SAM studies' first compile about 10 % shorter, the same numbers bit for bit and the same run time,
+# (the SAM studies' first compile about 8 % shorter alone, the same numbers bit for bit and the same run time,
 # bench/RESULTS.md session 18)
 CPU_MJX_XLA_FLAGS = ("--xla_disable_hlo_passes=fusion", "--xla_llvm_disable_expensive_passes=true")
 
