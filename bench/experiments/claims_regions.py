@@ -24,8 +24,10 @@ os.environ.setdefault("JAX_ENABLE_X64", "1")  # float64, as `tdpa-jax claims` ru
 import numpy as np
 import pandas as pd
 
+from tdpa_jax.core import claims
 from tdpa_jax.engines import sensitivity
 from tdpa_jax.io.config import parse_overrides
+from tdpa_jax.kinds import resolve_study
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--points", type=int, default=4096)
@@ -35,6 +37,7 @@ parser.add_argument("--out", default=None)
 args = parser.parse_args()
 out = Path(args.out or tempfile.mkdtemp(prefix="claims-regions-"))
 RTTS = (100, 200, 500)
+CALIBRATING = [c.id for c in claims.claims_for([c.name for c in resolve_study("ch3-1dof-wall").cases])[1] if c.calibrate]
 LOG_PARAMS = ["master.mass", "master.damping", "operator.stiffness", "operator.damping", "slave_pd.stiffness",
               "slave_pd.damping"]
 
@@ -46,7 +49,7 @@ def run_map(name, overrides):
 
 
 def report(name, d):
-    calibrating = [c for c in d.columns[d.columns.get_loc("passive"):] if c != "pc_almost_always@500"]
+    calibrating = CALIBRATING
     holds = d[calibrating] > 0
     test = ["passive"] + [f"{k}@{r}" for r in RTTS for k in ("contacts_earlier", "compensators_remove_drift")]
     peak_above_gain = (d[[f"accumulator_spikes@{r}" for r in RTTS]] > -np.log(3.0)).all(axis=1)  # margin: log(a / 3 g)
