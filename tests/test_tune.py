@@ -263,14 +263,30 @@ def test_float32_reverse_mode_is_finite_where_the_pc_acts_before_energy_arrives(
 
 
 @pytest.mark.slow
-def test_several_training_seeds_report_every_run_and_the_spread(tmp_path):
+def test_several_training_seeds_report_every_run_and_the_spread(tmp_path, monkeypatch):
     """optimizer.training_seeds = 2: two independent runs on differently drawn training scenarios, each in
-    its own folder; summary.json has both, the median gain and its spread, evaluated on the held-out set."""
+    its own folder; summary.json has both, the median gain and its spread, evaluated on the held-out set.
+    The runs share one Problem and each of its programs compiles once (the scenarios are arguments; a
+    Python-float start and the optimiser's arrays are one signature)."""
     raw = small(train_s=0.5, holdout_s=1.0, scenarios=4, steps=3)
     raw["optimizer"]["training_seeds"] = 2
     assert RAW["optimizer"]["training_seeds"] == 3  # the built-in reports the spread over three runs
     spec, train, holdout = tune.parse_tune(raw, ROOT)
-    summary = tune.run_tune(spec, train, holdout, tmp_path, progress=False)
+    prob = tune.Problem(spec, train, holdout)
+    built = []
+    init = tune.Problem.__init__
+    monkeypatch.setattr(tune.Problem, "__init__", lambda self, *a: built.append(a) or init(self, *a))
+    summary = tune.run_tune(spec, train, holdout, tmp_path, progress=False, problem=prob)
+    assert built == []  # seed 1 ran seed 0's programs (Problem.with_training)
+    compiled = [fn._cache_size() for fn in (prob._value_and_grad, prob._evaluate_train, prob._evaluate_holdout)]
+    assert compiled == [1, 1, 1]
+    monkeypatch.undo()
+    seed_1 = train.model_copy(update={"seed": train.seed + 1})
+    shared, fresh = prob.with_training(seed_1).train_params, tune.Problem(spec, seed_1, holdout).train_params
+    assert all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(shared), jax.tree.leaves(fresh)))
+    assert not all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(shared), jax.tree.leaves(prob.train_params)))
+    with pytest.raises(ValueError, match="only in its seed"):
+        prob.with_training(train.model_copy(update={"scenarios": 5}))
     runs = summary["runs"]
     assert [r["seed"] for r in runs] == [train.seed, train.seed + 1] == summary["training_seeds"]
     for k, run in enumerate(runs):

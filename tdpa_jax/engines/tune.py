@@ -327,7 +327,12 @@ def gradient_fn(fn, mode: str, n_gains: int):
 
 class Problem:
     """The compiled pieces of one tuning config, for any kind with ``TuneSupport``: the training loss and
-    gradient, and exact-law evaluations on the training and held-out scenarios."""
+    gradient, and exact-law evaluations on the training and held-out scenarios.
+
+    The scenarios are arguments of the compiled programs, not constants inside them, so another draw of
+    the training scenarios (``with_training``, a training seed) runs the same programs; and the gains are
+    made strongly typed before each call, so a Python float start and the optimiser's arrays share one
+    compilation (a weakly typed scalar is another program to jit)."""
 
     def __init__(self, spec: TuneSpec, train, holdout):
         import jax
@@ -360,19 +365,45 @@ class Problem:
 
         robust = spec.optimizer.robust_clip
 
-        def value_and_grad(theta):
+        def value_and_grad(theta, params):
             """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
             scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
             gradient = gradient_fn(one_on(training), self.gradient_mode, n_parameters)
-            (J, terms), grads = jax.vmap(gradient, in_axes=(None, 0))(theta, self.train_params)
+            (J, terms), grads = jax.vmap(gradient, in_axes=(None, 0))(theta, params)
             if robust:  # per parameter: the median over the scenarios (axis 0; a schedule has many parameters)
                 bounds = {k: robust * jnp.median(jnp.abs(g), axis=0) for k, g in grads.items()}
                 grads = {k: jnp.clip(g, -bounds[k], bounds[k]) for k, g in grads.items()}
             return (jnp.mean(J), terms), {k: jnp.mean(g, axis=0) for k, g in grads.items()}
 
-        self.value_and_grad = jax.jit(value_and_grad)
-        self.evaluate_train = jax.jit(lambda th: batch_loss(th, self.train_params, exact))
-        self.evaluate_holdout = jax.jit(lambda th: batch_loss(th, self.holdout_params, held_out))
+        self._value_and_grad = jax.jit(value_and_grad)
+        self._evaluate_train = jax.jit(lambda th, prm: batch_loss(th, prm, exact))
+        self._evaluate_holdout = jax.jit(lambda th, prm: batch_loss(th, prm, held_out))
+
+    def value_and_grad(self, theta):
+        """((mean training objective, per-scenario terms), gradient) at theta (the training law)."""
+        return self._value_and_grad(_strongly_typed(theta), self.train_params)
+
+    def evaluate_train(self, theta):
+        """(mean objective, per-scenario terms) on the training scenarios with the exact law."""
+        return self._evaluate_train(_strongly_typed(theta), self.train_params)
+
+    def evaluate_holdout(self, theta):
+        """(mean objective, per-scenario terms) on the held-out scenarios with the exact law."""
+        return self._evaluate_holdout(_strongly_typed(theta), self.holdout_params)
+
+    def with_training(self, train) -> "Problem":
+        """The same compiled programs on another draw of the training sweep (a different ``seed``, nothing
+        else changed: the loop and the shapes are the same, so nothing is traced or compiled again)."""
+        import copy
+
+        from .sampling import sweep_study
+
+        if train.model_copy(update={"seed": self.train_sweep.seed}) != self.train_sweep:
+            raise ValueError("Problem.with_training: the training sweep may differ only in its seed")
+        other = copy.copy(self)
+        other.train_sweep = train
+        other.train_params = self._params(train, self.kind.sweep.program(train, sweep_study(train)))
+        return other
 
     @staticmethod
     def _params(sweep, program):
@@ -383,6 +414,15 @@ class Problem:
 
         values, keys = sample(sweep, np.arange(sweep.scenarios))
         return jax.tree.map(lambda x: scenario._as_jnp(np.asarray(x)), program.params(values, keys))
+
+
+def _strongly_typed(theta):
+    """theta with every leaf a strongly typed array of its own dtype: ``jnp.asarray(0.5)`` is weakly typed, and
+    jit compiles a weak and a strong scalar of the same dtype as two programs."""
+    import jax
+    import jax.numpy as jnp
+
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.result_type(x)), theta)
 
 
 def optimizer(spec: OptimizerSpec):
@@ -497,8 +537,11 @@ def run_tune(spec: TuneSpec, train, holdout, out_dir: Path, progress: bool = Tru
         return _run_one(spec, train, holdout, out_dir, progress, problem, stop_after)[0]
     results, histories, first_problem = [], [], None
     for k in range(seeds):
-        result, run_problem, history = _run_one(spec, train.model_copy(update={"seed": train.seed + k}), holdout,
-                                                out_dir / f"seed-{k}", progress, problem if k == 0 else None, stop_after)
+        seed_train = train.model_copy(update={"seed": train.seed + k})
+        if k > 0:  # the first run's programs, on this seed's draw of the training scenarios
+            problem = first_problem.with_training(seed_train)
+        result, run_problem, history = _run_one(spec, seed_train, holdout, out_dir / f"seed-{k}", progress, problem,
+                                                stop_after)
         if "stopped_at" in result:
             return {"stopped_at": result["stopped_at"], "seed": k}
         results.append(result)
