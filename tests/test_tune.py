@@ -301,3 +301,17 @@ def test_several_training_seeds_report_every_run_and_the_spread(tmp_path, monkey
     assert 0.0 < summary["tuned_gains"]["K"] < 2.0
     assert np.isfinite(summary["evaluation"]["tuned_holdout"]["objective"])
     assert json.loads((tmp_path / "summary.json").read_text())["spread"]["K"] == spread
+
+
+def test_quick_runs_a_smaller_variant_of_every_builtin_and_is_refused_without_one():
+    """--quick is each built-in's [quick] table (fewer scenarios, shorter windows or fewer iterations);
+    on a config without one it is an error naming the field, not the whole tuning run silently."""
+    for name in tune.builtin_tunes():
+        (full, train, holdout), (quick, q_train, q_holdout) = tune.load_tune(name), tune.load_tune(name, quick=True)
+        cost = lambda spec, tr, ho: spec.optimizer.steps * tr.scenarios * tr.sim.duration + ho.scenarios * ho.sim.duration  # noqa: E731
+        assert cost(quick, q_train, q_holdout) < cost(full, train, holdout), name
+    raw = small()
+    raw.pop("quick", None)
+    with pytest.raises(config.StudyError, match=r"field 'quick': .*has no \[quick\] table"):
+        tune.parse_tune(raw, ROOT, quick=True)
+    tune.parse_tune(raw, ROOT)  # without --quick the config is fine

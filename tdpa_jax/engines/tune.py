@@ -169,6 +169,10 @@ def parse_tune(raw: dict, base_dir: Path | None = None, quick: bool = False):
         raise StudyError("invalid tuning config:\n  " + "\n  ".join(_format(err, ""))) from None
     if quick:
         q = spec.quick
+        if q == QuickTuneSpec():  # --quick would silently run the whole tuning
+            raise StudyError(f"field 'quick': --quick runs the config's small variant, but '{spec.name}' has no "
+                             f"[quick] table; add one (any of {', '.join(QuickTuneSpec.model_fields)}) or leave "
+                             "--quick out")
         spec = spec.model_copy(update={
             "train": _quick_raw(spec.train, "train", q.train_scenarios, q.train_duration),
             "holdout": _quick_raw(spec.holdout, "holdout", q.holdout_scenarios, q.holdout_duration),
