@@ -5,6 +5,7 @@
 #   run(command="bash bench/gpu_kinds.sh plant", carry=[".whl"])   # issue 19: MuJoCo plant vs raw mjx.step
 #   run(command="bash bench/gpu_kinds.sh studies19", carry=[".whl"])  # issue 19: the SAM studies on both plants
 #   run(command="bash bench/gpu_kinds.sh sweep22", carry=[".whl"])  # issue 22 item 1: the 10^6-scenario 1-DoF sweep
+#   run(command="bash bench/gpu_kinds.sh sweep22 .old_sweep", carry=[".whl", ".old_sweep"])  # the same from an older tdpa_jax/
 #   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])
 #   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"])   # issue 22 item 2 after rigid_tree: parts, teleop step
 #   run(command="bash bench/gpu_kinds.sh before .old", carry=[".whl", ".old"])   # the same from an older checkout in .old/
@@ -67,14 +68,18 @@ studies19)
     ;;
 sweep22)
     # issue 22 item 1: the 10^6-scenario x 10 s 1-DoF sweep as a user types it (wall, compile included), then
-    # chunked against one in-memory batch of the same total in the same process
+    # chunked against one in-memory batch of the same total in the same process. Optional $2: an older
+    # checkout's tdpa_jax/ (as for "before"), e.g. .old_sweep (git archive 48425b2: float32 sweeps ran float64)
+    tag=""
+    if [ -n "${2:-}" ]; then export PYTHONPATH=/tmp/site:$PWD/$2; tag=_$(basename "$2" | tr -d .); fi
+    rm -rf /tmp/mc1
     start=$(date +%s.%N)
     python3 -m tdpa_jax sweep mc-1dof-stability --out /tmp/mc1 --precision float32 --no-progress \
         --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10
-    echo "mc-1dof-stability 1e6 x 10 s wall: $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
-    cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_summary.json" 2>/dev/null || true
+    echo "mc-1dof-stability 1e6 x 10 s wall$tag: $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
+    cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_summary$tag.json" 2>/dev/null || true
     python3 bench/bench_sweep.py --scenarios 1000000 --chunk-size 131072 --precision float32 \
-        --json "$OUT/${card}_sweep_1e6_f32.json"
+        --json "$OUT/${card}_sweep_1e6_f32$tag.json"
     ;;
 wbc22)
     # issue 22 item 2: each part alone at the issue's batch, then the teleoperation step on both plants beside raw mjx.step

@@ -80,7 +80,8 @@ def test_float32_gives_the_same_verdicts_and_drift(wall_1dof):
     params, axes = scenario.study_params(study)
     params32 = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, params)
     s32 = teleop.batched_rollout(scenario.loop_config(study, record_every=0), params32, axes)[0]
-    assert np.asarray(s32.min_passivity_margin).dtype == np.float32
+    floats = {f: str(np.asarray(v).dtype) for f, v in s32._asdict().items() if np.issubdtype(np.asarray(v).dtype, np.floating)}
+    assert set(floats.values()) == {"float32"}, floats  # the step fractions too (an int count / a Python float is float64 under x64)
     v32 = {k: np.asarray(v) for k, v in verdicts.verdicts(s32).items()}
     v64 = {k: np.asarray(v) for k, v in verdicts.verdicts(teleop.Summary(**s64)).items()}
     for name in ("passive", "stable", "slave_termination_active", "finite"):

@@ -114,6 +114,50 @@ def test_chunk_size_does_not_change_results():
     assert a["passive"].all()
 
 
+def _dtypes(jaxpr) -> set[str]:
+    """The dtype of every value a jaxpr computes, its nested jaxprs (scan bodies, inner jits) included."""
+    from jax.extend import core as jcore
+
+    found = {str(v.aval.dtype) for v in [*jaxpr.invars, *jaxpr.outvars] if hasattr(v.aval, "dtype")}
+    for eqn in jaxpr.eqns:
+        found |= {str(v.aval.dtype) for v in eqn.outvars if hasattr(v.aval, "dtype")}
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (list, tuple)) else [value]:
+                if isinstance(sub, (jcore.ClosedJaxpr, jcore.Jaxpr)):
+                    found |= _dtypes(getattr(sub, "jaxpr", sub))
+    return found
+
+
+@pytest.mark.parametrize("name", ["mc-1dof-stability", "mc-6dof-hug", "mc-sam-teleop", "mc-sam-wbc"])
+def test_a_float32_sweep_program_computes_nothing_in_64_bits(name):
+    """``sweep --precision float32`` keeps x64 on for the draws: the chunk program must still be float32
+    throughout (it cast only the parameters, so the rollouts ran float64 on float32-rounded values; the MJX
+    kinds' models and internals would promote any float32 parameter anyway). Traced, not compiled."""
+    sweep = sampling.load_sweep(name, quick=True)
+    sweep = sweep.model_copy(update={"scenarios": 2, "chunk_size": 2, "sim": sweep.sim.model_copy(update={"duration": 0.01})})
+    found = _dtypes(ChunkRunner(sweep, precision="float32").jaxpr(np.arange(2)).jaxpr)
+    assert "float32" in found and not found & {"float64", "int64", "uint64"}, found
+
+
+@pytest.mark.slow
+def test_a_float32_chunk_is_float32_and_keeps_the_float64_verdicts():
+    """A float32 chunk as the runner collects it: float32 metrics (float64 before the fix), the same
+    passivity verdicts as float64, and drift near it."""
+    sweep = _parse(_sweep_text(scenarios=16, chunk=16, duration=0.5))
+    ids = np.arange(16)
+    r32 = ChunkRunner(sweep, precision="float32")
+    _, _, summary = pending = r32.submit(ids)
+    floats = {str(x.dtype) for x in summary if np.issubdtype(x.dtype, np.floating)}
+    assert floats == {"float32"}, floats
+    t32, t64 = r32.collect(pending), ChunkRunner(sweep, precision="float64").run(ids)
+    for verdict in ("passive", "stable"):
+        np.testing.assert_array_equal(t32[verdict], t64[verdict], err_msg=verdict)
+    assert t32["passive"].all()
+    # the PCs' on/off switching amplifies rounding (up to ~15 % on single scenarios, as in test_studies)
+    relative = np.abs(t32["drift_rms"] - t64["drift_rms"]) / t64["drift_rms"]
+    assert np.median(relative) < 0.05 and relative.max() < 0.3
+
+
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory):
     """An uninterrupted single-device CLI run of the sweep (the reference for identity tests)."""

@@ -95,9 +95,13 @@ def init(dim: int, energy_dim: int, max_delay_steps: int, dtype=jnp.float64, ste
 
 
 def packet_delay_and_loss(bad, k, params: ChannelParams, max_delay_steps: int):
-    """The delay (steps) and loss of the packet sent at step k, and the next Gilbert-Elliott state."""
+    """The delay (steps) and loss of the packet sent at step k, and the next Gilbert-Elliott state.
+
+    The uniforms are drawn in the probabilities' float type, not jax's default: a float32 rollout
+    under x64 (as sweeps and checks run) then draws the same packets as one with x64 off, and does not
+    pay for 64-bit random bits every step (emulated with 32-bit integer work on a GPU)."""
     u_transition, u_loss, u_jitter = jax.random.uniform(
-        jax.random.fold_in(jax.random.wrap_key_data(params.key), k), (3,)
+        jax.random.fold_in(jax.random.wrap_key_data(params.key), k), (3,), params.loss_good.dtype
     )
     bad_next = jnp.where(bad, u_transition >= params.p_bad_to_good, u_transition < params.p_good_to_bad)
     lost = u_loss < jnp.where(bad_next, params.loss_bad, params.loss_good)

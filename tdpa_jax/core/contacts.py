@@ -38,7 +38,7 @@ def update(log: ContactLog, penetrating, dt, master_position, drift_norm, force_
     out_time = jnp.where(penetrating, 0.0, log.out_time + dt)
     begins = penetrating & ~log.in_contact
     count = log.count + begins.astype(jnp.int32)
-    slot = jnp.arange(MAX_CONTACTS) == count - 1  # the current contact's slot (none beyond MAX_CONTACTS)
+    slot = jnp.arange(MAX_CONTACTS, dtype=count.dtype) == count - 1  # the current contact's slot (none beyond MAX_CONTACTS)
     inside = log.in_contact | begins
     at_onset = slot & begins
     during = slot & inside

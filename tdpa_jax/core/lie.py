@@ -159,8 +159,8 @@ def so3_log(R):
     col = jnp.take_along_axis(aaT, i[..., None, None], axis=-1)[..., 0]
     d = jnp.take_along_axis(diag, i[..., None], axis=-1)
     axis = col / jnp.sqrt(jnp.where(far[..., None], 1.0, jnp.maximum(d, 1e-30)))
-    sign = jnp.where(jnp.sum(axis * s, axis=-1) < 0, -1.0, 1.0)
-    phi_near = (sign * angle)[..., None] * axis
+    signed_angle = jnp.where(jnp.sum(axis * s, axis=-1) < 0, -angle, angle)  # (a where of -1.0, 1.0 is float64 under x64)
+    phi_near = signed_angle[..., None] * axis
     return jnp.where(far[..., None], phi_far, phi_near)
 
 

@@ -37,6 +37,12 @@ def safe_norm(x, axis=-1, keepdims=False):
     return safe_sqrt(jnp.sum(x * x, axis=axis, keepdims=keepdims))
 
 
+def step_fraction(count, steps: float, like):
+    """``count / steps`` (a step counter's share of the run) in the float type of ``like``: an int32
+    counter over a Python float gives jax's default float, float64 in a float32 rollout under x64."""
+    return count.astype(jnp.result_type(like)) / steps
+
+
 def taylor_switch(theta_sq, exact_fn, series_fn, threshold):
     """``exact_fn(theta_sq)`` away from 0 and ``series_fn(theta_sq)`` below ``threshold``.
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import jax
@@ -121,7 +122,8 @@ class ChunkRunner:
         self.sweep = sweep
         self.dtype = np.dtype(precision) if precision else None  # default: jax's default float
         self.study = sweep_study(sweep)  # the base study with the sweep's [sim] and defaults
-        self.program = sweep.study_kind().sweep.program(sweep, self.study)  # the kind's chunks
+        with self.rollout_precision():  # the kind's chunks (the MJX kinds put their models on the device here)
+            self.program = sweep.study_kind().sweep.program(sweep, self.study)
         self.steps = self.program.steps
         self.devices = list(devices if devices is not None else jax.local_devices())
         size = min(chunk_size or sweep.chunk_size, sweep.scenarios)  # never pad beyond the scenarios there are
@@ -134,6 +136,25 @@ class ChunkRunner:
         self.compiled = None
         self.compile_s = 0.0
         self.trace_cache = "off"  # hit / miss once compiled (io.trace_cache)
+
+    def rollout_precision(self):
+        """The scope in which the chunk program is built and traced. A float32 sweep under x64 (the CLI
+        keeps x64 on for the scenario draws, so that both precisions draw the same scenarios) traces its
+        program with x64 off, as ``tdpa-jax run --precision float32`` runs: casting only the parameters
+        left float64 constants in the loop (MJX's models and internals), so the rollout ran in float64.
+        jax's settings are changed for this scope (and thread) alone."""
+        return jax.enable_x64(False) if self.dtype == np.float32 and jax.config.jax_enable_x64 else nullcontext()
+
+    def _device_params(self, host):
+        """The chunk's parameters as the program takes them: floats in --precision (default jax's), and in a
+        float32 program traced with x64 off (``rollout_precision``) 32-bit integers."""
+        narrow = self.dtype == np.float32
+        def leaf(x):
+            x = np.asarray(x)
+            if narrow and x.dtype in (np.int64, np.uint64):
+                x = x.astype(np.int32 if x.dtype == np.int64 else np.uint32)
+            return scenario._as_jnp(x, self.dtype)
+        return jax.tree_util.tree_map(leaf, host)
 
     def _sharded_rollout(self, axes):
         """Each device runs the vmapped rollout on its own slice of the chunk (shard_map), i.e. the
@@ -152,12 +173,20 @@ class ChunkRunner:
             "engines.sweep.ChunkRunner", self.program.loop.config, sweep=self.sweep.model_dump(mode="json"),
             study=self.study.model_dump(mode="json"), closes_over=self.program.identity,
             devices=[d.device_kind for d in self.devices])
-        return trace_cache.compile_program(rollout, params, identity)
+        with self.rollout_precision():  # the trace cache keys on x64 as set here
+            return trace_cache.compile_program(rollout, params, identity)
 
     def params(self, ids: np.ndarray):
         """(numpy Params of every leaf batched, the sampled values) for scenario ids."""
         values, keys = sample(self.sweep, ids)
         return self.program.params(values, keys), values
+
+    def jaxpr(self, ids: np.ndarray):
+        """The chunk program's jaxpr for scenario ids, traced as it compiles (one device's slice, not sharded):
+        to audit what it computes, e.g. that a float32 sweep has no float64 value."""
+        params = self._device_params(self.params(ids)[0])
+        with self.rollout_precision():
+            return jax.make_jaxpr(self.program.rollout(jax.tree_util.tree_map(lambda _: 0, params)))(params)
 
     def submit(self, ids: np.ndarray):
         """Build and dispatch a chunk (len(ids) <= the chunk size); returns a pending result.
@@ -168,9 +197,7 @@ class ChunkRunner:
         padded_ids = np.concatenate([ids, np.repeat(ids[-1:], self.padded - real)])
         t0 = time.perf_counter()
         host, values = self.params(padded_ids)  # the first call compiles the scenario draws
-        cast = lambda x: x.astype(self.dtype) if self.dtype is not None and np.issubdtype(x.dtype, np.floating) else x
-        params = jax.tree_util.tree_map(lambda x: scenario._as_jnp(cast(np.asarray(x))), host)
-        params = jax.device_put(params, self.sharding)
+        params = jax.device_put(self._device_params(host), self.sharding)
         if self.compiled is None:
             self.compiled, self.trace_cache = self._compile(params)
             self.compile_s = time.perf_counter() - t0  # draws and rollout, excluded from throughput

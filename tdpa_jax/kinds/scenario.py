@@ -174,10 +174,11 @@ def batch_params(cols: dict[str, np.ndarray], sim: SimSpec, keys=None) -> teleop
     )
 
 
-def _as_jnp(x):
+def _as_jnp(x, float_dtype=None):
+    """A jnp array of ``x``; a float one in ``float_dtype`` (default: jax's default float)."""
     x = np.asarray(x)
     if np.issubdtype(x.dtype, np.floating):
-        return jnp.asarray(x, dtype=jnp.result_type(float))
+        return jnp.asarray(x, dtype=float_dtype or jnp.result_type(float))
     return jnp.asarray(x)
 
 

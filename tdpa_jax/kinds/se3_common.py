@@ -196,7 +196,7 @@ def loop_objective(slave, config, params, weights, segment: int | None = None):
 
     from ..core import drift, lie
     from ..loops import se3_teleop
-    from ..core.numerics import root, smooth_peak
+    from ..core.numerics import root, smooth_peak, step_fraction
     from ..core.scanning import checkpointed_scan
 
     p = weights.peak_power
@@ -229,7 +229,8 @@ def loop_objective(slave, config, params, weights, segment: int | None = None):
     # reported beside the weighted terms (the policy comparison of a tuning, comparison.md)
     terms.update(peak_force_slave=state.metrics.peak_force_slave, peak_force_master=state.metrics.peak_force_master,
                  min_passivity_margin=state.metrics.min_passivity_margin,
-                 pc_fraction_master=state.metrics.pc_steps_master / n, pc_fraction_slave=state.metrics.pc_steps_slave / n)
+                 pc_fraction_master=step_fraction(state.metrics.pc_steps_master, n, state.metrics.min_passivity_margin),
+                 pc_fraction_slave=step_fraction(state.metrics.pc_steps_slave, n, state.metrics.min_passivity_margin))
     return J, terms
 
 

@@ -60,7 +60,7 @@ import jax.numpy as jnp
 
 from ..devices import cartesian
 from ..core import channel, drift, geometric_pd, lie, passivity, schedule, verdicts
-from ..core.numerics import safe_norm, safe_sqrt
+from ..core.numerics import safe_norm, safe_sqrt, step_fraction
 from ..core.scanning import batched_from_start, recorded_scan
 
 
@@ -476,6 +476,7 @@ def compensator_gains(config: SE3TeleopConfig, params: SE3TeleopParams, state: S
 
 def summarize(state: State, config: SE3TeleopConfig) -> Summary:
     m, n = state.metrics, float(max(config.steps, 1))
+    fraction = lambda count: step_fraction(count, n, m.min_passivity_margin)
     g_E = drift.se3_drift(state.g_delayed, state.g_ref)
     return Summary(
         pos_drift_final=safe_norm(g_E.p), rot_drift_final=lie.so3_distance(g_E.R),
@@ -485,13 +486,13 @@ def summarize(state: State, config: SE3TeleopConfig) -> Summary:
         min_passivity_margin=m.min_passivity_margin,
         energy_throughput=state.port_master.energy_in.sum() + state.port_slave.energy_in.sum(),
         energy_pc_master=state.port_master.energy_pc.sum(), energy_pc_slave=state.port_slave.energy_pc.sum(),
-        pc_fraction_master=m.pc_steps_master / n, pc_fraction_slave=m.pc_steps_slave / n,
-        pc_onset_rate_master=m.pc_onsets_master / (n * config.dt),
+        pc_fraction_master=fraction(m.pc_steps_master), pc_fraction_slave=fraction(m.pc_steps_slave),
+        pc_onset_rate_master=fraction(m.pc_onsets_master) / config.dt,
         master_wrench_rate_rms=safe_sqrt(m.master_wrench_rate_sq / n) / config.dt,
-        slave_feasible_fraction=m.slave_feasible_steps / n,
-        thrust_saturated_fraction=1.0 - m.slave_feasible_steps / n, torque_saturated_fraction=m.torque_saturated_steps / n,
+        slave_feasible_fraction=fraction(m.slave_feasible_steps),
+        thrust_saturated_fraction=1.0 - fraction(m.slave_feasible_steps), torque_saturated_fraction=fraction(m.torque_saturated_steps),
         actuator_limit_excess=m.limit_excess, peak_force_env=m.peak_force_env,
-        saturation_fraction_master=m.saturated_steps_master / n, saturation_fraction_slave=m.saturated_steps_slave / n,
+        saturation_fraction_master=fraction(m.saturated_steps_master), saturation_fraction_slave=fraction(m.saturated_steps_slave),
         **verdicts.audit_summary(m.audit), finite=m.finite,
     )
 

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 from ..core.scanning import recorded_scan
 from ..core import channel, contacts, drift, passivity, schedule, verdicts
 from ..devices import euclidean, human
-from ..core.numerics import safe_norm, safe_sqrt, vdot
+from ..core.numerics import safe_norm, safe_sqrt, step_fraction, vdot
 
 
 class LoopConfig(NamedTuple):
@@ -319,6 +319,7 @@ def summarize(state: LoopState, steps: int) -> Summary:
     ``steps`` is static: dividing by a traced scalar let XLA compile the means differently (to the
     last bit) in sharded and unsharded programs."""
     m, steps = state.metrics, float(max(steps, 1))
+    fraction = lambda count: step_fraction(count, steps, m.drift_max)
     return Summary(
         drift_final=safe_norm(state.drift),
         drift_max=m.drift_max,
@@ -328,15 +329,15 @@ def summarize(state: LoopState, steps: int) -> Summary:
         peak_master_force=m.peak_master_force,
         energy_injected=m.energy_drift_comp,
         min_passivity_margin=m.min_passivity_margin,
-        pc_fraction_master=m.pc_steps_master / steps,
-        pc_fraction_slave=m.pc_steps_slave / steps,
+        pc_fraction_master=fraction(m.pc_steps_master),
+        pc_fraction_slave=fraction(m.pc_steps_slave),
         energy_throughput=jnp.sum(state.port_master.energy_in) + jnp.sum(state.port_slave.energy_in),
         **verdicts.audit_summary(m.audit),
         finite=m.finite,
         **contact_summary(m.contacts),
         slave_vibration_rms=safe_sqrt(m.slave_accel_sq_sum / steps),
-        saturation_fraction_master=m.saturated_steps_master / steps,
-        saturation_fraction_slave=m.saturated_steps_slave / steps,
+        saturation_fraction_master=fraction(m.saturated_steps_master),
+        saturation_fraction_slave=fraction(m.saturated_steps_slave),
     )
 
 
