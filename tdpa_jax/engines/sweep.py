@@ -63,6 +63,8 @@ def results_hash(sweep: SweepSpec, precision: str | None = None) -> str:
 
     key = {"config": sweep.config_hash(), "precision": resolved_precision(precision),
            "draws": str(jax.dtypes.canonicalize_dtype(jnp.float64))}
+    if key["precision"] == "float32":  # float32 chunks written before 895c6e7 under x64 were float64 rollouts:
+        key["float32_program"] = "traced with x64 off"  # refuse to resume them rather than mix the two
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
 
 
