@@ -118,6 +118,18 @@ def test_grid_axes_get_metric_lines_and_every_swept_axis_its_unit():
     assert ax.get_yscale() == "log"  # the drift spans decades
 
 
+def test_axis_label_notes_are_the_reference_pages_notes():
+    """The axis labels read one key's note along its path of models; the reference pages read them all:
+    the same note for every key of every kind."""
+    from tdpa_jax.engines import reference
+    from tdpa_jax.kinds import KINDS
+
+    for kind, spec in KINDS.items():
+        for key, *_, note in reference._rows(spec.case_model):
+            assert reference._field_note(spec.case_model, key) == note, (kind, key)
+        assert reference._field_note(spec.case_model, "master.no_such_field") == ""
+
+
 def _case_traj(T=50, n=1, scale=1.0):
     keys = ("x_master", "x_slave", "x_delayed", "force_master", "force_slave")
     energies = ("energy_in_slave", "energy_out_master", "energy_pc_master", "energy_in_master", "energy_out_slave",

@@ -29,7 +29,6 @@ import pyarrow.parquet as pq  # noqa: E402
 from tdpa_jax.engines import sampling, sweep as sweep_engine  # noqa: E402
 from tdpa_jax.io import plots  # noqa: E402
 from tdpa_jax.io.config import parse_overrides  # noqa: E402
-from tdpa_jax.kinds import scenario  # noqa: E402
 
 out = Path(args.out or tempfile.mkdtemp(prefix="sweep-host-")) / "sweep"
 spec = sampling.load_sweep("mc-1dof-stability", overrides=parse_overrides(
@@ -49,9 +48,7 @@ for _ in range(2):
     t.append(time.perf_counter())
     host = runner.program.params(values, keys)
     t.append(time.perf_counter())
-    as_f32 = lambda x: x.astype(np.float32) if np.issubdtype(x.dtype, np.floating) else x
-    params = jax.tree_util.tree_map(lambda x: scenario._as_jnp(as_f32(np.asarray(x))), host)
-    params = jax.block_until_ready(jax.device_put(params, runner.sharding))
+    params = jax.block_until_ready(jax.device_put(runner._device_params(host), runner.sharding))
     t.append(time.perf_counter())
     pending = (ids, values, jax.block_until_ready(runner.compiled(params)))
     t.append(time.perf_counter())

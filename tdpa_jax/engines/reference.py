@@ -59,12 +59,24 @@ def parameter_labels(kind: str, keys, rotary: bool = True) -> dict[str, str]:
     """Axis labels for sweep parameters: ``key [unit]``, the unit read from the case model's field note
     (the one place units are written, the same the reference pages show); a key ending in ``_ms`` is in
     ms; a key without a unit (probabilities, gains in (0, 2), choices) keeps its name."""
-    notes = {row[0]: row[4] for row in _rows(KINDS[kind].case_model)}
     labels = {}
     for key in keys:
-        unit = "ms" if key.endswith("_ms") else _unit(notes.get(key, ""), rotary)
+        unit = "ms" if key.endswith("_ms") else _unit(_field_note(KINDS[kind].case_model, key), rotary)
         labels[key] = f"{key} [{unit}]" if unit else key
     return labels
+
+
+def _field_note(model, key: str) -> str:
+    """The note of one dotted key (as ``_rows`` gives it), reading only the models on its path: the whole
+    reference (every model's JSON schema and source) took 0.4 s of a sweep's figures."""
+    *path, leaf = key.split(".")
+    for name in path:
+        info = model.model_fields.get(name)
+        sub = info.annotation if info is not None and isinstance(info.annotation, type) else None
+        if sub is None or not hasattr(sub, "model_fields"):
+            return ""
+        model = sub
+    return _notes(model).get(leaf, "") if leaf in model.model_fields else ""
 
 
 def _type(schema: dict, defs: dict) -> str:

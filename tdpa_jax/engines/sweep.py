@@ -352,12 +352,14 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
     if todo and runner.compiled is None and progress:
         tqdm.write(compiling_line(sweep.study_kind().mjx, " the chunk program"), file=sys.stderr)
 
+    written = {}  # chunk -> its Arrow table, so that finalize need not read back what this run wrote
+
     def write(c, pending):
         nonlocal ran
         table = runner.collect(pending)
         first, stop = _chunk_range(sweep, c)
-        record = {"results_hash": run_hash, "first": first, "stop": stop}
-        atomic_write(_chunk_path(out_dir, c), writer=lambda tmp: pq.write_table(_to_arrow(table, record), tmp))
+        written[c] = _to_arrow(table, {"results_hash": run_hash, "first": first, "stop": stop})
+        atomic_write(_chunk_path(out_dir, c), writer=lambda tmp: pq.write_table(written[c], tmp))
         ran += len(table["scenario"])
         bar.update(len(table["scenario"]))
         rate = ran * runner.steps / max(time.perf_counter() - t_start - runner.compile_s, 1e-9)
@@ -385,17 +387,20 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
         return {"incomplete_chunks": missing}
     return finalize(sweep, out_dir, {"run_s": elapsed, "compile_s": runner.compile_s, "scenarios_run": ran,
                                      "steps": runner.steps, "trace_cache": runner.trace_cache,
-                                     "devices": [str(d) for d in runner.devices]})
+                                     "devices": [str(d) for d in runner.devices]}, tables=written)
 
 
-def read_results(out_dir: Path, sweep: SweepSpec):
+def read_results(out_dir: Path, sweep: SweepSpec, tables: dict | None = None):
     """The sweep's chunks (only its own: chunk 0 .. ceil(scenarios / chunk_size) - 1) in id order, as one
-    DataFrame (concatenated as Arrow tables and converted once: 2-4x faster than a pandas concat at 10^6 rows)."""
+    DataFrame (concatenated as Arrow tables and converted once: 2-4x faster than a pandas concat at 10^6 rows).
+    ``tables``: {chunk: Arrow table} already in memory (the ones a run just wrote); the rest are read."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    files = [_chunk_path(Path(out_dir), c) for c in range(-(-sweep.scenarios // sweep.chunk_size))]
-    return pa.concat_tables([pq.read_table(f) for f in files]).to_pandas()
+    tables = tables or {}
+    chunks = range(-(-sweep.scenarios // sweep.chunk_size))
+    return pa.concat_tables([tables[c] if c in tables else pq.read_table(_chunk_path(Path(out_dir), c))
+                             for c in chunks]).to_pandas()
 
 
 def aggregate(df, sweep: SweepSpec) -> dict:
@@ -421,20 +426,30 @@ def aggregate(df, sweep: SweepSpec) -> dict:
     }
 
 
-def finalize(sweep: SweepSpec, out_dir: Path, timing: dict) -> dict:
-    """Merge the chunks into results.parquet, write summary.json and the figures."""
+def finalize(sweep: SweepSpec, out_dir: Path, timing: dict, tables: dict | None = None) -> dict:
+    """Merge the chunks into results.parquet, write summary.json and the figures (``tables``: as ``read_results``)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from ..io import plots
 
-    df = read_results(out_dir, sweep)
-    atomic_write(out_dir / "results.parquet", writer=lambda tmp: df.to_parquet(tmp, index=False))
-    summary = aggregate(df, sweep)
-    if timing.get("scenarios_run"):
-        timing["scenarios_per_s"] = timing["scenarios_run"] / max(timing["run_s"], 1e-12)
-        timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
-    summary["timing"] = timing
-    atomic_write(out_dir / "summary.json", strict_json(summary))
-    for name, fig in map_figures(df, sweep.kind, sweep.axes, sweep.params, sweep.sim.model_dump()).items():
-        atomic_write(out_dir / name, plots.encode(fig))
+    df = read_results(out_dir, sweep, tables)
+
+    def encoded_figures():
+        figures = map_figures(df, sweep.kind, sweep.axes, sweep.params, sweep.sim.model_dump())
+        return {name: plots.encode(fig) for name, fig in figures.items()}
+
+    # matplotlib (no pyplot: one Figure per thread) draws while Arrow writes results.parquet without the GIL
+    with ThreadPoolExecutor(1) as pool:
+        figures = pool.submit(encoded_figures)
+        atomic_write(out_dir / "results.parquet", writer=lambda tmp: df.to_parquet(tmp, index=False))
+        summary = aggregate(df, sweep)
+        if timing.get("scenarios_run"):
+            timing["scenarios_per_s"] = timing["scenarios_run"] / max(timing["run_s"], 1e-12)
+            timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
+        summary["timing"] = timing
+        atomic_write(out_dir / "summary.json", strict_json(summary))
+        for name, data in figures.result().items():
+            atomic_write(out_dir / name, data)
     return summary
 
 
