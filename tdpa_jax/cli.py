@@ -173,7 +173,8 @@ def main(argv=None) -> int:
     if args.command is None:
         args = _parser().parse_args(["run", DEFAULT_STUDY])
     # The application (not the library) chooses the precision, before jax is imported. Sweeps and
-    # checks always enable x64 (scenario draws are float64) and cast the rollout to --precision.
+    # checks always enable x64 (scenario draws are float64, the same at either precision); a float32
+    # sweep builds and traces its chunk program with x64 off (engines.sweep.ChunkRunner.rollout_precision).
     os.environ.setdefault("JAX_ENABLE_X64", "0" if getattr(args, "precision", "float64") == "float32" and args.command in ("run", "tune") else "1")
     from .io.config import StudyError, parse_overrides
     from .kinds import builtin_studies, kind_of, resolve_study, with_duration
