@@ -6,6 +6,7 @@
 #   run(command="bash bench/gpu_kinds.sh studies19", carry=[".whl"])  # issue 19: the SAM studies on both plants
 #   run(command="bash bench/gpu_kinds.sh sweep22", carry=[".whl"])  # issue 22 item 1: the 10^6-scenario 1-DoF sweep
 #   run(command="bash bench/gpu_kinds.sh sweep22 .old_sweep", carry=[".whl", ".old_sweep"])  # the same from an older tdpa_jax/
+#   run(command="bash bench/gpu_kinds.sh loop22", carry=[".whl"])   # issue 22 item 1: the loop's batch scaling, CUDA-graph while loops
 #   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])
 #   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"])   # issue 22 item 2 after rigid_tree: parts, teleop step
 #   run(command="bash bench/gpu_kinds.sh before .old", carry=[".whl", ".old"])   # the same from an older checkout in .old/
@@ -80,6 +81,18 @@ sweep22)
     cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_summary$tag.json" 2>/dev/null || true
     python3 bench/bench_sweep.py --scenarios 1000000 --chunk-size 131072 --precision float32 \
         --json "$OUT/${card}_sweep_1e6_f32$tag.json"
+    ;;
+loop22)
+    # issue 22 item 1: the sweep's loop (bench_1dof, full-featured) at a chunk's batch and at 10^6-ish, with XLA's
+    # default command buffers and with while loops captured as CUDA graphs (the per-step launch cost is what a
+    # chunk of 131072 pays more than one batch of 10^6)
+    for tag in default cmdbuf_while; do
+        flags=""
+        [ "$tag" = cmdbuf_while ] && flags="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
+        XLA_FLAGS="$flags" python3 bench/bench_1dof.py --batches 1024,131072,1048576 --steps 1000 --precision float32 \
+            --max-delay-ms 520 --jitter-ms 5 --loss 0.1 --json "$OUT/${card}_1dof_f32_$tag.json" 2>&1 | grep -E "^batch|rror" \
+            || echo "loop22 $tag failed"
+    done
     ;;
 wbc22)
     # issue 22 item 2: each part alone at the issue's batch, then the teleoperation step on both plants beside raw mjx.step
