@@ -79,6 +79,11 @@ sweep22)
         --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10
     echo "mc-1dof-stability 1e6 x 10 s wall$tag: $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
     cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_summary$tag.json" 2>/dev/null || true
+    # the sampled parameters' digest (the draws run on the host since session 20: the same values as on the card?)
+    python3 -c "import hashlib, pandas as pd; df = pd.read_parquet('/tmp/mc1/results.parquet'); \
+cols = ['rtt_ms', 'channel.forward.loss', 'channel.forward.jitter_ms', 'K', 'compensator']; \
+print('draws digest$tag:', hashlib.sha256(pd.util.hash_pandas_object(df[cols], index=False).values.tobytes()).hexdigest()[:16], \
+'passive', df['passive'].mean(), 'drift_rms dtype', df['drift_rms'].dtype)"
     python3 bench/bench_sweep.py --scenarios 1000000 --chunk-size 131072 --precision float32 \
         --json "$OUT/${card}_sweep_1e6_f32$tag.json"
     ;;

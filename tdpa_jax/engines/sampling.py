@@ -254,6 +254,22 @@ def _validate_params(sweep: SweepSpec):
 
 
 # ----------------------------------------------------------------------------- sampling
+def host_device():
+    """This process's CPU device, where a sweep's host-side jax work runs (the draws, the verdicts of a collected
+    chunk): on a GPU, work given to the card queues behind the chunk it is running, so the next chunk's
+    parameters waited for the running chunk, and a chunk's collection for the next one (the pipeline ran
+    serially). The default device where no CPU backend is enabled (``JAX_PLATFORMS=cuda``)."""
+    try:
+        return jax.local_devices(backend="cpu")[0]
+    except RuntimeError:
+        return jax.local_devices()[0]
+
+
+def on_host(tree):
+    """``tree`` (numpy or jax arrays) committed to ``host_device()``: jax operations on it run there."""
+    return jax.device_put(tree, host_device())
+
+
 def _name_salt(name: str) -> int:
     return zlib.crc32(name.encode()) & 0x7FFFFFFF
 
@@ -285,8 +301,8 @@ def _draw(d: Distribution, u: np.ndarray):
             return np.full(u.shape, np.clip(d.mean, d.low, d.high))
         from jax.scipy.special import ndtr, ndtri
 
-        a, b = (np.asarray(ndtr((np.array([d.low, d.high]) - d.mean) / d.std)))
-        z = np.asarray(ndtri(jnp.asarray(a + u * (b - a))))
+        a, b = (np.asarray(ndtr(on_host((np.array([d.low, d.high]) - d.mean) / d.std))))
+        z = np.asarray(ndtri(on_host(a + u * (b - a))))
         return np.clip(d.mean + d.std * z, d.low, d.high)
     idx = np.minimum((u * len(d.values)).astype(int), len(d.values) - 1)
     return np.asarray(d.values, dtype=object)[idx]
@@ -307,8 +323,8 @@ def sample(sweep: SweepSpec, ids: np.ndarray):
     """
     dists = sweep.distributions()
     drawn = [n for n, d in dists.items() if isinstance(d, Distribution) and d.dist is not None]
-    salts = jnp.asarray([_name_salt(n) for n in drawn] or [0], jnp.uint32)
-    u, keys = map(np.asarray, _scenario_draws(sweep.seed, jnp.asarray(ids, jnp.uint32), salts))
+    salts = on_host(np.asarray([_name_salt(n) for n in drawn] or [0], np.uint32))
+    u, keys = map(np.asarray, _scenario_draws(sweep.seed, on_host(np.asarray(ids, np.uint32)), salts))
     grid_names = [n for n, d in dists.items() if isinstance(d, Distribution) and d.grid is not None]
     grid_sizes = [len(dists[n].grid) for n in grid_names]
     out: dict[str, np.ndarray] = {}

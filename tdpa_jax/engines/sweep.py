@@ -37,7 +37,7 @@ from ..io.config import StudyError, check_out_dir
 from ..io.storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
                           remove_stale_temp_files, strict_json)
 from ..kinds.base import compiling_line
-from .sampling import SweepSpec, log_axes, sample, sweep_study
+from .sampling import SweepSpec, log_axes, on_host, sample, sweep_study
 
 
 def metric_names(sweep: SweepSpec) -> list[str]:
@@ -209,7 +209,7 @@ class ChunkRunner:
         """Wait for a submitted chunk; its table of ids, sampled parameters and metrics."""
         ids, values, summary = pending
         real = len(ids)
-        summary = jax.device_get(summary)
+        summary = on_host(jax.device_get(summary))  # the verdicts below run on the host (sampling.host_device)
         table = {"scenario": ids.astype(np.int64)}
         for name, vals in values.items():
             table[name] = vals[:real]
