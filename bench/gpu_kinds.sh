@@ -7,6 +7,7 @@
 #   run(command="bash bench/gpu_kinds.sh sweep22", carry=[".whl"])  # issue 22 item 1: the 10^6-scenario 1-DoF sweep
 #   run(command="bash bench/gpu_kinds.sh sweep22 .old_sweep", carry=[".whl", ".old_sweep"])  # the same from an older tdpa_jax/
 #   run(command="bash bench/gpu_kinds.sh loop22", carry=[".whl"])   # issue 22 item 1: the loop's batch scaling, CUDA-graph while loops
+#   run(command="bash bench/gpu_kinds.sh rev22", carry=[".whl"])    # issue 22 item 3: reverse mode / forward, float32
 #   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])
 #   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"])   # issue 22 item 2 after rigid_tree: parts, teleop step
 #   run(command="bash bench/gpu_kinds.sh before .old", carry=[".whl", ".old"])   # the same from an older checkout in .old/
@@ -98,6 +99,13 @@ loop22)
             --max-delay-ms 520 --jitter-ms 5 --loss 0.1 --json "$OUT/${card}_1dof_f32_$tag.json" 2>&1 | grep -E "^batch|rror" \
             || echo "loop22 $tag failed"
     done
+    ;;
+rev22)
+    # issue 22 item 3: reverse mode against a forward, float32 (finite since session 7), the library's scans and
+    # forward mode, memory of a 20 s batch-1024 gradient; then the packed-residual prototype
+    JAX_ENABLE_X64=0 python3 bench/bench_tune.py --batch 1024 --seconds 2 --memory-batches 1024 --memory-seconds 20 \
+        --variants segments,plain,forward-mode --json "$OUT/${card}_tune_f32_b1024_rev22.json" 2>&1 | grep -E "^batch|rror|memory"
+    JAX_ENABLE_X64=0 python3 bench/experiments/packed_residuals.py 1024 2 2>&1 | grep -E "ratio|rror"
     ;;
 wbc22)
     # issue 22 item 2: each part alone at the issue's batch, then the teleoperation step on both plants beside raw mjx.step

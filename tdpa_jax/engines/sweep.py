@@ -37,7 +37,7 @@ from ..io.config import StudyError, check_out_dir
 from ..io.storage import (DirectoryLocked, atomic_write, directory_lock, git_commit, package_versions,
                           remove_stale_temp_files, strict_json)
 from ..kinds.base import compiling_line
-from .sampling import SweepSpec, log_axes, on_host, sample, sweep_study
+from .sampling import SweepSpec, host_device, log_axes, on_host, sample, sweep_study
 
 
 def metric_names(sweep: SweepSpec) -> list[str]:
@@ -181,7 +181,8 @@ class ChunkRunner:
     def params(self, ids: np.ndarray):
         """(numpy Params of every leaf batched, the sampled values) for scenario ids."""
         values, keys = sample(self.sweep, ids)
-        return self.program.params(values, keys), values
+        with jax.default_device(host_device()):  # kinds build parameters with jnp too (se3_common): not on the card
+            return self.program.params(values, keys), values
 
     def jaxpr(self, ids: np.ndarray):
         """The chunk program's jaxpr for scenario ids, traced as it compiles (one device's slice, not sharded):
