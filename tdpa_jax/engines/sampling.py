@@ -26,6 +26,7 @@ compiled structure (the SE(3) kinds' ``pc``, ``master_filter.enabled``) is refus
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import zlib
@@ -274,7 +275,10 @@ def _name_salt(name: str) -> int:
     return zlib.crc32(name.encode()) & 0x7FFFFFFF
 
 
-@jax.jit
+# XLA's default optimisation level (3) spent 1.6 s of a sweep's first compile on these few threefry calls on a
+# CPU; level 2 compiles them in 0.5 s and draws a chunk of 131072 in 0.04 s instead of 0.03 s, with the same
+# bits (integer arithmetic and an exact bits-to-float conversion).
+@functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 2})
 def _scenario_draws(seed, ids, salts):
     """Uniforms u[i, j] from fold_in(fold_in(key(seed), id_i), salt_j), and the channel keys of each
     scenario (split of fold_in(root_i, crc32("channel"))). One compiled function per shape."""
