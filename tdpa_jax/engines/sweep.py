@@ -410,7 +410,7 @@ def aggregate(df, sweep: SweepSpec) -> dict:
     support = sweep.study_kind().sweep
     report = support.report
     qs = [0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0]
-    quant = lambda col: {f"q{int(q * 100):02d}": float(df[col].quantile(q)) for q in qs}
+    quant = lambda col: {f"q{int(q * 100):02d}": float(v) for q, v in zip(qs, df[col].quantile(qs))}  # one pass a column
     worst = lambda col, ascending: [
         {"scenario": int(r.scenario), col: float(getattr(r, col))}
         for r in df.sort_values(col, ascending=ascending).head(5).itertuples()

@@ -536,6 +536,15 @@ def _binned_mean(ax, fig, x, y, z, bins, label, vmin, vmax):
     fig.colorbar(mesh, ax=ax, label=f"mean {label}")
 
 
+def _heatmap_margins(fig, rows: int) -> None:
+    """Fixed margins for rows of heatmap panels 4.5 in high (a title above, axis labels, a colour bar beside):
+    ``tight_layout`` measured every tick label and took a third of a 10^6-scenario sweep's figures. 0.6 in
+    below, 0.35 in above, 0.95 in between rows (hspace is a fraction of the 3.55 in axes height that leaves)."""
+    height = 4.5 * rows
+    fig.subplots_adjust(left=0.065, right=0.975, bottom=0.6 / height, top=1 - 0.35 / height, wspace=0.3,
+                        hspace=0.95 / 3.55)
+
+
 def _edges(values: np.ndarray, log: bool) -> np.ndarray:
     """20 bins over the values: log-spaced for a log-distributed parameter (positive values)."""
     low, high = values.min(), values.max()
@@ -595,6 +604,7 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", lo
             continue
         a0, a1 = axes[0], (axes[1] if len(axes) > 1 else None)
         width = 6.5 * len(metrics)
+        fixed_margins = False
         grid_axis = next((a for a in (a0, a1) if a is not None and _is_numeric(df[a]) and df[a].nunique() <= GRID_VALUES), None)
         other = None if grid_axis is None else (a1 if grid_axis == a0 else a0)
         if other is None and grid_axis is not None and facet in df and 1 < df[facet].nunique() <= LINE_GROUPS:
@@ -623,6 +633,8 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", lo
                     ax.set_xscale("log" if a0 in log_axes and x_all.min() > 0 else "linear")
                     ax.set_yscale("log" if a1 in log_axes and y_all.min() > 0 else "linear")
                     ax.set_title(f"{label}" + (f" ({facet} = {key})" if key != "all" else ""))
+            _heatmap_margins(fig, len(groups))
+            fixed_margins = True
         else:
             numeric = a0 if _is_numeric(df[a0]) else a1
             groups = a1 if numeric == a0 else a0
@@ -640,7 +652,8 @@ def sweep_figures(df, axes: list[str], maps=None, facet: str = "compensator", lo
                 ax.set_ylabel(label)
                 ax.set_title(label)
                 ax.legend(fontsize=7, markerscale=3)
-        fig.tight_layout()
+        if not fixed_margins:
+            fig.tight_layout()
         figs[figure_name] = fig
     if "min_passivity_margin" not in df:
         return figs
