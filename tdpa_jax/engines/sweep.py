@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -354,13 +355,15 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
         tqdm.write(compiling_line(sweep.study_kind().mjx, " the chunk program"), file=sys.stderr)
 
     written = {}  # chunk -> its Arrow table, so that finalize need not read back what this run wrote
+    disk = ThreadPoolExecutor(1)  # Arrow writes a chunk's file (without the GIL) while the next chunk is prepared
+    writes = []
 
     def write(c, pending):
         nonlocal ran
         table = runner.collect(pending)
         first, stop = _chunk_range(sweep, c)
-        written[c] = _to_arrow(table, {"results_hash": run_hash, "first": first, "stop": stop})
-        atomic_write(_chunk_path(out_dir, c), writer=lambda tmp: pq.write_table(written[c], tmp))
+        arrow = written[c] = _to_arrow(table, {"results_hash": run_hash, "first": first, "stop": stop})
+        writes.append(disk.submit(atomic_write, _chunk_path(out_dir, c), writer=lambda tmp: pq.write_table(arrow, tmp)))
         ran += len(table["scenario"])
         bar.update(len(table["scenario"]))
         rate = ran * runner.steps / max(time.perf_counter() - t_start - runner.compile_s, 1e-9)
@@ -368,13 +371,16 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
 
     # Pipelined: chunk c+1 is built and dispatched before chunk c is collected and written.
     in_flight = None
-    for c in todo:
-        pending = runner.submit(np.arange(c * size, min((c + 1) * size, n)))
+    with disk:
+        for c in todo:
+            pending = runner.submit(np.arange(c * size, min((c + 1) * size, n)))
+            if in_flight is not None:
+                write(*in_flight)
+            in_flight = (c, pending)
         if in_flight is not None:
             write(*in_flight)
-        in_flight = (c, pending)
-    if in_flight is not None:
-        write(*in_flight)
+    for done in writes:
+        done.result()  # a failed write raises here, before anything is merged
     bar.close()
     elapsed = time.perf_counter() - t_start - runner.compile_s
     if jax.process_count() > 1:  # every process has written its chunks before process 0 merges them
@@ -429,8 +435,6 @@ def aggregate(df, sweep: SweepSpec) -> dict:
 
 def finalize(sweep: SweepSpec, out_dir: Path, timing: dict, tables: dict | None = None) -> dict:
     """Merge the chunks into results.parquet, write summary.json and the figures (``tables``: as ``read_results``)."""
-    from concurrent.futures import ThreadPoolExecutor
-
     from ..io import plots
 
     df = read_results(out_dir, sweep, tables)
