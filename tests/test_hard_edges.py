@@ -215,6 +215,30 @@ def test_a_foreign_chunk_is_detected(sweep_dirs):
         run_sweep(_sweep(), d / "foreign", progress=False)
 
 
+def test_a_failed_chunk_write_fails_the_sweep_and_a_rerun_completes_it(sweep_dirs, tmp_path, monkeypatch):
+    """Chunk files are written in a thread beside the next chunk's work: a write that fails (a full disk)
+    must still fail the run before anything is merged, leave no torn file, and a rerun resumes to the
+    reference's table."""
+    import pyarrow.parquet as pq
+
+    _, _, ref = sweep_dirs
+    real = pq.write_table
+
+    def full_disk(table, where, *args, **kwargs):
+        if "chunk-00001" in str(where):
+            raise OSError(28, "No space left on device")
+        return real(table, where, *args, **kwargs)
+
+    monkeypatch.setattr(pq, "write_table", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        run_sweep(_sweep(), tmp_path / "full", progress=False)
+    assert not (tmp_path / "full" / "results.parquet").exists()
+    assert sorted(p.name for p in (tmp_path / "full" / "chunks").iterdir()) == ["chunk-00000.parquet"]
+    monkeypatch.setattr(pq, "write_table", real)
+    run_sweep(_sweep(), tmp_path / "full", progress=False)
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "full" / "results.parquet"), ref)
+
+
 def test_a_truncated_chunk_is_recomputed_and_temp_files_are_removed(sweep_dirs, capsys):
     d, _, ref = sweep_dirs
     _copy_run(d / "ref", d / "torn")
