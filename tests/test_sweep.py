@@ -5,6 +5,7 @@ import json
 import signal
 import time
 
+import jax
 import numpy as np
 import pandas as pd
 import pytest
@@ -137,6 +138,24 @@ def test_a_float32_sweep_program_computes_nothing_in_64_bits(name):
     sweep = sweep.model_copy(update={"scenarios": 2, "chunk_size": 2, "sim": sweep.sim.model_copy(update={"duration": 0.01})})
     found = _dtypes(ChunkRunner(sweep, precision="float32").jaxpr(np.arange(2)).jaxpr)
     assert "float32" in found and not found & {"float64", "int64", "uint64"}, found
+
+
+@pytest.mark.parametrize("name", ["mc-1dof-stability", "mc-6dof-hug", "mc-sam-teleop", "mc-sam-wbc"])
+def test_typical_parameters_have_the_chunks_shapes_and_types(name):
+    """The first chunk's program is compiled from ``typical`` parameters while the real scenarios are
+    drawn: for every built-in sweep they must have the real ones' tree, shapes and dtypes (else the runner
+    compiles twice), and the typical values must lie in the configured ranges (a valid case to build)."""
+    sweep = sampling.load_sweep(name, quick=True)
+    runner = ChunkRunner(sweep, chunk_size=4, precision="float32")
+    ids = np.arange(4)
+    (typical, typical_values), (real, real_values) = runner._placed(ids, typical=True), runner._placed(ids)
+    assert jax.tree_util.tree_structure(typical) == jax.tree_util.tree_structure(real)
+    assert [(x.shape, x.dtype) for x in jax.tree_util.tree_leaves(typical)] == \
+        [(x.shape, x.dtype) for x in jax.tree_util.tree_leaves(real)]
+    for key, dist in sweep.distributions().items():
+        if isinstance(dist, sampling.Distribution) and dist.dist in ("uniform", "log_uniform", "normal"):
+            assert np.all((typical_values[key] >= dist.low) & (typical_values[key] <= dist.high)), key
+            assert not np.array_equal(typical_values[key], real_values[key]), key
 
 
 @pytest.mark.slow

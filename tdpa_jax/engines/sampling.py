@@ -319,16 +319,24 @@ def _quantize_ms(name: str, values, dt: float):
     return values
 
 
-def sample(sweep: SweepSpec, ids: np.ndarray):
+def sample(sweep: SweepSpec, ids: np.ndarray, typical: bool = False):
     """The swept parameters' values for scenario ids (arrays of len(ids)) and the scenarios' raw
     (forward, backward) channel keys; both depend on (seed, i) only.
 
-    jax must run with x64 (the draws are float64); the CLI ensures it for its process.
+    ``typical``: every drawn value at its distribution's median (u = 0.5) and all-zero keys, of the same
+    types and shapes, without drawing (nor compiling the draws): parameters to compile a chunk program from
+    while the real scenarios are drawn (``ChunkRunner``). jax must run with x64 (the draws are float64);
+    the CLI ensures it for its process.
     """
     dists = sweep.distributions()
     drawn = [n for n, d in dists.items() if isinstance(d, Distribution) and d.dist is not None]
     salts = on_host(np.asarray([_name_salt(n) for n in drawn] or [0], np.uint32))
-    u, keys = map(np.asarray, _scenario_draws(sweep.seed, on_host(np.asarray(ids, np.uint32)), salts))
+    ids_on_host = on_host(np.asarray(ids, np.uint32))
+    if typical:
+        shapes = jax.eval_shape(_scenario_draws, sweep.seed, ids_on_host, salts)
+        u, keys = np.full(shapes[0].shape, 0.5, shapes[0].dtype), np.zeros(shapes[1].shape, shapes[1].dtype)
+    else:
+        u, keys = map(np.asarray, _scenario_draws(sweep.seed, ids_on_host, salts))
     grid_names = [n for n, d in dists.items() if isinstance(d, Distribution) and d.grid is not None]
     grid_sizes = [len(dists[n].grid) for n in grid_names]
     out: dict[str, np.ndarray] = {}

@@ -179,9 +179,9 @@ class ChunkRunner:
         with self.rollout_precision():  # the trace cache keys on x64 as set here
             return trace_cache.compile_program(rollout, params, identity)
 
-    def params(self, ids: np.ndarray):
-        """(numpy Params of every leaf batched, the sampled values) for scenario ids."""
-        values, keys = sample(self.sweep, ids)
+    def params(self, ids: np.ndarray, typical: bool = False):
+        """(numpy Params of every leaf batched, the sampled values) for scenario ids (``typical``: as ``sample``'s)."""
+        values, keys = sample(self.sweep, ids, typical)
         with jax.default_device(host_device()):  # kinds build parameters with jnp too (se3_common): not on the card
             return self.program.params(values, keys), values
 
@@ -200,12 +200,32 @@ class ChunkRunner:
         real = len(ids)
         padded_ids = np.concatenate([ids, np.repeat(ids[-1:], self.padded - real)])
         t0 = time.perf_counter()
-        host, values = self.params(padded_ids)  # the first call compiles the scenario draws
-        params = jax.device_put(self._device_params(host), self.sharding)
-        if self.compiled is None:
-            self.compiled, self.trace_cache = self._compile(params)
+        if self.compiled is None:  # the first chunk: compile while its scenarios are drawn
+            self.compiled, self.trace_cache, params, values = self._compile_while_drawing(padded_ids)
             self.compile_s = time.perf_counter() - t0  # draws and rollout, excluded from throughput
+        else:
+            params, values = self._placed(padded_ids)
         return ids, values, self.compiled(params)
+
+    def _placed(self, ids, typical: bool = False):
+        """(the chunk's parameters on the devices, the sampled values)."""
+        host, values = self.params(ids, typical)
+        return jax.device_put(self._device_params(host), self.sharding), values
+
+    def _compile_while_drawing(self, ids):
+        """(compiled program, trace cache status, parameters on the devices, values) of the first chunk: the
+        program is compiled in a thread from ``typical`` parameters (the same shapes and types) while the
+        scenarios are drawn here (the draws' own first compile, ~1 s on a CPU, no longer adds to the program's)."""
+        typical, _ = self._placed(ids, typical=True)
+        with ThreadPoolExecutor(1) as pool:
+            compiling = pool.submit(self._compile, typical)
+            params, values = self._placed(ids)
+            compiled, status = compiling.result()
+        signature = lambda tree: (jax.tree_util.tree_structure(tree),
+                                  [(x.shape, x.dtype) for x in jax.tree_util.tree_leaves(tree)])
+        if signature(params) != signature(typical):  # a kind whose shapes follow the values: compile again
+            compiled, status = self._compile(params)
+        return compiled, status, params, values
 
     def collect(self, pending) -> dict[str, np.ndarray]:
         """Wait for a submitted chunk; its table of ids, sampled parameters and metrics."""
