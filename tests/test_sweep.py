@@ -144,7 +144,7 @@ def test_a_float32_sweep_program_computes_nothing_in_64_bits(name):
 def test_typical_parameters_have_the_chunks_shapes_and_types(name):
     """The first chunk's program is compiled from ``typical`` parameters while the real scenarios are
     drawn: for every built-in sweep they must have the real ones' tree, shapes and dtypes (else the runner
-    compiles twice), and the typical values must lie in the configured ranges (a valid case to build)."""
+    compiles twice), and the typical values must lie inside the configured ranges (a valid case to build)."""
     sweep = sampling.load_sweep(name, quick=True)
     runner = ChunkRunner(sweep, chunk_size=4, precision="float32")
     ids = np.arange(4)
@@ -154,7 +154,8 @@ def test_typical_parameters_have_the_chunks_shapes_and_types(name):
         [(x.shape, x.dtype) for x in jax.tree_util.tree_leaves(real)]
     for key, dist in sweep.distributions().items():
         if isinstance(dist, sampling.Distribution) and dist.dist in ("uniform", "log_uniform", "normal"):
-            assert np.all((typical_values[key] >= dist.low) & (typical_values[key] <= dist.high)), key
+            # the median lies strictly inside (an edge value, as u = 0 gives, is -inf for an unbounded normal)
+            assert np.all((typical_values[key] > dist.low) & (typical_values[key] < dist.high)), key
             assert not np.array_equal(typical_values[key], real_values[key]), key
 
 
