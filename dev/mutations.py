@@ -1,4 +1,4 @@
-"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "channel: ...", "teleop: ..."): apply plausible one-line mutations of the numerics and the hard
+"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ..."): apply plausible one-line mutations of the numerics and the hard
 edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
 (the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
 on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
@@ -59,7 +59,6 @@ MUTATIONS = [
     ("sweep: no barrier after preparing", "tdpa_jax/engines/sweep.py", '    multihost_utils.sync_global_devices("tdpa_jax.engines.sweep: output directory prepared")', "    pass", ["tests/test_sweep.py::test_only_process_0_prepares_a_shared_output_directory"]),
     ("sweep: float32 parameters in jax's default float", "tdpa_jax/engines/sweep.py", "            return scenario._as_jnp(x, self.dtype)", "            return scenario._as_jnp(x)", ["tests/test_sweep.py::test_a_float32_chunk_is_float32_and_keeps_the_float64_verdicts"]),
     ("sweep: a float32 program traced with x64 on", "tdpa_jax/engines/sweep.py", "        return jax.enable_x64(False) if self.dtype == np.float32 and jax.config.jax_enable_x64 else nullcontext()", "        return nullcontext()", ["tests/test_sweep.py::test_a_float32_sweep_program_computes_nothing_in_64_bits"]),
-    ("channel: packet draws in jax's default float", "tdpa_jax/core/channel.py", "(3,), params.loss_good.dtype", "(3,)", ["tests/test_channel.py"]),
     ("teleop: step fractions in jax's default float", "tdpa_jax/loops/teleop.py", "    fraction = lambda count: step_fraction(count, steps, m.drift_max)", "    fraction = lambda count: count / steps", ["tests/test_studies.py::test_float32_gives_the_same_verdicts_and_drift"]),
     ("sweep: a failed chunk write ignored", "tdpa_jax/engines/sweep.py", "        done.result()  # a failed write raises here, before anything is merged", "        pass", ["tests/test_hard_edges.py::test_a_failed_chunk_write_fails_the_sweep_and_a_rerun_completes_it"]),
     ("sweep: the in-memory chunks merged out of order", "tdpa_jax/engines/sweep.py", "                             for c in chunks]).to_pandas()", "                             for c in reversed(chunks)]).to_pandas()", ["tests/test_sweep.py::test_reference_outputs"]),

@@ -114,22 +114,3 @@ def test_float32_channel_refuses_runs_its_stamps_cannot_count():
         channel.init(1, 1, 8, jnp.float32, steps=n)
     channel.init(1, 1, 8, jnp.float64, steps=n)  # float64 stamps are exact far beyond
 
-
-def test_packet_draws_follow_the_channels_float_type_not_x64():
-    """Float32 channel parameters under x64 (a user casting a study's parameters) draw the packets an
-    x64-off run draws: the uniforms come in the probabilities' float type, not jax's default float."""
-    def packets(p):
-        draw = jax.vmap(lambda k: channel.packet_delay_and_loss(jnp.array(False), k, p, MAX_DELAY)[:2])
-        return tuple(map(np.asarray, jax.jit(draw)(jnp.arange(2000, dtype=jnp.int32))))
-
-    def float32(p):
-        return p._replace(**{f: getattr(p, f).astype(jnp.float32)
-                             for f in ("p_good_to_bad", "p_bad_to_good", "loss_good", "loss_bad")})
-
-    params = _params(delay=3, jitter=9, loss=0.3, seed=4)
-    under_x64 = packets(float32(params))
-    with jax.enable_x64(False):
-        without_x64 = packets(float32(params))
-    for a, b in zip(under_x64, without_x64):
-        np.testing.assert_array_equal(a, b)
-    assert 0.2 < under_x64[1].mean() < 0.4 and len(np.unique(under_x64[0])) == 10

@@ -97,11 +97,12 @@ def init(dim: int, energy_dim: int, max_delay_steps: int, dtype=jnp.float64, ste
 def packet_delay_and_loss(bad, k, params: ChannelParams, max_delay_steps: int):
     """The delay (steps) and loss of the packet sent at step k, and the next Gilbert-Elliott state.
 
-    The uniforms are drawn in the probabilities' float type, not jax's default: a float32 rollout
-    under x64 (as sweeps and checks run) then draws the same packets as one with x64 off, and does not
-    pay for 64-bit random bits every step (emulated with 32-bit integer work on a GPU)."""
+    The uniforms are drawn in jax's default float (x64 on: float64), whatever the parameters' type, so a
+    float32 rollout of float32-cast parameters under x64 draws the float64 run's packets (the tuning's
+    float32 gradient test compares the two on the same packets). Float32 sweeps trace with x64 off and
+    draw float32 uniforms, as ``run --precision float32`` does."""
     u_transition, u_loss, u_jitter = jax.random.uniform(
-        jax.random.fold_in(jax.random.wrap_key_data(params.key), k), (3,), params.loss_good.dtype
+        jax.random.fold_in(jax.random.wrap_key_data(params.key), k), (3,)
     )
     bad_next = jnp.where(bad, u_transition >= params.p_bad_to_good, u_transition < params.p_good_to_bad)
     lost = u_loss < jnp.where(bad_next, params.loss_bad, params.loss_good)
