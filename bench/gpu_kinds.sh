@@ -76,8 +76,11 @@ sweep22)
     if [ -n "${2:-}" ]; then export PYTHONPATH=/tmp/site:$PWD/$2; tag=_$(basename "$2" | tr -d .); fi
     rm -rf /tmp/mc1
     start=$(date +%s.%N)
-    python3 -m tdpa_jax sweep mc-1dof-stability --out /tmp/mc1 --precision float32 --no-progress \
-        --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10
+    # from another folder: `python3 -m` puts the working folder first on sys.path, so run from the checkout's
+    # root it imported ./tdpa_jax whatever PYTHONPATH said (session 22: the ".old_sweep" CLI row ran main's code)
+    (cd /tmp && python3 -c "import tdpa_jax; print('tdpa_jax from', tdpa_jax.__file__)" && \
+     python3 -m tdpa_jax sweep mc-1dof-stability --out /tmp/mc1 --precision float32 --no-progress \
+        --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10)
     echo "mc-1dof-stability 1e6 x 10 s wall$tag: $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
     cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_summary$tag.json" 2>/dev/null || true
     # the sampled parameters' digest (the draws run on the host since session 20: the same values as on the card?)

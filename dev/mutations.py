@@ -145,6 +145,7 @@ MUTATIONS = [
     ("physics: the loop's wall instead of MuJoCo's contact", "tdpa_jax/loops/se3_teleop.py", "    wrench_env = report.wrench_env", "    wrench_env = wrench_wall", ["tests/test_sam_teleop.py::test_mujoco_plant_drift_derivatives_in_k_R_and_K_T_match_finite_differences"]),
     ("physics: arm torque limits not required", "tdpa_jax/slaves/sam/physics.py", "        if actuator.ctrllimited == mujoco.mjtLimited.mjLIMITED_FALSE or not actuator.ctrlrange[1] > actuator.ctrlrange[0]:", "        if False:", ["tests/test_sam_physics.py::test_a_model_without_the_arms_torque_limits_is_refused"]),
     ("physics: plant error accepted on the controller-model plant", "tdpa_jax/kinds/sam_wbc_study.py", '    if sim is not None and sim.plant == "controller-model":', "    if False:", ["tests/test_sam_physics.py::test_plant_errors_need_the_mujoco_plant"]),
+    ("sweep: category codes in np.unique's order", "tdpa_jax/kinds/scenario.py", "[labels.index(v) for v in distinct]", "[list(distinct).index(v) for v in distinct]", ["tests/test_sweep.py::test_sampled_parameters_are_the_values_the_rollout_used"]),
 ]
 only = sys.argv[1:]
 results = []

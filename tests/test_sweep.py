@@ -81,6 +81,17 @@ def test_draws_without_x64_warn_nothing_and_stay_in_range():
     assert np.all((values["K"] >= 1e-4) & (values["K"] <= 1.0))
 
 
+def test_category_codes_are_each_values_index_in_its_labels():
+    from tdpa_jax.kinds.scenario import category_codes
+
+    labels = ["none", "accumulator", "gain"]  # not sorted: codes follow the labels' order, not np.unique's
+    values = np.random.default_rng(0).choice(labels[::-1], size=257)
+    np.testing.assert_array_equal(category_codes(values, labels), [labels.index(v) for v in values])
+    assert category_codes(np.array([], dtype=str), labels).shape == (0,)
+    with pytest.raises(ValueError):
+        category_codes(["none", "gains"], labels)
+
+
 def test_sampled_parameters_are_the_values_the_rollout_used():
     sweep = _parse(_sweep_text())
     runner = ChunkRunner(sweep)

@@ -10,17 +10,18 @@ import functools
 import math
 import os
 import sys
-import time
 
 os.environ.setdefault("JAX_ENABLE_X64", "1")
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import tomllib  # noqa: E402
 from jax.custom_derivatives import SymbolicZero  # noqa: E402
 
 from tdpa_jax.core import scanning
 from tdpa_jax.engines import tune  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from gradient_problem import timed, tune_1dof_problem  # noqa: E402
 
 _layouts = {}
 _fns = {}
@@ -112,21 +113,8 @@ def packed_scan(step, state, steps, segment=None):
     return state
 
 
-raw = tomllib.loads(tune.builtin_tunes()["tune-1dof-wall"].read_text())
 batch, seconds = int(sys.argv[1]), float(sys.argv[2])
-r = {**raw, "train": {**raw["train"], "scenarios": batch, "sim": {**raw["train"]["sim"], "duration": seconds}},
-     "holdout": {**raw["holdout"], "scenarios": 1}, "optimizer": {**raw["optimizer"], "gradient": "reverse"}}
-spec, train, holdout = tune.parse_tune(r, None)
-theta = {k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()}
-
-def timed(fn, *a):
-    jax.block_until_ready(fn(*a))
-    ts = []
-    for _ in range(3):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*a))
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
+spec, train, holdout, theta = tune_1dof_problem(batch, seconds)
 
 p0 = tune.Problem(spec, train, holdout)
 tf = timed(p0.evaluate_train, theta)

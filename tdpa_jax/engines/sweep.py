@@ -133,7 +133,8 @@ class ChunkRunner:
         self.padded = -(-size // len(self.devices)) * len(self.devices)  # a multiple of the device count
         self.program.check_size(self.padded // len(self.devices), self.dtype.itemsize if self.dtype is not None else None)
         self.metrics = metric_names(sweep)
-        self.verdicts = sweep.study_kind().sweep.verdicts()[0]
+        self.verdicts = jax.jit(sweep.study_kind().sweep.verdicts()[0])  # one program: eager, its ~30 ops compiled one by one (0.6 s)
+        self.verdicts_compiled = None  # compiled for the chunk's summary on the host while the first chunk runs
         self.mesh = Mesh(np.array(self.devices), ("batch",))
         self.sharding = NamedSharding(self.mesh, PartitionSpec("batch"))
         self.compiled = None
@@ -205,7 +206,12 @@ class ChunkRunner:
             self.compile_s = time.perf_counter() - t0  # draws and rollout, excluded from throughput
         else:
             params, values = self._placed(padded_ids)
-        return ids, values, self.compiled(params)
+        summary = self.compiled(params)  # dispatched: the device runs it while the host goes on
+        if self.verdicts_compiled is None:
+            host = jax.sharding.SingleDeviceSharding(host_device())
+            self.verdicts_compiled = self.verdicts.lower(jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=host), summary)).compile()
+        return ids, values, summary
 
     def _placed(self, ids, typical: bool = False):
         """(the chunk's parameters on the devices, the sampled values)."""
@@ -236,7 +242,7 @@ class ChunkRunner:
         for name, vals in values.items():
             table[name] = vals[:real]
         s = {k: np.asarray(v)[:real] for k, v in summary._asdict().items()}
-        s.update({k: np.asarray(v)[:real] for k, v in self.verdicts(summary).items()})  # finite: every value too
+        s.update({k: np.asarray(v)[:real] for k, v in self.verdicts_compiled(summary).items()})  # finite: every value too
         table.update({name: s[name] for name in self.metrics})
         return table
 

@@ -40,6 +40,14 @@ def _pad_ragged(values: list) -> np.ndarray:
     return np.stack([np.concatenate([a, np.repeat(a[-1:], length - a.shape[0], axis=0)]) for a in arrays])
 
 
+def category_codes(values, labels) -> np.ndarray:
+    """The index of each of ``values`` in ``labels`` (a compensator, a loss model, ...), vectorised over the
+    distinct values: a sweep's chunk has 10^5 scenarios but a handful of labels (a Python loop over them took
+    2/3 of building a chunk's parameters). A value not in ``labels`` raises ValueError, as ``labels.index``."""
+    distinct, inverse = np.unique(np.asarray(values), return_inverse=True)
+    return np.array([labels.index(v) for v in distinct], dtype=int)[inverse.reshape(-1)]
+
+
 def case_columns(cases: list[CaseSpec], dof: int) -> dict[str, np.ndarray]:
     """Validated cases -> columns (dotted name -> array with a leading batch axis)."""
     rows = [dict(_flatten(c.model_dump())) for c in cases]
@@ -49,9 +57,9 @@ def case_columns(cases: list[CaseSpec], dof: int) -> dict[str, np.ndarray]:
         if key == "name":
             continue
         if key == "compensator":
-            cols[key] = np.array([COMPENSATORS.index(v) for v in values])
+            cols[key] = category_codes(values, COMPENSATORS)
         elif key.endswith("loss_model"):
-            cols[key] = np.array([LOSS_MODELS.index(v) for v in values])
+            cols[key] = category_codes(values, LOSS_MODELS)
         elif key.endswith("delay_ms"):
             cols[key] = np.array([np.nan if v is None else v for v in values], dtype=float)
         elif key == "K":

@@ -112,7 +112,7 @@ def vectorised_params(base_params, base_case, sim, values: dict, keys, leaf_fiel
     for name, col in sorted(columns.items(), key=lambda item: item[0] == "loss"):  # the shorthand overrides, as in channel_case
         targets = ([f"channel.{d}.loss" for d in ("forward", "backward")] if name == "loss" else [name])
         for target in targets if _channel_field(name) else []:
-            cols[target] = (np.array([LOSS_MODELS.index(v) for v in col]) if target.endswith("loss_model") else col)
+            cols[target] = (scenario.category_codes(col, LOSS_MODELS) if target.endswith("loss_model") else col)
     return params._replace(forward=scenario.channel_params(cols, "forward", keys[0], sim),
                            backward=scenario.channel_params(cols, "backward", keys[1], sim))
 

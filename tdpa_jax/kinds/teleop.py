@@ -50,7 +50,7 @@ def sweep_columns(sweep, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]
     cols = {k: np.repeat(v, batch, axis=0) for k, v in base.items()}
     for name, vals in values.items():
         if name in CATEGORICAL:
-            cols[name] = np.array([CATEGORICAL[name].index(v) for v in vals])
+            cols[name] = scenario.category_codes(vals, CATEGORICAL[name])
         elif name == "K":
             cols[name] = np.asarray(vals, float)
         else:
