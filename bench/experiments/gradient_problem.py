@@ -29,3 +29,25 @@ def timed(fn, *args) -> float:
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t)
     return float(np.median(times))
+
+
+def pack_by_dtype(leaves):
+    """(one flat array per dtype, the leaf indices of each, every leaf's shape): the layout ``unpack_by_dtype`` reverses."""
+    groups: dict = {}
+    for i, leaf in enumerate(leaves):
+        groups.setdefault(jnp.result_type(leaf), []).append(i)
+    shapes = [jnp.shape(leaf) for leaf in leaves]
+    flats = tuple(jnp.concatenate([jnp.ravel(leaves[i]) for i in g]) for g in groups.values())
+    return flats, groups, shapes
+
+
+def unpack_by_dtype(flats, groups, shapes) -> list:
+    """The leaves ``pack_by_dtype`` packed, in their order."""
+    leaves = [None] * len(shapes)
+    for flat, group in zip(flats, groups.values()):
+        offset = 0
+        for i in group:
+            size = int(np.prod(shapes[i], dtype=int))
+            leaves[i] = flat[offset:offset + size].reshape(shapes[i])
+            offset += size
+    return leaves

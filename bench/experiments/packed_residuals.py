@@ -21,7 +21,7 @@ from tdpa_jax.core import scanning
 from tdpa_jax.engines import tune  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from gradient_problem import timed, tune_1dof_problem  # noqa: E402
+from gradient_problem import pack_by_dtype, timed, tune_1dof_problem, unpack_by_dtype  # noqa: E402
 
 _layouts = {}
 _fns = {}
@@ -46,28 +46,18 @@ def _fwd(f, *primals):
 
     y, vjp_fn = jax.vjp(of_perturbed, *[values[i] for i in idx])
     leaves, treedef = jax.tree_util.tree_flatten(vjp_fn)
-    groups = {}
-    for i, leaf in enumerate(leaves):
-        groups.setdefault(jnp.result_type(leaf), []).append(i)
+    flats, groups, shapes = pack_by_dtype(leaves)
     pattern = "".join("1" if p else "0" for p in perturbed)
-    shapes = [jnp.shape(leaf) for leaf in leaves]
     _layouts[(f, pattern)] = (treedef, shapes, groups, idx, len(values))
     print("packed residuals per instance:", {str(k): sum(math.prod(shapes[i]) for i in g) for k, g in groups.items()},
           f"({len(idx)} of {len(values)} inputs perturbed)")
-    flats = tuple(jnp.concatenate([jnp.ravel(leaves[i]) for i in g]) for g in groups.values())
     return y, {pattern: flats}  # the pattern rides in the residuals' tree structure to the matching bwd
 
 
 def _bwd(f, res, ct):
     (pattern, flats), = res.items()
     treedef, shapes, groups, idx, n = _layouts[(f, pattern)]
-    leaves = [None] * len(shapes)
-    for flat, g in zip(flats, groups.values()):
-        off = 0
-        for i in g:
-            k = math.prod(shapes[i])
-            leaves[i] = flat[off:off + k].reshape(shapes[i])
-            off += k
+    leaves = unpack_by_dtype(flats, groups, shapes)
     ct = jax.tree_util.tree_map(lambda c: jnp.zeros(c.shape, c.dtype) if isinstance(c, SymbolicZero) else c, ct,
                                 is_leaf=lambda c: isinstance(c, SymbolicZero))
     cts = jax.tree_util.tree_unflatten(treedef, leaves)(ct)

@@ -22,7 +22,6 @@ segments+steps 4.24x. ``packed-carry`` ran 34x slower and its gradient differed 
 batch 16 (it agreed at batch 4): not a candidate. The GPU ranking needs ``bench/gpu_kinds.sh rev22``.
 """
 import functools
-import math
 import os
 import re
 import sys
@@ -36,7 +35,7 @@ from tdpa_jax.core import scanning  # noqa: E402
 from tdpa_jax.engines import tune  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from gradient_problem import timed, tune_1dof_problem  # noqa: E402
+from gradient_problem import pack_by_dtype, timed, tune_1dof_problem, unpack_by_dtype  # noqa: E402
 
 library_scan = scanning.checkpointed_scan
 
@@ -48,23 +47,8 @@ def plain_scan(step, state, steps, segment=None):
 def packed(state):
     """(flat arrays, one per dtype; the function that rebuilds the state from them)."""
     leaves, treedef = jax.tree_util.tree_flatten(state)
-    groups: dict = {}
-    for i, leaf in enumerate(leaves):
-        groups.setdefault(jnp.result_type(leaf), []).append(i)
-    shapes = [jnp.shape(leaf) for leaf in leaves]
-    flats = tuple(jnp.concatenate([jnp.ravel(leaves[i]) for i in g]) for g in groups.values())
-
-    def unpack(flats):
-        out = [None] * len(leaves)
-        for flat, g in zip(flats, groups.values()):
-            off = 0
-            for i in g:
-                k = math.prod(shapes[i])
-                out[i] = flat[off:off + k].reshape(shapes[i])
-                off += k
-        return jax.tree_util.tree_unflatten(treedef, out)
-
-    return flats, unpack
+    flats, groups, shapes = pack_by_dtype(leaves)
+    return flats, lambda flats: jax.tree_util.tree_unflatten(treedef, unpack_by_dtype(flats, groups, shapes))
 
 
 def packed_carry_scan(step, state, steps, segment=None):
