@@ -20,6 +20,9 @@ parser.add_argument("--fusion", choices=["on", "off"], default="on",
                     help="off: the CLI's flags for MJX programs on a CPU-only machine (fusion and LLVM's expensive passes off)")
 parser.add_argument("--repeats", type=int, default=5)
 parser.add_argument("--parts", default=None, help="comma-separated names (or parts of names) to run; default all")
+parser.add_argument("--dots-as-products", action="store_true",
+                    help="also time rigid_tree's dynamics and whole_body with every dot_general as multiply + sum "
+                         "(tdpa_jax.core.products), and print each part's kernels by kind")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
@@ -70,6 +73,12 @@ parts = {"mjx.step": raw_step, "position pass + full M": position_and_m, "dynami
 if hasattr(plant, "mjx_dynamics"):  # a checkout with rigid_tree
     parts["dynamics (rigid_tree)"] = tree_dynamics
 parts["wbc.whole_body"] = whole_body
+if args.dots_as_products:
+    from tdpa_jax.core.products import kernel_counts, with_dots_as_products
+
+    for name in ("dynamics (rigid_tree)", "wbc.whole_body"):
+        if name in parts:
+            parts[name + ", dots as products"] = with_dots_as_products(parts[name])
 if args.parts:
     parts = {name: fn for name, fn in parts.items() if name == "mjx.step" or any(key in name for key in args.parts.split(","))}
 
@@ -92,7 +101,14 @@ for name, fn in parts.items():
     raw_rate = raw_rate or rate
     rows.append({"part": name.strip(), "instance_calls_per_s": rate, "ratio_to_mjx_step": rate / raw_rate,
                  "compile_s": compile_s})
-    print(f"{name:42s} {rate:10.3e}/s  x{rate / raw_rate:6.2f} of mjx.step  (compile {compile_s:5.1f} s)", flush=True)
+    if args.dots_as_products:
+        rows[-1]["kernels"] = kernel_counts(compiled.as_text())
+        if name.endswith(", dots as products"):  # the same outputs as the part it rewrites
+            reference = jax.block_until_ready(jax.jit(jax.vmap(parts[name[:-len(", dots as products")]]))(*fn_args))
+            rows[-1]["max_abs_difference"] = max(float(jnp.max(jnp.abs(a - b))) for a, b in
+                                                 zip(jax.tree.leaves(reference), jax.tree.leaves(out)))
+    print(f"{name:42s} {rate:10.3e}/s  x{rate / raw_rate:6.2f} of mjx.step  (compile {compile_s:5.1f} s)",
+          {k: rows[-1][k] for k in ("kernels", "max_abs_difference") if k in rows[-1]}, flush=True)
 
 import tdpa_jax  # noqa: E402
 

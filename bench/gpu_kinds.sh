@@ -11,6 +11,7 @@
 #   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])
 #   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"])   # issue 22 item 2 after rigid_tree: parts, teleop step
 #   run(command="bash bench/gpu_kinds.sh before .old", carry=[".whl", ".old"])   # the same from an older checkout in .old/
+#   run(command="bash bench/gpu_kinds.sh products22; bash bench/gpu_kinds.sh before .old_products", carry=[".whl", ".old_products"])  # issue 22 item 2, session 22
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic, flatbuffers and their
 # dependencies; ignored by git, so build it in a new checkout, ~34 MB):
 #   mkdir -p .whl && cd .whl && python3 -m pip download --no-deps --python-version 3.12 --only-binary=:all: \
@@ -122,6 +123,15 @@ tree22)
     python3 bench/bench_wbc_parts.py --batch 65536 --json "$OUT/${card}_wbc_parts_65536_f32_tree.json"
     python3 bench/bench_wbc.py --loop teleop --batches 16384,65536 --steps 200 --precision float32 \
         --json "$OUT/${card}_bench_teleop_plants_f32_tree.json"
+    ;;
+products22)
+    # issue 22 item 2 after core.products (session 22): the parts with their kernels by kind and the rewrite
+    # beside them (on main whole_body already lowers its products as multiply + sum on a GPU), then the
+    # teleoperation step; compare with "before .old_products" (git archive cc29ce2 tdpa_jax, the tree without it)
+    python3 bench/bench_wbc_parts.py --batch 65536 --parts tree,whole --dots-as-products \
+        --json "$OUT/${card}_wbc_parts_65536_f32_products.json"
+    python3 bench/bench_wbc.py --loop teleop --batches 16384,65536 --steps 200 --precision float32 \
+        --json "$OUT/${card}_bench_teleop_plants_f32_products.json"
     ;;
 before)
     # the same benchmarks from an older checkout of tdpa_jax/ in the folder $2 (default .old; made with

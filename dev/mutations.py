@@ -1,4 +1,4 @@
-"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ..."): apply plausible one-line mutations of the numerics and the hard
+"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ...", "products: ..."): apply plausible one-line mutations of the numerics and the hard
 edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
 (the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
 on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
@@ -146,6 +146,9 @@ MUTATIONS = [
     ("physics: arm torque limits not required", "tdpa_jax/slaves/sam/physics.py", "        if actuator.ctrllimited == mujoco.mjtLimited.mjLIMITED_FALSE or not actuator.ctrlrange[1] > actuator.ctrlrange[0]:", "        if False:", ["tests/test_sam_physics.py::test_a_model_without_the_arms_torque_limits_is_refused"]),
     ("physics: plant error accepted on the controller-model plant", "tdpa_jax/kinds/sam_wbc_study.py", '    if sim is not None and sim.plant == "controller-model":', "    if False:", ["tests/test_sam_physics.py::test_plant_errors_need_the_mujoco_plant"]),
     ("sweep: category codes in np.unique's order", "tdpa_jax/kinds/scenario.py", "[labels.index(v) for v in distinct]", "[list(distinct).index(v) for v in distinct]", ["tests/test_sweep.py::test_sampled_parameters_are_the_values_the_rollout_used"]),
+    ("products: contracting axes off by one", "tdpa_jax/core/products.py", "axis=tuple(range(nb + nl + nr, nb + nl + nr + nc))", "axis=tuple(range(nb + nl + nr - 1, nb + nl + nr + nc - 1))", ["tests/test_products.py"]),
+    ("products: free dimensions swapped", "tdpa_jax/core/products.py", "rhs_e = rhs_t.reshape(rhs_t.shape[:nb] + (1,) * nl + rhs_t.shape[nb:])", "rhs_e = rhs_t.reshape(rhs_t.shape[:nb] + rhs_t.shape[nb:nb + nr] + (1,) * nl + rhs_t.shape[nb + nr:])", ["tests/test_products.py"]),
+    ("products: the CPU lowers the products", "tdpa_jax/core/products.py", "cpu=as_written, default=as_products", "cpu=as_products, default=as_written", ["tests/test_sam_wbc.py::test_the_gpu_programs_products_give_the_same_whole_body_terms"]),
 ]
 only = sys.argv[1:]
 results = []

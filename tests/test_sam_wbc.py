@@ -132,6 +132,24 @@ def test_whole_body_terms_match_the_c_api_construction(sam):
         np.testing.assert_allclose(wb.manipulability_gradient, fd, rtol=1e-6, atol=1e-8)
 
 
+def test_the_gpu_programs_products_give_the_same_whole_body_terms(sam):
+    """What a GPU lowers (every dot_general as multiply + sum, ``core.products``), evaluated here: the same
+    terms and the same tangents as the CPU's program, to float64 rounding."""
+    from tdpa_jax.core import products
+
+    model, mx, sites, whole_body = sam
+    q, qd = random_state(model, np.random.default_rng(3))
+    plain = lambda q, qd: wbc._whole_body(mx, sites, q, qd, None, wbc.MANIPULABILITY_JOINT)
+    rewritten = products.with_dots_as_products(plain)
+    assert not any(e.primitive.name == "dot_general" for e in jax.make_jaxpr(rewritten)(q, qd).jaxpr.eqns)
+    (value, tangent), (value_p, tangent_p) = (jax.jvp(jax.jit(f), (q, qd), (qd, q)) for f in (plain, rewritten))
+    for ref, got in zip(jax.tree.leaves((value, tangent)), jax.tree.leaves((value_p, tangent_p))):
+        np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-11 * (1 + np.abs(ref).max()))
+    cpu = jax.tree.map(np.asarray, whole_body(q, qd))  # the platform switch lowers the CPU's program here
+    for ref, got in zip(jax.tree.leaves(jax.jit(plain)(q, qd)), jax.tree.leaves(cpu)):
+        np.testing.assert_array_equal(got, ref)
+
+
 def test_nullspace_basis_dot_is_the_basis_derivative():
     """Z-dot u of ``nullspace_basis_dot`` (the product rule through J^+) against a central difference of Z
     along J + h J-dot, for random full-rank J (no MJX: the algebra alone)."""

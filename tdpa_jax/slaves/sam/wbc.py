@@ -29,6 +29,8 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
+
+from ...core import products
 from . import plant, rigid_tree
 
 N_BASE = 6
@@ -127,7 +129,16 @@ def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joi
       Lambda_n N = Z M), and M-dot = C + C^T (M-dot - 2C skew-symmetric), so mu_nx V = -Z-dot M w_2 - Z C^T w_2:
       the C w_2 terms cancel.
     - N-dot is never formed; N (4.2) itself only for the torques' projection N^T (4.8).
+
+    Lowered for a GPU, its small matrix products are multiply + sum (``core.products``: 1.1x on an H100, and
+    float32 instead of cuBLAS's TF32); for a CPU the program is unchanged.
     """
+    terms = lambda q, qd: _whole_body(mx, sites, q, qd, selection, manipulability_joint)
+    return products.dots_as_products_off_cpu(terms)(q, qd)
+
+
+def _whole_body(mx, sites: plant.Sites, q, qd, selection, manipulability_joint: int) -> WholeBody:
+    """``whole_body`` as written, with jnp's matrix products."""
     n = q.shape[-1]
     S = jnp.asarray(basis_selection(n) if selection is None else selection, q.dtype)
     kin = rigid_tree.kinematics(mx, q)

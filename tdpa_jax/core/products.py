@@ -1,0 +1,111 @@
+"""Small matrix products as elementwise work off the CPU (issue 22 item 2).
+
+Measured on an H100 (bench/RESULTS.md, session 22): vmapped over 65536 states, the hinge/slide tree's
+dynamics ran at 0.67x MJX's though it is 4.8x MJX's on the CPU. XLA:GPU turns each of its small
+``dot_general``s (3x3, 3x13, 13x13 an instance) into a batched GEMM (cuBLAS, or a Triton GEMM fusion) that
+fuses with nothing around it, and computes it in TF32 at float32's default precision. As a broadcast
+multiply and a sum they are elementwise work that XLA fuses with its neighbours: the tree's dynamics
+2.14e7 -> 3.10e7 instance-calls/s, ``wbc.whole_body`` 8.2e6 -> 9.1e6, and full float32 products (against
+cuBLAS's TF32 the outputs differed by up to 0.14; at ``highest`` matmul precision by 2.4e-4). On the CPU the
+same rewrite is 2x slower (XLA:CPU's dots are good at these sizes), so ``dots_as_products_off_cpu`` keeps
+the CPU's program as it is, through ``lax.platform_dependent`` (the platform is chosen at lowering,
+not from the process's default device).
+
+``with_dots_as_products(f)`` evaluates ``f``'s jaxpr with every ``dot_general`` as multiply + sum (nested jit
+calls included; other higher-order primitives, custom derivative rules among them, are bound as they are,
+their dots left as dots); it composes with jit, vmap, jvp and grad like any jax function.
+"""
+import collections
+import re
+
+import jax
+import jax.numpy as jnp
+from jax.extend import core as jex_core
+
+
+def dot_as_product(lhs, rhs, dimension_numbers, preferred_element_type=None, **_):
+    """``lax.dot_general(lhs, rhs, dimension_numbers)`` as a broadcast multiply and a sum."""
+    (lhs_contract, rhs_contract), (lhs_batch, rhs_batch) = dimension_numbers
+    lhs_free = [d for d in range(lhs.ndim) if d not in lhs_contract and d not in lhs_batch]
+    rhs_free = [d for d in range(rhs.ndim) if d not in rhs_contract and d not in rhs_batch]
+    # lhs -> (batch..., lhs_free..., 1 x len(rhs_free), contract...); rhs -> (batch..., 1 x len(lhs_free), rhs_free..., contract...)
+    lhs_t = jnp.transpose(lhs, [*lhs_batch, *lhs_free, *lhs_contract])
+    rhs_t = jnp.transpose(rhs, [*rhs_batch, *rhs_free, *rhs_contract])
+    nb, nl, nr, nc = len(lhs_batch), len(lhs_free), len(rhs_free), len(lhs_contract)
+    lhs_e = lhs_t.reshape(lhs_t.shape[:nb + nl] + (1,) * nr + lhs_t.shape[nb + nl:])
+    rhs_e = rhs_t.reshape(rhs_t.shape[:nb] + (1,) * nl + rhs_t.shape[nb:])
+    out = jnp.sum(lhs_e * rhs_e, axis=tuple(range(nb + nl + nr, nb + nl + nr + nc)))
+    return out.astype(preferred_element_type) if preferred_element_type is not None else out
+
+
+def _eval(jaxpr, consts, *args):
+    env = {}
+    read = lambda v: v.val if isinstance(v, jex_core.Literal) else env[v]
+    for var, val in zip(jaxpr.constvars, consts):
+        env[var] = val
+    for var, val in zip(jaxpr.invars, args):
+        env[var] = val
+    for eqn in jaxpr.eqns:
+        invals = [read(v) for v in eqn.invars]
+        name = eqn.primitive.name
+        if name == "dot_general":
+            outs = [dot_as_product(*invals, **eqn.params)]
+        elif name in ("pjit", "jit", "closed_call", "core_call"):
+            inner = eqn.params.get("jaxpr") or eqn.params.get("call_jaxpr")
+            outs = _eval(inner.jaxpr, inner.consts, *invals)
+        else:  # custom derivative rules too: bound as they are, so their rules stay (their dots are left as dots)
+            bound = eqn.primitive.get_bind_params(eqn.params)  # (subfuns, params) in some jax versions, params in others
+            subfuns, params = bound if isinstance(bound, tuple) else ((), bound)
+            outs = eqn.primitive.bind(*subfuns, *invals, **params)
+            outs = outs if eqn.primitive.multiple_results else [outs]
+        for var, val in zip(eqn.outvars, outs):
+            env[var] = val
+    return [read(v) for v in jaxpr.outvars]
+
+
+def _traced(f, args):
+    """(``f``'s closed jaxpr at ``args``, its output tree structure)."""
+    closed, out_shape = jax.make_jaxpr(f, return_shape=True)(*args)
+    return closed, jax.tree_util.tree_structure(out_shape)
+
+
+def with_dots_as_products(f):
+    """``f`` (arrays -> pytree of arrays; it may close over traced values) with every dot_general as a
+    broadcast product and a sum: the same values up to the summation order's rounding."""
+    def rewritten(*args):
+        closed, tree = _traced(f, args)
+        return jax.tree_util.tree_unflatten(tree, _eval(closed.jaxpr, closed.consts, *args))
+    return rewritten
+
+
+def dots_as_products_off_cpu(f):
+    """``f`` as it is where the program is lowered for a CPU, ``with_dots_as_products(f)`` elsewhere (GPU).
+    ``f`` is traced once; both branches evaluate its jaxpr (tracing it per branch cost 1.4 s more a SAM compile)."""
+    def switched(*args):
+        closed, tree = _traced(f, args)
+        as_written = lambda *a: jax.tree_util.tree_unflatten(tree, jex_core.jaxpr_as_fun(closed)(*a))
+        as_products = lambda *a: jax.tree_util.tree_unflatten(tree, _eval(closed.jaxpr, closed.consts, *a))
+        return jax.lax.platform_dependent(*args, cpu=as_written, default=as_products)
+    return switched
+
+
+def kernel_counts(compiled_text: str) -> dict:
+    """Instructions of a compiled module's ENTRY computation by kind (``compiled.as_text()``; on a GPU each
+    fusion or custom call is about one kernel launch; while loops' bodies are not counted): for benchmarks."""
+    entry = compiled_text[compiled_text.index("ENTRY"):]
+    entry = entry[:entry.index("\n}")]
+    counts = collections.Counter()
+    for line in entry.splitlines()[1:]:
+        m = re.search(r"=\s*(?:\([^=]*\)|\S+)\s+([\w\-]+)\(", line)
+        if not m:
+            continue
+        op = m.group(1)
+        if op == "custom-call":
+            target = re.search(r'custom_call_target="([^"]+)"', line)
+            op = "custom-call " + (target.group(1) if target else "?")
+        elif op == "fusion":
+            kind = re.search(r"kind=(\w+)", line)
+            op = "fusion " + (kind.group(1) if kind else "?")
+        if op not in ("parameter", "get-tuple-element", "tuple", "constant", "bitcast"):
+            counts[op] += 1
+    return dict(sorted(counts.items()))
