@@ -12,6 +12,7 @@
 #   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"])   # issue 22 item 2 after rigid_tree: parts, teleop step
 #   run(command="bash bench/gpu_kinds.sh before .old", carry=[".whl", ".old"])   # the same from an older checkout in .old/
 #   run(command="bash bench/gpu_kinds.sh products22; bash bench/gpu_kinds.sh before .old_products", carry=[".whl", ".old_products"])  # issue 22 item 2, session 22
+#   run(command="bash bench/gpu_kinds.sh tf32", carry=[".whl"])   # float32 vs float64 on the card, default and "highest" matmuls
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic, flatbuffers and their
 # dependencies; ignored by git, so build it in a new checkout, ~34 MB):
 #   mkdir -p .whl && cd .whl && python3 -m pip download --no-deps --python-version 3.12 --only-binary=:all: \
@@ -132,6 +133,18 @@ products22)
         --json "$OUT/${card}_wbc_parts_65536_f32_products.json"
     python3 bench/bench_wbc.py --loop teleop --batches 16384,65536 --steps 200 --precision float32 \
         --json "$OUT/${card}_bench_teleop_plants_f32_products.json"
+    ;;
+tf32)
+    # issue 22, noticed in session 22: float32 on a GPU computes matrix-matrix products in TF32 by default;
+    # ch5-sam-teleop in float64, float32 and float32 at "highest" matmul precision, float32 against float64
+    for run in float64 float32 float32_highest; do
+        precision=${run%_highest}
+        env $([ "$run" = float32_highest ] && echo JAX_DEFAULT_MATMUL_PRECISION=highest) \
+            python3 -m tdpa_jax run ch5-sam-teleop --precision "$precision" --no-figures --out "/tmp/tf32-$run" -q
+        cp "/tmp/tf32-$run/summary.json" "$OUT/${card}_ch5_sam_teleop_$run.json"
+    done
+    python3 bench/experiments/precision_audit.py /tmp/tf32-float64/summary.json /tmp/tf32-float32/summary.json \
+        /tmp/tf32-float32_highest/summary.json | head -40
     ;;
 before)
     # the same benchmarks from an older checkout of tdpa_jax/ in the folder $2 (default .old; made with
