@@ -9,8 +9,10 @@ the same quiet machine (``PYTHONPATH=<old checkout> python bench/bench_wbc_parts
     python bench/bench_wbc_parts.py [--batch 1024] [--precision float32|float64] [--fusion on|off] [--parts a,b] [--json OUT]
 """
 import argparse
+import collections
 import json
 import os
+import re
 import time
 
 parser = argparse.ArgumentParser()
@@ -64,6 +66,28 @@ def whole_body(q, qd):
     return wbc.whole_body(mx, sites, q, qd)
 
 
+def kernel_counts(compiled_text: str) -> dict:
+    """Instructions of a compiled module's ENTRY computation by kind (``compiled.as_text()``; on a GPU each
+    fusion or custom call is about one kernel launch; while loops' bodies are not counted)."""
+    entry = compiled_text[compiled_text.index("ENTRY"):]
+    entry = entry[:entry.index("\n}")]
+    counts = collections.Counter()
+    for line in entry.splitlines()[1:]:
+        m = re.search(r"=\s*(?:\([^=]*\)|\S+)\s+([\w\-]+)\(", line)
+        if not m:
+            continue
+        op = m.group(1)
+        if op == "custom-call":
+            target = re.search(r'custom_call_target="([^"]+)"', line)
+            op = "custom-call " + (target.group(1) if target else "?")
+        elif op == "fusion":
+            kind = re.search(r"kind=(\w+)", line)
+            op = "fusion " + (kind.group(1) if kind else "?")
+        if op not in ("parameter", "get-tuple-element", "tuple", "constant", "bitcast"):
+            counts[op] += 1
+    return dict(sorted(counts.items()))
+
+
 home = np.asarray(model.key_qpos[0])
 rng = np.random.default_rng(0)
 q = jnp.asarray(home + 0.05 * rng.normal(size=(args.batch, n)))
@@ -74,7 +98,7 @@ if hasattr(plant, "mjx_dynamics"):  # a checkout with rigid_tree
     parts["dynamics (rigid_tree)"] = tree_dynamics
 parts["wbc.whole_body"] = whole_body
 if args.dots_as_products:
-    from tdpa_jax.core.products import kernel_counts, with_dots_as_products
+    from tdpa_jax.core.products import with_dots_as_products
 
     for name in ("dynamics (rigid_tree)", "wbc.whole_body"):
         if name in parts:

@@ -148,7 +148,8 @@ MUTATIONS = [
     ("sweep: category codes in np.unique's order", "tdpa_jax/kinds/scenario.py", "[labels.index(v) for v in distinct]", "[list(distinct).index(v) for v in distinct]", ["tests/test_sweep.py::test_sampled_parameters_are_the_values_the_rollout_used"]),
     ("products: contracting axes off by one", "tdpa_jax/core/products.py", "axis=tuple(range(nb + nl + nr, nb + nl + nr + nc))", "axis=tuple(range(nb + nl + nr - 1, nb + nl + nr + nc - 1))", ["tests/test_products.py"]),
     ("products: free dimensions swapped", "tdpa_jax/core/products.py", "rhs_e = rhs_t.reshape(rhs_t.shape[:nb] + (1,) * nl + rhs_t.shape[nb:])", "rhs_e = rhs_t.reshape(rhs_t.shape[:nb] + rhs_t.shape[nb:nb + nr] + (1,) * nl + rhs_t.shape[nb + nr:])", ["tests/test_products.py"]),
-    ("products: the CPU lowers the products", "tdpa_jax/core/products.py", "cpu=as_written, default=as_products", "cpu=as_products, default=as_written", ["tests/test_sam_wbc.py::test_the_gpu_programs_products_give_the_same_whole_body_terms"]),
+    ("products: the CPU lowers the products", "tdpa_jax/core/products.py", "cpu=as_written, default=_as_products(closed, tree)", "cpu=_as_products(closed, tree), default=as_written", ["tests/test_sam_wbc.py::test_the_gpu_programs_products_give_the_same_whole_body_terms"]),
+    ("products: nested jit calls not rewritten", "tdpa_jax/core/products.py", 'elif name in ("pjit", "jit", "closed_call", "core_call"):', 'elif name in ():', ["tests/test_products.py"]),
 ]
 only = sys.argv[1:]
 results = []

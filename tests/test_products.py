@@ -21,6 +21,14 @@ LAYOUTS = [
 ]
 
 
+def dot_generals(jaxpr) -> int:
+    """dot_generals in ``jaxpr`` and every jaxpr nested in it (jit calls, solves, custom rules)."""
+    from jax.extend.core import jaxprs_in_params
+
+    return sum((e.primitive.name == "dot_general") + sum(dot_generals(j) for j in jaxprs_in_params(e.params))
+               for e in jaxpr.eqns)
+
+
 @pytest.mark.parametrize("lhs_shape, rhs_shape, dims", LAYOUTS)
 def test_dot_as_product_is_dot_general(lhs_shape, rhs_shape, dims):
     rng = np.random.default_rng(len(lhs_shape) * 10 + len(rhs_shape))
@@ -43,7 +51,10 @@ def test_a_rewritten_function_under_jit_vmap_and_grad():
     loss = lambda fn: lambda A: jnp.sum(jax.vmap(fn)(A, x))
     np.testing.assert_allclose(jax.jit(loss(g))(A), loss(f)(A), rtol=1e-12)
     np.testing.assert_allclose(jax.grad(loss(g))(A), jax.grad(loss(f))(A), rtol=1e-10, atol=1e-12)
-    assert not any(e.primitive.name == "dot_general" for e in jax.make_jaxpr(g)(A[0], x[0]).jaxpr.eqns)
+    assert dot_generals(jax.make_jaxpr(f)(A[0], x[0]).jaxpr) > 3  # the nested jit's two among them
+    # none left but those of the solve (a higher-order primitive, bound as it is)
+    assert dot_generals(jax.make_jaxpr(g)(A[0], x[0]).jaxpr) == dot_generals(jax.make_jaxpr(
+        lambda A, x: jnp.linalg.solve(A @ A.T + 3 * jnp.eye(3), x))(A[0], x[0]).jaxpr) - 1
     # closing over a traced value (a batched model field in the library's use)
     closed = jax.vmap(lambda A, x: products.with_dots_as_products(lambda x: A @ x)(x))(A, x)
     np.testing.assert_allclose(closed, jnp.einsum("bij,bj->bi", A, x), rtol=1e-12)

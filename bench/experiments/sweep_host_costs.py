@@ -4,7 +4,8 @@ command with its loop shortened to 2 steps, so that what is left is host work.
     python3 bench/experiments/sweep_host_costs.py [--out DIR] [--scenarios 1000000] [--chunk-size 131072]
 
 Runs the sweep into DIR (the CLI's runner: timing in summary.json), then times one chunk's pieces
-(sampling, parameters, device_put, the 2-step run, collecting, its Parquet file; float32, twice) and
+(the first chunk's collect; sampling, parameters, device_put, the 2-step run, collecting, its Parquet file;
+float32, twice) and
 ``finalize``'s (reading the chunks with Arrow as ``sweep.read_results`` does and with a pandas concat,
 writing results.parquet, the quantiles, building and encoding the figures).
 """
@@ -41,7 +42,11 @@ print(f"sweep: {time.perf_counter() - t0:.1f} s with finalize; compile {timing['
 
 runner = sweep_engine.ChunkRunner(spec, precision="float32")
 ids = np.arange(args.chunk_size)
-runner.run(ids)  # compiles
+pending = runner.submit(ids)  # compiles the chunk program (and, since session 22, the verdicts)
+jax.block_until_ready(pending[2])
+t_first = time.perf_counter()
+runner.collect(pending)
+print(f"first collect: {time.perf_counter() - t_first:.3f} s (the chunk already computed)")
 for _ in range(2):
     t = [time.perf_counter()]
     values, keys = sampling.sample(spec, ids)

@@ -15,9 +15,6 @@ not from the process's default device).
 calls included; other higher-order primitives, custom derivative rules among them, are bound as they are,
 their dots left as dots); it composes with jit, vmap, jvp and grad like any jax function.
 """
-import collections
-import re
-
 import jax
 import jax.numpy as jnp
 from jax.extend import core as jex_core
@@ -69,43 +66,23 @@ def _traced(f, args):
     return closed, jax.tree_util.tree_structure(out_shape)
 
 
+def _as_products(closed, tree):
+    """The function of a traced ``closed`` jaxpr (outputs in ``tree``) with its dot_generals as products."""
+    return lambda *args: jax.tree_util.tree_unflatten(tree, _eval(closed.jaxpr, closed.consts, *args))
+
+
 def with_dots_as_products(f):
     """``f`` (arrays -> pytree of arrays; it may close over traced values) with every dot_general as a
     broadcast product and a sum: the same values up to the summation order's rounding."""
-    def rewritten(*args):
-        closed, tree = _traced(f, args)
-        return jax.tree_util.tree_unflatten(tree, _eval(closed.jaxpr, closed.consts, *args))
-    return rewritten
+    return lambda *args: _as_products(*_traced(f, args))(*args)
 
 
 def dots_as_products_off_cpu(f):
     """``f`` as it is where the program is lowered for a CPU, ``with_dots_as_products(f)`` elsewhere (GPU).
-    ``f`` is traced once; both branches evaluate its jaxpr (tracing it per branch cost 1.4 s more a SAM compile)."""
+    ``f`` is traced once and both branches evaluate its jaxpr. The switch still costs tracing: the vmapped
+    ``wbc.whole_body`` lowers in 2.3 s on the 2-core CPU against 1.0 s unswitched (2.4 s tracing f per branch)."""
     def switched(*args):
         closed, tree = _traced(f, args)
         as_written = lambda *a: jax.tree_util.tree_unflatten(tree, jex_core.jaxpr_as_fun(closed)(*a))
-        as_products = lambda *a: jax.tree_util.tree_unflatten(tree, _eval(closed.jaxpr, closed.consts, *a))
-        return jax.lax.platform_dependent(*args, cpu=as_written, default=as_products)
+        return jax.lax.platform_dependent(*args, cpu=as_written, default=_as_products(closed, tree))
     return switched
-
-
-def kernel_counts(compiled_text: str) -> dict:
-    """Instructions of a compiled module's ENTRY computation by kind (``compiled.as_text()``; on a GPU each
-    fusion or custom call is about one kernel launch; while loops' bodies are not counted): for benchmarks."""
-    entry = compiled_text[compiled_text.index("ENTRY"):]
-    entry = entry[:entry.index("\n}")]
-    counts = collections.Counter()
-    for line in entry.splitlines()[1:]:
-        m = re.search(r"=\s*(?:\([^=]*\)|\S+)\s+([\w\-]+)\(", line)
-        if not m:
-            continue
-        op = m.group(1)
-        if op == "custom-call":
-            target = re.search(r'custom_call_target="([^"]+)"', line)
-            op = "custom-call " + (target.group(1) if target else "?")
-        elif op == "fusion":
-            kind = re.search(r"kind=(\w+)", line)
-            op = "fusion " + (kind.group(1) if kind else "?")
-        if op not in ("parameter", "get-tuple-element", "tuple", "constant", "bitcast"):
-            counts[op] += 1
-    return dict(sorted(counts.items()))
