@@ -78,6 +78,29 @@ VARIANTS = {
 }
 
 
+def fixed_segment(length):
+    """checkpointed_scan with segments of ``length`` steps whatever the caller asks (longer segments: fewer
+    replays' overhead, more residual memory; the GPU question of issue 22 item 3)"""
+    library_scan = scanning.checkpointed_scan  # bound now: scan_variant swaps the module's name for this one
+
+    def scan(step, state, steps, segment=None, **options):
+        return library_scan(step, state, steps, length, **options)
+    return scan
+
+
+for length in (200, 500, 1000):
+    VARIANTS[f"segments{length}"] = (fixed_segment(length), "reverse")
+
+
+def sqrt_segment(step, state, steps, segment=None, **options):
+    """checkpointed_scan's default before session 23: segments of ~sqrt(steps)"""
+    return VARIANTS["segments"][0](step, state, steps, max(1, round(steps ** 0.5)), **options)
+
+
+VARIANTS["segments-sqrt"] = (sqrt_segment, "reverse")
+VARIANTS["no-checkpoints"] = (fixed_segment(0), "reverse")  # the library's segment = 0
+
+
 @contextlib.contextmanager
 def scan_variant(label):
     original = scanning.checkpointed_scan

@@ -25,6 +25,8 @@ parser.add_argument("--parts", default=None, help="comma-separated names (or par
 parser.add_argument("--dots-as-products", action="store_true",
                     help="also time rigid_tree's dynamics and whole_body with every dot_general as multiply + sum "
                          "(tdpa_jax.core.products), and print each part's kernels by kind")
+parser.add_argument("--profile", default=None, help="trace one call of each part into DIR/<part> (perfetto_trace.json.gz, "
+                    "for bench/profile_summary.py)")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
@@ -125,8 +127,12 @@ for name, fn in parts.items():
     raw_rate = raw_rate or rate
     rows.append({"part": name.strip(), "instance_calls_per_s": rate, "ratio_to_mjx_step": rate / raw_rate,
                  "compile_s": compile_s})
+    rows[-1]["kernels"] = kernel_counts(compiled.as_text())
+    if args.profile:
+        with jax.profiler.trace(os.path.join(args.profile, re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")),
+                                create_perfetto_trace=True):
+            jax.block_until_ready(compiled(*fn_args))
     if args.dots_as_products:
-        rows[-1]["kernels"] = kernel_counts(compiled.as_text())
         if name.endswith(", dots as products"):  # the same outputs as the part it rewrites
             reference = jax.block_until_ready(jax.jit(jax.vmap(parts[name[:-len(", dots as products")]]))(*fn_args))
             rows[-1]["max_abs_difference"] = max(float(jnp.max(jnp.abs(a - b))) for a, b in

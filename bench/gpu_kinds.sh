@@ -8,6 +8,8 @@
 #   run(command="bash bench/gpu_kinds.sh sweep22 .old_sweep", carry=[".whl", ".old_sweep"])  # the same from an older tdpa_jax/
 #   run(command="bash bench/gpu_kinds.sh loop22", carry=[".whl"])   # issue 22 item 1: the loop's batch scaling, CUDA-graph while loops
 #   run(command="bash bench/gpu_kinds.sh rev22", carry=[".whl"])    # issue 22 item 3: reverse mode / forward, float32
+#   run(command="bash bench/gpu_kinds.sh rev23", carry=[".whl"])    # issue 22 item 3: segment lengths on the card
+#   run(command="bash bench/gpu_kinds.sh chol23", carry=[".whl", ".old_chol"])  # issue 22 item 2: shared factorisations
 #   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])
 #   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"])   # issue 22 item 2 after rigid_tree: parts, teleop step
 #   run(command="bash bench/gpu_kinds.sh before .old", carry=[".whl", ".old"])   # the same from an older checkout in .old/
@@ -112,6 +114,33 @@ rev22)
         --variants segments,plain,forward-mode --json "$OUT/${card}_tune_f32_b1024_rev22.json" 2>&1 | grep -E "^batch|rror|memory"
     JAX_ENABLE_X64=0 python3 bench/experiments/packed_residuals.py 1024 2 2>&1 | grep -E "ratio|rror"
     ;;
+rev23)
+    # issue 22 item 3, session 23: longer checkpointed segments on the card (2 s = 2000 steps; the default
+    # segment is ~sqrt(steps) = 45), against plain and the default, with memory at 20 s x 1024
+    JAX_ENABLE_X64=0 python3 bench/bench_tune.py --batch 1024 --seconds 2 --memory-batches 1024 --memory-seconds 20 \
+        --variants segments,segments200,segments500,segments1000,plain,forward-mode \
+        --json "$OUT/${card}_tune_f32_b1024_rev23.json" 2>&1 | grep -E "^batch|rror|memory"
+    ;;
+chol23)
+    # issue 22 item 2, session 23: whole_body with its factorisations shared (4 Cholesky, 10 solves, no LU)
+    # against the tree before it ($2, default .old_chol = git archive 65a8231 tdpa_jax), the part alone with a
+    # kernel profile, then the controller-model teleop step beside raw mjx.step; then reverse mode at larger batches
+    old=${2:-.old_chol}
+    python3 bench/bench_wbc_parts.py --batch 65536 --parts whole_body --profile /tmp/prof \
+        --json "$OUT/${card}_wbc_parts_65536_f32_chol.json" 2>&1 | grep -v warp
+    PYTHONPATH=/tmp/site:$PWD/$old python3 bench/bench_wbc_parts.py --batch 65536 --parts whole_body \
+        --json "$OUT/${card}_wbc_parts_65536_f32_before_chol.json" 2>&1 | grep -v warp
+    python3 bench/profile_summary.py "$(find /tmp/prof -path '*wbc_whole_body*' -name perfetto_trace.json.gz | head -1)" \
+        --match Stream --top 40 > "$OUT/${card}_profile_whole_body_65536_f32_chol.txt" 2>&1 || true
+    head -30 "$OUT/${card}_profile_whole_body_65536_f32_chol.txt"
+    for tree in . "$old"; do
+        tag=$([ "$tree" = . ] && echo chol || echo before_chol)
+        PYTHONPATH=/tmp/site:$PWD/$tree python3 bench/bench_wbc.py --loop teleop --plants controller-model --batches 65536 \
+            --steps 200 --precision float32 --json "$OUT/${card}_bench_teleop_cm_f32_$tag.json" 2>&1 | grep -E "^batch|rror"
+    done
+    JAX_ENABLE_X64=0 python3 bench/bench_tune.py --batch 16384 --seconds 2 --memory-batches "" \
+        --variants segments1000,plain,forward-mode --json "$OUT/${card}_tune_f32_b16384_rev23.json" 2>&1 | grep -E "^batch|rror"
+    ;;
 wbc22)
     # issue 22 item 2: each part alone at the issue's batch, then the teleoperation step on both plants beside raw mjx.step
     python3 bench/bench_wbc_parts.py --batch 65536 --json "$OUT/${card}_wbc_parts_65536_f32.json"
@@ -144,7 +173,7 @@ tf32)
         cp "/tmp/tf32-$run/summary.json" "$OUT/${card}_ch5_sam_teleop_$run.json"
     done
     python3 bench/experiments/precision_audit.py /tmp/tf32-float64/summary.json /tmp/tf32-float32/summary.json \
-        /tmp/tf32-float32_highest/summary.json | head -40
+        /tmp/tf32-float32_highest/summary.json | sed -n 1,80p  # sed reads to the end: no broken pipe under pipefail
     ;;
 before)
     # the same benchmarks from an older checkout of tdpa_jax/ in the folder $2 (default .old; made with

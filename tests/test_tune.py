@@ -315,3 +315,20 @@ def test_quick_runs_a_smaller_variant_of_every_builtin_and_is_refused_without_on
     with pytest.raises(config.StudyError, match=r"field 'quick': .*has no \[quick\] table"):
         tune.parse_tune(raw, ROOT, quick=True)
     tune.parse_tune(raw, ROOT)  # without --quick the config is fine
+
+
+def test_a_reverse_mode_tuning_checkpoints_and_segment_zero_keeps_every_step():
+    """``optimizer.segment``: by default reverse mode checkpoints (scratch memory well below a scan that keeps
+    every step's residuals), 0 keeps them all; both give the same gradient."""
+    def compiled(segment, gradient):
+        raw = small(train_s=2.0, holdout_s=0.1, scenarios=2)
+        raw["optimizer"].update(segment=segment, gradient=gradient)
+        spec, train, holdout = tune.parse_tune(raw, ROOT)
+        prob = tune.Problem(spec, train, holdout)
+        theta = tune._strongly_typed({k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()})
+        program = prob._value_and_grad.lower(theta, prob.train_params).compile()
+        return program.memory_analysis().temp_size_in_bytes, program(theta, prob.train_params)[1]
+
+    (checkpointed, grad), (every_step, grad_all) = compiled(None, "reverse"), compiled(0, "reverse")
+    assert checkpointed < 0.5 * every_step, (checkpointed, every_step)
+    np.testing.assert_allclose(grad["K"], grad_all["K"], rtol=1e-10)

@@ -97,12 +97,33 @@ def trajectory_arrays(records, skip: tuple[str, ...] = ()) -> dict[str, np.ndarr
     return arrays
 
 
+def tree_bytes(tree) -> int:
+    """The bytes of a pytree's arrays (or ShapeDtypeStructs)."""
+    return sum(int(np.prod(x.shape)) * jnp.dtype(x.dtype).itemsize for x in jax.tree.leaves(tree))
+
+
+def memory_optimal_segment(step, state, steps: int) -> int:
+    """The segment length s that minimises reverse mode's memory through ``checkpointed_scan``:
+    (steps / s) carries of C bytes plus one segment's s steps of residuals of R bytes each is smallest at
+    s = sqrt(steps C / R). C and R come from the shapes alone (``jax.eval_shape`` of one step's vjp: no
+    compute; R counts the residuals before XLA drops any, so s errs short, where memory is flatter).
+    The TDPA loops carry their ring buffers (C ~6.6 kB a 1-DoF scenario) but keep ~0.2-0.7 kB of
+    residuals a step, so s ~ 10 sqrt(steps), not sqrt(steps): a 20 s, batch-1024 gradient on an H100
+    took 959 MB at sqrt(steps), 363 MB at 500 and 322 MB at 1000 steps, at the same speed (bench/RESULTS.md)."""
+    carry = tree_bytes(state)
+    residuals = tree_bytes(jax.eval_shape(lambda s: jax.vjp(lambda x: step(x)[0], s)[1], state))
+    return int(min(steps, max(1, round((steps * carry / max(residuals, 1)) ** 0.5))))
+
+
 def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat_steps: bool = False, unroll: int = 1):
     """The final state of ``steps`` applications of ``step: state -> (state, output)``, written for
     reverse mode with bounded memory: an outer scan over segments of ``segment`` steps (default
-    ~sqrt(steps)), each segment rematerialised in the backward pass (``jax.checkpoint``). Reverse mode
-    then keeps steps / segment carries and one segment's per-step residuals instead of all ``steps``
-    steps' residuals, for one more forward pass of compute. Outputs are discarded.
+    ``memory_optimal_segment``), each segment rematerialised in the backward pass (``jax.checkpoint``).
+    Reverse mode then keeps steps / segment carries and one segment's per-step residuals instead of all
+    ``steps`` steps' residuals, for one more forward pass of compute. ``segment = 0``: no checkpoints, a
+    plain scan whose reverse mode keeps every step's residuals (memory growing with ``steps``), the fastest
+    gradient where they fit (an H100: 5.1x a forward against 7.1x; this CPU 1.7x against 3.3x). Outputs are
+    discarded.
 
     ``remat_steps`` also checkpoints each step inside a segment (one more forward pass, keeping one
     carry a step instead of the step's residuals); it pays only where a step's residuals are larger
@@ -110,14 +131,18 @@ def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat
     holds the ring buffers, which reverse mode does not need to save (reads and writes are linear in
     them), so the default is off (measured: the gradient/forward ratio drops by about one forward,
     bench/RESULTS.md). ``unroll`` is ``lax.scan``'s, for the steps inside a segment."""
-    if segment is None:
-        segment = max(1, int(round(steps ** 0.5)))
+    # jitted so that its trace is kept: the segment's eval_shape and the scans trace it with the same avals
+    step = jax.jit(step)
 
     def one(s, _):
         return step(s)[0], None
 
     if remat_steps:
         one = jax.checkpoint(one)
+    if segment == 0:
+        return jax.lax.scan(one, state, None, length=steps, unroll=unroll)[0]
+    if segment is None:
+        segment = memory_optimal_segment(step, state, steps)
 
     @jax.checkpoint
     def run_segment(s, _):

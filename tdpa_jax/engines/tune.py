@@ -88,7 +88,8 @@ class OptimizerSpec(_Strict):
     robust_clip: NonNeg = 3.0  # 0: off
     temperature: NonNeg = 0.0  # J: 0 trains with the exact PC law (recommended, see the module docstring)
     checkpoint_every: Annotated[int, Field(ge=1)] = 5  # iterations between checkpoints (a rerun resumes)
-    segment: Annotated[int, Field(ge=1)] | None = None  # checkpointed-scan segment (default ~sqrt(steps))
+    # reverse mode through ``scanning.checkpointed_scan``: 0 keeps every step's residuals (fastest; 3.6 GB for 20 s x 1024)
+    segment: Annotated[int, Field(ge=0)] | None = None  # steps between checkpoints; default: least memory; 0: none
     # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain (1.4-1.7x a forward
     # for one gain, 1.7-2.2x for three, a forward's memory); reverse mode 4-8x whatever the count of gains
     gradient: Literal["auto", "forward", "reverse"] = "auto"  # auto: forward up to FORWARD_MODE_MAX_GAINS gains
@@ -357,9 +358,12 @@ class Problem:
         self.training_config, self.exact_config, self.holdout_config = training.config, exact.config, held_out.config
         self.holdout_loop, self.dof = held_out, getattr(exact.config, "dof", None)
         self.support = support
-        weights, segment = spec.objective, spec.optimizer.segment
+        weights = spec.objective
+        # checkpoints only where reverse mode stores residuals: forward mode and the evaluations run a plain
+        # scan (segment 0), which also spares them the memory-optimal segment's trace of the step's vjp
+        training_segment = spec.optimizer.segment if self.gradient_mode == "reverse" else 0
 
-        def one_on(loop):
+        def one_on(loop, segment=0):
             return lambda theta, prm: support.objective(loop, prm, constrain(theta), weights, segment)
 
         def batch_loss(theta, params, loop):
@@ -372,7 +376,7 @@ class Problem:
         def value_and_grad(theta, params):
             """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
             scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
-            gradient = gradient_fn(one_on(training), self.gradient_mode, n_parameters)
+            gradient = gradient_fn(one_on(training, training_segment), self.gradient_mode, n_parameters)
             (J, terms), grads = jax.vmap(gradient, in_axes=(None, 0))(theta, params)
             if robust:  # per parameter: the median over the scenarios (axis 0; a schedule has many parameters)
                 bounds = {k: robust * jnp.median(jnp.abs(g), axis=0) for k, g in grads.items()}

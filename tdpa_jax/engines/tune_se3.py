@@ -32,7 +32,7 @@ import numpy as np
 
 from ..loops import se3_teleop
 from ..kinds import se3_common
-from .tune import OptimizerSpec, constrain, gradient_fn, optimizer as make_optimizer, to_unconstrained
+from .tune import OptimizerSpec, constrain, gradient_fn, optimizer as make_optimizer, resolved_gradient_mode, to_unconstrained
 
 GAINS = ("k_R", "K_T")
 
@@ -104,7 +104,8 @@ def tune_gains(make_slave, config, params, in_axes, batch: int, start: dict, ite
     for key, value in start.items():
         if not 0.0 < float(value) < 2.0:
             raise ValueError(f"start value '{key}' = {value}: allowed range (0, 2) (3.49)")
-    loss = batch_loss_fn(make_slave, config, in_axes, batch, weights, segment)
+    reverse = resolved_gradient_mode(gradient, len(start)) == "reverse"
+    loss = batch_loss_fn(make_slave, config, in_axes, batch, weights, segment if reverse else 0)  # checkpoints: reverse only
     value_and_grad = jax.jit(gradient_fn(loss, gradient, len(start)))
     dtype = params.K_trans.dtype
     theta = {k: jnp.asarray(v, dtype) for k, v in to_unconstrained({k: float(v) for k, v in start.items()}).items()}

@@ -59,24 +59,34 @@ def basis_selection(n: int = 13) -> np.ndarray:
     return np.eye(n)[N_BASE:]
 
 
-def nullspace_basis(J_tool, selection):
+def gram_factor(J_tool):
+    """The Cholesky factor of A = J J^T (``jsl.cho_factor``), symmetric positive definite wherever J has
+    full row rank: the one factorisation behind Z, Z-dot and the manipulability w = sqrt(det A)."""
+    return jsl.cho_factor(J_tool @ J_tool.T)
+
+
+def nullspace_basis(J_tool, selection, gram_inv_J=None):
     """A null-space basis Z (n-6, n) with J Z^T = 0 that is smooth in q.
 
     Z = S (I - J^+ J), J^+ = J^T (J J^T)^-1: fixed coordinate directions S projected onto the null
     space of J. Unlike an SVD basis (arbitrary up to a rotation inside the 7-dimensional null space,
     and jumping between steps), this is a rational function of J, so it is smooth and differentiable
     wherever J has full row rank and S restricted to null(J) keeps rank n-6 (see ``basis_selection``).
+    ``gram_inv_J``: (J J^T)^-1 J, where the caller has it (``whole_body`` shares it with Z-dot).
     """
     n = J_tool.shape[-1]
-    JJt = J_tool @ J_tool.T
-    projector = jnp.eye(n, dtype=J_tool.dtype) - J_tool.T @ jnp.linalg.solve(JJt, J_tool)
+    if gram_inv_J is None:
+        gram_inv_J = jsl.cho_solve(gram_factor(J_tool), J_tool)
+    projector = jnp.eye(n, dtype=J_tool.dtype) - J_tool.T @ gram_inv_J
     return selection @ projector
 
 
 def dynamic_nullspace_map(Z, M):
-    """N = (Z M Z^T)^-1 Z M (4.2): null-space velocities V_n = N qd."""
+    """N = (Z M Z^T)^-1 Z M (4.2), null-space velocities V_n = N qd, and Lambda_n = Z M Z^T (4.5), whose
+    Cholesky factor gives N (Lambda_n is symmetric positive definite: M is, and Z has full row rank)."""
     ZM = Z @ M
-    return jnp.linalg.solve(ZM @ Z.T, ZM)
+    Lambda_n = ZM @ Z.T
+    return jsl.cho_solve(jsl.cho_factor(Lambda_n), ZM), Lambda_n
 
 
 class WholeBody(NamedTuple):
@@ -104,13 +114,17 @@ class WholeBody(NamedTuple):
     damping_force: jnp.ndarray  # (n,) D qd, the nominal model's joint damping, which ``torques`` compensates
 
 
-def nullspace_basis_dot(J, J_dot, selection, u):
+def nullspace_basis_dot(J, J_dot, selection, u, A_factor=None, gram_inv_J=None):
     """Z-dot u for Z = S (I - J^T A^-1 J), A = J J^T: the derivative of ``nullspace_basis`` along the
-    motion that changes J at the rate J-dot, applied to a vector u (the product rule, no matrix inverse formed)."""
-    A = J @ J.T
-    a = jnp.linalg.solve(A, J @ u)  # A^-1 J u
+    motion that changes J at the rate J-dot, applied to a vector u (the product rule, no matrix inverse formed).
+    ``A_factor`` (``gram_factor(J)``) and ``gram_inv_J`` (A^-1 J), where the caller has them."""
+    if A_factor is None:
+        A_factor = gram_factor(J)
+    if gram_inv_J is None:
+        gram_inv_J = jsl.cho_solve(A_factor, J)
+    a = gram_inv_J @ u  # A^-1 J u
     A_dot_a = J_dot @ (J.T @ a) + J @ (J_dot.T @ a)
-    projector_dot_u = -(J_dot.T @ a + J.T @ jnp.linalg.solve(A, J_dot @ u - A_dot_a))
+    projector_dot_u = -(J_dot.T @ a + J.T @ jsl.cho_solve(A_factor, J_dot @ u - A_dot_a))
     return selection @ projector_dot_u
 
 
@@ -129,6 +143,10 @@ def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joi
       Lambda_n N = Z M), and M-dot = C + C^T (M-dot - 2C skew-symmetric), so mu_nx V = -Z-dot M w_2 - Z C^T w_2:
       the C w_2 terms cancel.
     - N-dot is never formed; N (4.2) itself only for the torques' projection N^T (4.8).
+    - Four Cholesky factorisations, each shared by every solve with its matrix: M (Lambda_x^-1 and mu_xn),
+      A = J J^T (Z, Z-dot, and w = sqrt(det A) = prod diag(chol A), dw/dq_10 = w tr(A^-1 J dJ^T) =
+      w sum((A^-1 J) * dJ) without another solve), Lambda_n (N) and Lambda_x^-1 (Lambda_x): 4 factorisations
+      and 10 triangular solves, no LU (the same speed as 1 + 3 LU and 16 solves on an H100, bench/RESULTS.md).
 
     Lowered for a GPU, its small matrix products are multiply + sum (``core.products``: 1.1x on an H100, and
     float32 instead of cuBLAS's TF32); for a CPU the program is unchanged.
@@ -145,8 +163,10 @@ def _whole_body(mx, sites: plant.Sites, q, qd, selection, manipulability_joint: 
     terms = rigid_tree.body_terms(mx, kin)
     M = rigid_tree.mass_matrix(mx, terms)
     J = rigid_tree.site_jacobian(mx, kin, sites.tool)
-    Z = nullspace_basis(J, S)
-    N = dynamic_nullspace_map(Z, M)
+    A_factor = gram_factor(J)
+    gram_inv_J = jsl.cho_solve(A_factor, J)  # A^-1 J
+    Z = nullspace_basis(J, S, gram_inv_J)
+    N, Lambda_n = dynamic_nullspace_map(Z, M)
 
     bias, twice_C = jax.linearize(lambda v: rigid_tree.bias(mx, kin, terms, v), qd)  # twice_C(w) = 2 C(q, qd) w
     J_dot = rigid_tree.site_jacobian_dot(mx, kin, sites.tool, qd, J)
@@ -160,16 +180,14 @@ def _whole_body(mx, sites: plant.Sites, q, qd, selection, manipulability_joint: 
     (twice_Ct_w2,) = jax.linear_transpose(twice_C, qd)(w2)
     gravity = bias - C_qd
 
-    M_chol = jsl.cho_factor(M)
-    Lambda_x_inv = J @ jsl.cho_solve(M_chol, J.T)
-    Lambda_x = jnp.linalg.inv(Lambda_x_inv)
-    Lambda_n = Z @ M @ Z.T
-    mu_xn_Vn = Lambda_x @ (J @ jsl.cho_solve(M_chol, C_w1) - J_dot @ w1)
-    mu_nx_V = -nullspace_basis_dot(J, J_dot, S, M @ w2) - Z @ (0.5 * twice_Ct_w2)
+    Minv_Jt_C_w1 = jsl.cho_solve(jsl.cho_factor(M), jnp.concatenate([J.T, C_w1[:, None]], axis=1))  # one solve
+    Lambda_x_inv = J @ Minv_Jt_C_w1[:, :-1]
+    Lambda_x = jsl.cho_solve(jsl.cho_factor(Lambda_x_inv), jnp.eye(6, dtype=q.dtype))
+    mu_xn_Vn = Lambda_x @ (J @ Minv_Jt_C_w1[:, -1] - J_dot @ w1)
+    mu_nx_V = -nullspace_basis_dot(J, J_dot, S, M @ w2, A_factor, gram_inv_J) - Z @ (0.5 * twice_Ct_w2)
 
-    JJt = J @ J.T
-    w = jnp.sqrt(jnp.linalg.det(JJt))
-    dw = w * jnp.trace(jnp.linalg.solve(JJt, J @ dJ_dq10.T))  # d sqrt(det A) = w/2 tr(A^-1 dA)
+    w = jnp.prod(jnp.diagonal(A_factor[0]))  # sqrt(det A), A = L L^T
+    dw = w * jnp.sum(gram_inv_J * dJ_dq10)  # d sqrt(det A) = w/2 tr(A^-1 dA) = w tr(A^-1 J dJ^T), A symmetric
     return WholeBody(
         M=M, bias=bias, gravity=gravity, R_world_tool=kin.site_rot[sites.tool], p_world_tool=kin.site_pos[sites.tool],
         J_tool=J, J_tool_dot=J_dot, J_platform=rigid_tree.site_jacobian(mx, kin, sites.platform), Z=Z, N=N,
