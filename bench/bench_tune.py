@@ -99,6 +99,10 @@ def sqrt_segment(step, state, steps, segment=None, **options):
 
 VARIANTS["segments-sqrt"] = (sqrt_segment, "reverse")
 VARIANTS["no-checkpoints"] = (fixed_segment(0), "reverse")  # the library's segment = 0
+# forward mode through each scan structure (checkpoints do nothing to a jvp, the loop nesting may)
+VARIANTS["forward-mode-sqrt"] = (sqrt_segment, "forward")
+VARIANTS["forward-mode-optimal"] = (lambda step, state, steps, segment=None, **options:
+                                    VARIANTS["segments"][0](step, state, steps, None, **options), "forward")
 
 
 @contextlib.contextmanager

@@ -10,6 +10,7 @@
 #   run(command="bash bench/gpu_kinds.sh rev22", carry=[".whl"])    # issue 22 item 3: reverse mode / forward, float32
 #   run(command="bash bench/gpu_kinds.sh rev23", carry=[".whl"])    # issue 22 item 3: segment lengths on the card
 #   run(command="bash bench/gpu_kinds.sh chol23", carry=[".whl", ".old_chol"])  # issue 22 item 2: shared factorisations
+#   run(command="bash bench/gpu_kinds.sh seg23", carry=[".whl"])    # issue 22 item 3: the new default segment
 #   run(command="bash bench/gpu_kinds.sh wbc22", carry=[".whl"])
 #   run(command="bash bench/gpu_kinds.sh tree22", carry=[".whl"])   # issue 22 item 2 after rigid_tree: parts, teleop step
 #   run(command="bash bench/gpu_kinds.sh before .old", carry=[".whl", ".old"])   # the same from an older checkout in .old/
@@ -140,6 +141,11 @@ chol23)
     done
     JAX_ENABLE_X64=0 python3 bench/bench_tune.py --batch 16384 --seconds 2 --memory-batches "" \
         --variants segments1000,plain,forward-mode --json "$OUT/${card}_tune_f32_b16384_rev23.json" 2>&1 | grep -E "^batch|rror"
+    ;;
+seg23)
+    # issue 22 item 3, session 23: the memory-optimal default segment and segment = 0 on the card
+    JAX_ENABLE_X64=0 python3 bench/bench_tune.py --batch 1024 --seconds 2 --memory-batches 1024 --memory-seconds 20 \
+        --variants segments,no-checkpoints,forward-mode --json "$OUT/${card}_tune_f32_b1024_seg23.json" 2>&1 | grep -E "^batch|rror|memory"
     ;;
 wbc22)
     # issue 22 item 2: each part alone at the issue's batch, then the teleoperation step on both plants beside raw mjx.step

@@ -109,7 +109,8 @@ def memory_optimal_segment(step, state, steps: int) -> int:
     compute; R counts the residuals before XLA drops any, so s errs short, where memory is flatter).
     The TDPA loops carry their ring buffers (C ~6.6 kB a 1-DoF scenario) but keep ~0.2-0.7 kB of
     residuals a step, so s ~ 10 sqrt(steps), not sqrt(steps): a 20 s, batch-1024 gradient on an H100
-    took 959 MB at sqrt(steps), 363 MB at 500 and 322 MB at 1000 steps, at the same speed (bench/RESULTS.md)."""
+    took 959 MB at sqrt(steps), 363 MB at 500 and 322 MB at 1000 steps, 381 MB at this choice (451), at the same
+    speed (bench/RESULTS.md)."""
     carry = tree_bytes(state)
     residuals = tree_bytes(jax.eval_shape(lambda s: jax.vjp(lambda x: step(x)[0], s)[1], state))
     return int(min(steps, max(1, round((steps * carry / max(residuals, 1)) ** 0.5))))
@@ -122,7 +123,7 @@ def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat
     Reverse mode then keeps steps / segment carries and one segment's per-step residuals instead of all
     ``steps`` steps' residuals, for one more forward pass of compute. ``segment = 0``: no checkpoints, a
     plain scan whose reverse mode keeps every step's residuals (memory growing with ``steps``), the fastest
-    gradient where they fit (an H100: 5.1x a forward against 7.1x; this CPU 1.7x against 3.3x). Outputs are
+    gradient where they fit (an H100: 5.2x a forward against 7.2x; this CPU 1.7-2.8x against 3.3-3.4x). Outputs are
     discarded.
 
     ``remat_steps`` also checkpoints each step inside a segment (one more forward pass, keeping one
@@ -131,9 +132,8 @@ def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat
     holds the ring buffers, which reverse mode does not need to save (reads and writes are linear in
     them), so the default is off (measured: the gradient/forward ratio drops by about one forward,
     bench/RESULTS.md). ``unroll`` is ``lax.scan``'s, for the steps inside a segment."""
-    # jitted so that its trace is kept: the segment's eval_shape and the scans trace it with the same avals
-    step = jax.jit(step)
-
+    # not jitted to share its trace with the segment's eval_shape (as recorded_scan does): a jitted step made
+    # forward mode through the scan 6 % slower on an H100 (its jvp through the call)
     def one(s, _):
         return step(s)[0], None
 
