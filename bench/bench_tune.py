@@ -62,47 +62,40 @@ def timed(fn, *a):
     return float(np.median(times))
 
 
-def plain_scan(step, state, steps, segment=None):
-    return jax.lax.scan(lambda s, _: (step(s)[0], None), state, None, length=steps)[0]
-
-
 # (the scan under the objective, the gradient mode): reverse mode through segments checkpointed (the scan's
 # default), also every step, none, or the segments' steps unrolled; and forward mode (one tangent: K)
 VARIANTS = {
     "segments": (scanning.checkpointed_scan, "reverse"),
     "segments+steps": (functools.partial(scanning.checkpointed_scan, remat_steps=True), "reverse"),
-    "plain": (plain_scan, "reverse"),
     "segments+unroll4": (functools.partial(scanning.checkpointed_scan, unroll=4), "reverse"),
     "segments+unroll16": (functools.partial(scanning.checkpointed_scan, unroll=16), "reverse"),
     "forward-mode": (scanning.checkpointed_scan, "forward"),
 }
 
 
-def fixed_segment(length):
-    """checkpointed_scan with segments of ``length`` steps whatever the caller asks (longer segments: fewer
-    replays' overhead, more residual memory; the GPU question of issue 22 item 3)"""
-    library_scan = scanning.checkpointed_scan  # bound now: scan_variant swaps the module's name for this one
+LIBRARY_SCAN = scanning.checkpointed_scan  # bound now: scan_variant swaps the module's name
 
+
+def with_segment(choose):
+    """checkpointed_scan with the segment ``choose(steps)`` whatever the caller asks (None: the library's
+    memory-optimal default, 0: no checkpoints): the segment-length questions of issue 22 item 3"""
     def scan(step, state, steps, segment=None, **options):
-        return library_scan(step, state, steps, length, **options)
+        return LIBRARY_SCAN(step, state, steps, choose(steps), **options)
     return scan
 
 
+def sqrt_steps(steps):
+    """checkpointed_scan's default segment before session 23"""
+    return max(1, round(steps ** 0.5))
+
+
 for length in (200, 500, 1000):
-    VARIANTS[f"segments{length}"] = (fixed_segment(length), "reverse")
-
-
-def sqrt_segment(step, state, steps, segment=None, **options):
-    """checkpointed_scan's default before session 23: segments of ~sqrt(steps)"""
-    return VARIANTS["segments"][0](step, state, steps, max(1, round(steps ** 0.5)), **options)
-
-
-VARIANTS["segments-sqrt"] = (sqrt_segment, "reverse")
-VARIANTS["no-checkpoints"] = (fixed_segment(0), "reverse")  # the library's segment = 0
+    VARIANTS[f"segments{length}"] = (with_segment(lambda steps, length=length: length), "reverse")
+VARIANTS["segments-sqrt"] = (with_segment(sqrt_steps), "reverse")
+VARIANTS["no-checkpoints"] = VARIANTS["plain"] = (with_segment(lambda steps: 0), "reverse")  # two names, one scan
 # forward mode through each scan structure (checkpoints do nothing to a jvp, the loop nesting may)
-VARIANTS["forward-mode-sqrt"] = (sqrt_segment, "forward")
-VARIANTS["forward-mode-optimal"] = (lambda step, state, steps, segment=None, **options:
-                                    VARIANTS["segments"][0](step, state, steps, None, **options), "forward")
+VARIANTS["forward-mode-sqrt"] = (with_segment(sqrt_steps), "forward")
+VARIANTS["forward-mode-optimal"] = (with_segment(lambda steps: None), "forward")
 
 
 @contextlib.contextmanager

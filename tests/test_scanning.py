@@ -56,35 +56,37 @@ def test_the_cpu_flags_for_mjx_programs_keep_what_the_user_set():
 
 def _ring_loop(buffer_slots: int):
     """A TDPA-like step: a large carry (a ring buffer the step writes one slot of and reads a delayed one
-    from) and a few nonlinear scalars, i.e. few residuals a step against a big carry."""
+    from) and a few nonlinear scalars, i.e. few residuals a step against a big carry; and its start."""
     def step(s):
         k, ring, x = s
         delayed = jax.lax.dynamic_index_in_dim(ring, (k + 1) % buffer_slots, keepdims=False)
         x = x + 0.01 * jnp.tanh(3.0 * delayed - x) * jnp.cos(x)
         return (k + 1, jax.lax.dynamic_update_index_in_dim(ring, x, k % buffer_slots, 0), x), None
 
-    def final_x(gain, steps, segment):
-        start = (jnp.array(0, jnp.int32), jnp.zeros((buffer_slots, 4)), gain * jnp.arange(1.0, 5.0))
-        return jnp.sum(checkpointed_scan(step, start, steps, segment)[2] ** 2)
+    def start(gain):
+        return jnp.array(0, jnp.int32), jnp.zeros((buffer_slots, 4)), gain * jnp.arange(1.0, 5.0)
 
-    return step, final_x
+    return step, start
+
+
+def _final_x_sq(gain, step, start, steps, segment):
+    return jnp.sum(checkpointed_scan(step, start(gain), steps, segment)[2] ** 2)
 
 
 def test_checkpointed_scan_gives_the_plain_scans_gradient_at_every_segment():
     """Segments only change what reverse mode stores, never the derivative: the default segment, none (0),
     one that leaves a tail, and one segment of every step give the gradient of an uncheckpointed scan."""
-    _, final_x = _ring_loop(32)
+    step, start = _ring_loop(32)
     steps = 101
 
     def plain(gain):
-        step, _ = _ring_loop(32)
-        start = (jnp.array(0, jnp.int32), jnp.zeros((32, 4)), gain * jnp.arange(1.0, 5.0))
-        return jnp.sum(jax.lax.scan(lambda s, _: step(s), start, None, length=steps)[0][2] ** 2)
+        return jnp.sum(jax.lax.scan(lambda s, _: step(s), start(gain), None, length=steps)[0][2] ** 2)
 
     reference = jax.grad(plain)(0.7)
     assert abs(float(reference)) > 1e-3
     for segment in (None, 0, 7, steps):
-        np.testing.assert_allclose(jax.grad(lambda g: final_x(g, steps, segment))(0.7), reference, rtol=1e-12)
+        gradient = jax.grad(_final_x_sq)(0.7, step, start, steps, segment)
+        np.testing.assert_allclose(gradient, reference, rtol=1e-12)
 
 
 def test_the_default_segment_follows_the_carry_and_takes_less_memory_than_sqrt_steps():
@@ -94,17 +96,15 @@ def test_the_default_segment_follows_the_carry_and_takes_less_memory_than_sqrt_s
     steps = 4000
     segments = {}
     for slots in (8, 512):
-        step, final_x = _ring_loop(slots)
-        start = (jnp.array(0, jnp.int32), jnp.zeros((slots, 4)), jnp.ones(4))
-        segments[slots] = memory_optimal_segment(step, start, steps)
+        step, start = _ring_loop(slots)
+        segments[slots] = memory_optimal_segment(step, start(1.0), steps)
         assert 1 <= segments[slots] <= steps
     assert segments[512] > 4 * segments[8], segments
     assert segments[512] > 2 * round(steps ** 0.5), segments
-    _, final_x = _ring_loop(512)
 
-    def scratch(segment):
-        compiled = jax.jit(jax.grad(lambda g: final_x(g, steps, segment))).lower(0.7).compile()
-        return compiled.memory_analysis().temp_size_in_bytes
+    def scratch(segment):  # the last loop's: 512 slots
+        gradient = jax.grad(lambda g: _final_x_sq(g, step, start, steps, segment))
+        return jax.jit(gradient).lower(0.7).compile().memory_analysis().temp_size_in_bytes
 
     assert scratch(None) < 0.6 * scratch(round(steps ** 0.5)), (scratch(None), scratch(round(steps ** 0.5)))
     assert memory_optimal_segment(lambda s: (s, None), jnp.ones(3), 10) == 10  # nothing to store: one segment

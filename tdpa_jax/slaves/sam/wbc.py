@@ -59,10 +59,11 @@ def basis_selection(n: int = 13) -> np.ndarray:
     return np.eye(n)[N_BASE:]
 
 
-def gram_factor(J_tool):
-    """The Cholesky factor of A = J J^T (``jsl.cho_factor``), symmetric positive definite wherever J has
-    full row rank: the one factorisation behind Z, Z-dot and the manipulability w = sqrt(det A)."""
-    return jsl.cho_factor(J_tool @ J_tool.T)
+def gram(J_tool):
+    """(the Cholesky factor of A = J J^T (``jsl.cho_factor``), A^-1 J): A is symmetric positive definite
+    wherever J has full row rank; the one factorisation behind Z, Z-dot and the manipulability w = sqrt(det A)."""
+    A_factor = jsl.cho_factor(J_tool @ J_tool.T)
+    return A_factor, jsl.cho_solve(A_factor, J_tool)
 
 
 def nullspace_basis(J_tool, selection, gram_inv_J=None):
@@ -76,7 +77,7 @@ def nullspace_basis(J_tool, selection, gram_inv_J=None):
     """
     n = J_tool.shape[-1]
     if gram_inv_J is None:
-        gram_inv_J = jsl.cho_solve(gram_factor(J_tool), J_tool)
+        gram_inv_J = gram(J_tool)[1]
     projector = jnp.eye(n, dtype=J_tool.dtype) - J_tool.T @ gram_inv_J
     return selection @ projector
 
@@ -114,14 +115,11 @@ class WholeBody(NamedTuple):
     damping_force: jnp.ndarray  # (n,) D qd, the nominal model's joint damping, which ``torques`` compensates
 
 
-def nullspace_basis_dot(J, J_dot, selection, u, A_factor=None, gram_inv_J=None):
+def nullspace_basis_dot(J, J_dot, selection, u, gram_parts=None):
     """Z-dot u for Z = S (I - J^T A^-1 J), A = J J^T: the derivative of ``nullspace_basis`` along the
     motion that changes J at the rate J-dot, applied to a vector u (the product rule, no matrix inverse formed).
-    ``A_factor`` (``gram_factor(J)``) and ``gram_inv_J`` (A^-1 J), where the caller has them."""
-    if A_factor is None:
-        A_factor = gram_factor(J)
-    if gram_inv_J is None:
-        gram_inv_J = jsl.cho_solve(A_factor, J)
+    ``gram_parts``: ``gram(J)``, where the caller has it."""
+    A_factor, gram_inv_J = gram(J) if gram_parts is None else gram_parts
     a = gram_inv_J @ u  # A^-1 J u
     A_dot_a = J_dot @ (J.T @ a) + J @ (J_dot.T @ a)
     projector_dot_u = -(J_dot.T @ a + J.T @ jsl.cho_solve(A_factor, J_dot @ u - A_dot_a))
@@ -163,8 +161,7 @@ def _whole_body(mx, sites: plant.Sites, q, qd, selection, manipulability_joint: 
     terms = rigid_tree.body_terms(mx, kin)
     M = rigid_tree.mass_matrix(mx, terms)
     J = rigid_tree.site_jacobian(mx, kin, sites.tool)
-    A_factor = gram_factor(J)
-    gram_inv_J = jsl.cho_solve(A_factor, J)  # A^-1 J
+    A_factor, gram_inv_J = gram(J)  # A = J J^T
     Z = nullspace_basis(J, S, gram_inv_J)
     N, Lambda_n = dynamic_nullspace_map(Z, M)
 
@@ -184,7 +181,7 @@ def _whole_body(mx, sites: plant.Sites, q, qd, selection, manipulability_joint: 
     Lambda_x_inv = J @ Minv_Jt_C_w1[:, :-1]
     Lambda_x = jsl.cho_solve(jsl.cho_factor(Lambda_x_inv), jnp.eye(6, dtype=q.dtype))
     mu_xn_Vn = Lambda_x @ (J @ Minv_Jt_C_w1[:, -1] - J_dot @ w1)
-    mu_nx_V = -nullspace_basis_dot(J, J_dot, S, M @ w2, A_factor, gram_inv_J) - Z @ (0.5 * twice_Ct_w2)
+    mu_nx_V = -nullspace_basis_dot(J, J_dot, S, M @ w2, (A_factor, gram_inv_J)) - Z @ (0.5 * twice_Ct_w2)
 
     w = jnp.prod(jnp.diagonal(A_factor[0]))  # sqrt(det A), A = L L^T
     dw = w * jnp.sum(gram_inv_J * dJ_dq10)  # d sqrt(det A) = w/2 tr(A^-1 dA) = w tr(A^-1 J dJ^T), A symmetric
