@@ -16,6 +16,8 @@
 #   run(command="bash bench/gpu_kinds.sh before .old", carry=[".whl", ".old"])   # the same from an older checkout in .old/
 #   run(command="bash bench/gpu_kinds.sh products22; bash bench/gpu_kinds.sh before .old_products", carry=[".whl", ".old_products"])  # issue 22 item 2, session 22
 #   run(command="bash bench/gpu_kinds.sh tf32", carry=[".whl"])   # float32 vs float64 on the card, default and "highest" matmuls
+#   run(command="bash bench/gpu_kinds.sh pc24", carry=[".whl", ".old_pc"])   # float32 E_in as hi + lo: its cost, before/after
+#   run(command="bash bench/gpu_kinds.sh ch5pc24", carry=[".whl"])   # ch5-sam-teleop's PC statistics, float32 vs float64
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic, flatbuffers and their
 # dependencies; ignored by git, so build it in a new checkout, ~34 MB):
 #   mkdir -p .whl && cd .whl && python3 -m pip download --no-deps --python-version 3.12 --only-binary=:all: \
@@ -180,6 +182,34 @@ tf32)
     done
     python3 bench/experiments/precision_audit.py /tmp/tf32-float64/summary.json /tmp/tf32-float32/summary.json \
         /tmp/tf32-float32_highest/summary.json | sed -n 1,80p  # sed reads to the end: no broken pipe under pipefail
+    ;;
+pc24)
+    # session 24: float32 ports carry E_in as hi + lo (one more float per energy in each packet, two two-sums a port
+    # and step). The 1-DoF loop and the 10^6-scenario sweep before ($2, default .old_pc = git archive f7c882d
+    # tdpa_jax) and after, alternated
+    old=${2:-.old_pc}
+    for round in 1 2; do
+        for tree in . "$old"; do
+            tag=$([ "$tree" = . ] && echo pc24 || echo before_pc24)
+            PYTHONPATH=/tmp/site:$PWD/$tree python3 bench/bench_1dof.py --batches 131072,1048576 --steps 1000 \
+                --precision float32 --max-delay-ms 520 --jitter-ms 5 --loss 0.1 \
+                --json "$OUT/${card}_1dof_f32_${tag}_$round.json" 2>&1 | grep -E "^batch|rror" || echo "pc24 $tag failed"
+        done
+    done
+    for tree in . "$old"; do
+        tag=$([ "$tree" = . ] && echo pc24 || echo before_pc24)
+        PYTHONPATH=/tmp/site:$PWD/$tree python3 bench/bench_sweep.py --scenarios 1000000 --chunk-size 131072 \
+            --precision float32 --json "$OUT/${card}_sweep_1e6_f32_$tag.json" 2>&1 | grep -vi warn | tail -4
+    done
+    ;;
+ch5pc24)
+    # session 24: ch5-sam-teleop in float64 and float32 on the card with float32 E_in as hi + lo; compare with
+    # bench/results/h100_ch5_sam_teleop_summary_float{32,64}_s23.json (before)
+    for precision in float64 float32; do
+        python3 -m tdpa_jax run ch5-sam-teleop --precision "$precision" --no-figures --out "/tmp/pc24-$precision" -q
+        cp "/tmp/pc24-$precision/summary.json" "$OUT/${card}_ch5_sam_teleop_summary_${precision}_pc24.json"
+    done
+    python3 bench/experiments/precision_audit.py /tmp/pc24-float64/summary.json /tmp/pc24-float32/summary.json | sed -n 1,40p
     ;;
 before)
     # the same benchmarks from an older checkout of tdpa_jax/ in the folder $2 (default .old; made with

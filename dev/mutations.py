@@ -1,8 +1,9 @@
-"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ...", "products: ...", "wbc: ...", "scanning: ..." and "tune: reverse ..." of session 23): apply plausible one-line mutations of the numerics and the hard
+"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ...", "products: ...", "wbc: ...", "scanning: ..." and "tune: reverse ..." of session 23, "float32 E_in: ..." and "PCs: ..." of session 24): apply plausible one-line mutations of the numerics and the hard
 edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
 (the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
 on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
-tests)."""
+tests). A row whose old line is no longer in its file (the code moved on) stops the run before any
+mutation; ``tests/test_dev_tools.py`` checks every row on each CI run."""
 import subprocess, sys, pathlib, time
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FAST = ["tests/test_verdicts.py", "tests/test_passivity.py", "tests/test_channel.py", "tests/test_lie.py",
@@ -63,7 +64,7 @@ MUTATIONS = [
     ("sweep: every process cleans the shared directory", "tdpa_jax/engines/sweep.py", "        prepare_out_dir(sweep, out_dir, precision)  # reads and checks process 0's manifest", "        prepare_and_clean()", ["tests/test_sweep.py::test_only_process_0_prepares_a_shared_output_directory"]),
     ("scan: the broadcast start state taken from instance 0", "tdpa_jax/core/scanning.py", "        return jax.vmap(run_from, in_axes=(in_axes, 0))(params, state)", "        return jax.vmap(run_from, in_axes=(in_axes, None))(params, jax.tree.map(lambda x: x[0], state))", ["tests/test_scanning.py"]),
     ("scan: a user's XLA flag overridden", "tdpa_jax/cli.py", '        if flag.split("=")[0] not in flags:', "        if flag not in flags:", ["tests/test_scanning.py"]),
-    ("sweep: chunks merged out of id order", "tdpa_jax/engines/sweep.py", "    return pa.concat_tables([pq.read_table(f) for f in files]).to_pandas()", "    return pa.concat_tables([pq.read_table(f) for f in files[::-1]]).to_pandas()", ["tests/test_sweep.py::test_reference_outputs"]),
+    ("sweep: chunks merged out of id order", "tdpa_jax/engines/sweep.py", "                             for c in chunks]).to_pandas()", "                             for c in reversed(chunks)]).to_pandas()", ["tests/test_sweep.py::test_reference_outputs"]),
     ("physics: the initial state without the tendons", "tdpa_jax/slaves/sam/physics.py", "INIT_STAGES = (mjx.kinematics, mjx.com_pos, mjx.tendon, mjx.transmission, mjx.fwd_velocity)", "INIT_STAGES = (mjx.kinematics, mjx.com_pos, mjx.transmission, mjx.fwd_velocity)", ["tests/test_sam_physics.py::test_the_initial_state_gives_mj_forwards_suspension_force_and_the_same_first_step"]),
     ("sweep: no barrier after preparing", "tdpa_jax/engines/sweep.py", '    multihost_utils.sync_global_devices("tdpa_jax.engines.sweep: output directory prepared")', "    pass", ["tests/test_sweep.py::test_only_process_0_prepares_a_shared_output_directory"]),
     ("sweep: float32 parameters in jax's default float", "tdpa_jax/engines/sweep.py", "            return scenario._as_jnp(x, self.dtype)", "            return scenario._as_jnp(x)", ["tests/test_sweep.py::test_a_float32_chunk_is_float32_and_keeps_the_float64_verdicts"]),
@@ -94,7 +95,15 @@ MUTATIONS = [
     ("paired: the difference reversed", "tdpa_jax/engines/tune.py", 'diff = tuned - np.asarray(per_scenario[f"{policy}_objective"], float)', 'diff = np.asarray(per_scenario[f"{policy}_objective"], float) - tuned', ["tests/test_schedule.py::test_tdpa_jax_tune_learns_a_schedule_and_reports_it"]),
     ("SE(3) schedule: k_R from K_T's network", "tdpa_jax/loops/se3_teleop.py", "k_rot = schedule.gain(params.schedule_rot, inputs)", "k_rot = schedule.gain(params.schedule_trans, inputs)", ["tests/test_schedule.py::test_the_se3_schedules_tune_from_the_cli_and_stay_inside_349"]),
     ("schedule: the loop ignores it", "tdpa_jax/loops/teleop.py", "    if not config.gain_schedule:\n        return params.comp_gain", "    if True:\n        return params.comp_gain", ["tests/test_schedule.py"]),
-    ("PO from the cumulative sums", "tdpa_jax/core/passivity.py", "    return port.residual + (energy_in_remote - port.received) - port.out_step", "    return energy_in_remote - port.energy_out + port.energy_pc", ["tests/test_tune.py::test_float32_gradients_are_finite_and_follow_float64"]),
+    ("PO from the cumulative sums", "tdpa_jax/core/passivity.py", "    return port.residual + received_increment(port, energy_in_remote) - port.out_step", "    return energy_in_remote[:port.energy_in.shape[0]] - port.energy_out + port.energy_pc", ["tests/test_tune.py::test_float32_gradients_are_finite_and_follow_float64"]),
+    ("float32 E_in: two_sum's error sign", "tdpa_jax/core/passivity.py", "    return s, (a - (s - b_virtual)) + (b - b_virtual)", "    return s, (a - (s - b_virtual)) - (b - b_virtual)", ["tests/test_passivity.py"]),
+    ("float32 E_in: not renormalised", "tdpa_jax/core/passivity.py", "        energy_in, low = two_sum(high, port.energy_in_low + rounded_away)", "        energy_in, low = high, port.energy_in_low + rounded_away", ["tests/test_passivity.py"]),
+    ("float32 E_in: the low part not received", "tdpa_jax/core/passivity.py", "    return change[:half] + change[half:]", "    return change[:half]", ["tests/test_passivity.py", "tests/test_teleop.py::test_float32_pcs_act_where_float64_ones_do"]),
+    ("float32 E_in: hi alone sent", "tdpa_jax/core/passivity.py", "    return jnp.concatenate([port.energy_in, port.energy_in_low])", "    return jnp.concatenate([port.energy_in, 0 * port.energy_in_low])", ["tests/test_teleop.py::test_float32_pcs_act_where_float64_ones_do", "tests/test_teleop.py::test_transparency_at_zero_delay"]),
+    ("PCs: the allowance on the run's energies", "tdpa_jax/loops/teleop.py", "    rounding_m = verdicts.pc_allowance(passivity.rounding_scale(port_m), dt.dtype)", "    rounding_m = verdicts.pc_allowance(port_m.energy_in + port_s.energy_in, dt.dtype)", ["tests/test_teleop.py::test_float32_pcs_act_where_float64_ones_do"]),
+    ("PCs: the slave's allowance on the run's energies", "tdpa_jax/loops/teleop.py", "    rounding_s = verdicts.pc_allowance(passivity.rounding_scale(port_s), dt.dtype)", "    rounding_s = verdicts.pc_allowance(port_m.energy_in + port_s.energy_in, dt.dtype)", ["tests/test_teleop.py::test_float32_pcs_act_where_float64_ones_do"]),
+    ("PCs: the SE(3) master's allowance on the run's energies", "tdpa_jax/loops/se3_teleop.py", "    rounding_m = verdicts.pc_allowance(passivity.rounding_scale(port_m), dt.dtype)", "    rounding_m = verdicts.pc_allowance(port_m.energy_in + port_s.energy_in, dt.dtype)", ["tests/test_device_teleop.py::test_float32_pcs_switch_where_float64_ones_do"]),
+    ("PCs: the rounding scale without the output", "tdpa_jax/core/passivity.py", "    return jnp.abs(port.residual) + port.out_step", "    return jnp.abs(port.residual)", ["tests/test_passivity.py::test_the_pc_allowance_covers_float32_rounding_of_this_steps_energies"]),
     ("PCs: no rounding allowance", "tdpa_jax/core/verdicts.py", "    return 0.25 * passivity_tolerance(energy_scale, dtype)", "    return 0.0 * passivity_tolerance(energy_scale, dtype)", ["tests/test_teleop.py::test_transparency_at_zero_delay"]),
     ("PO residual without the dissipation", "tdpa_jax/core/passivity.py", "residual=observed + dissipated,", "residual=observed,", ["tests/test_passivity.py"]),
     ("PC gain as deficit / (dT |x|^2)", "tdpa_jax/core/passivity.py", "safe_div(deficit / dt, norm_sq, threshold=tiny(norm_sq.dtype))", "safe_div(deficit, dt * norm_sq, threshold=dt * tiny(norm_sq.dtype))", ["tests/test_tune.py::test_float32_gradients_are_finite_and_follow_float64"]),
@@ -160,23 +169,37 @@ MUTATIONS = [
     ("products: the CPU lowers the products", "tdpa_jax/core/products.py", "cpu=as_written, default=_as_products(closed, tree)", "cpu=_as_products(closed, tree), default=as_written", ["tests/test_sam_wbc.py::test_the_gpu_programs_products_give_the_same_whole_body_terms"]),
     ("products: nested jit calls not rewritten", "tdpa_jax/core/products.py", 'elif name in ("pjit", "jit", "closed_call", "core_call"):', 'elif name in ():', ["tests/test_products.py"]),
 ]
-only = sys.argv[1:]
-results = []
-for name, path, old, new, tests in MUTATIONS:
-    if only and not any(o in name for o in only):
-        continue
-    p = ROOT / path
-    src = p.read_text()
-    assert src.count(old) == 1, (name, src.count(old))
-    p.write_text(src.replace(old, new))
-    t0 = time.time()
-    try:
-        r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests], cwd=ROOT,
-                           capture_output=True, text=True, timeout=900)
-        caught = r.returncode != 0
-        last = [l for l in r.stdout.splitlines() if l.startswith("FAILED")][:1]
-    finally:
-        p.write_text(src)
-    results.append((name, caught, last))
-    print(f"{'CAUGHT  ' if caught else 'SURVIVED'} {name} ({time.time() - t0:.0f} s) {last}", flush=True)
-print(f"{sum(c for _, c, _ in results)} of {len(results)} caught")
+
+
+def stale_rows(mutations=MUTATIONS):
+    """The rows whose old text is not in their file exactly once: the code moved on and they test nothing."""
+    return [(name, (ROOT / path).read_text().count(old)) for name, path, old, _, _ in mutations
+            if (ROOT / path).read_text().count(old) != 1]
+
+
+def main(only):
+    stale = stale_rows()
+    if stale:
+        sys.exit(f"stale rows (old text found n times, not once): {stale}")
+    results = []
+    for name, path, old, new, tests in MUTATIONS:
+        if only and not any(o in name for o in only):
+            continue
+        p = ROOT / path
+        src = p.read_text()
+        p.write_text(src.replace(old, new))
+        t0 = time.time()
+        try:
+            r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests], cwd=ROOT,
+                               capture_output=True, text=True, timeout=900)
+            caught = r.returncode != 0
+            last = [l for l in r.stdout.splitlines() if l.startswith("FAILED")][:1]
+        finally:
+            p.write_text(src)
+        results.append((name, caught, last))
+        print(f"{'CAUGHT  ' if caught else 'SURVIVED'} {name} ({time.time() - t0:.0f} s) {last}", flush=True)
+    print(f"{sum(c for _, c, _ in results)} of {len(results)} caught")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -49,3 +49,10 @@ def run_cli(*args, cwd, env_extra=None, popen=False, timeout=900):
     if popen:
         return subprocess.Popen(cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def as_float32(tree):
+    """A parameter tree with its float64 leaves cast to float32 (what a float32 rollout gets under x64)."""
+    import jax.numpy as jnp
+
+    return jax.tree_util.tree_map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, tree)

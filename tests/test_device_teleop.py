@@ -13,6 +13,8 @@ from tdpa_jax.io import config
 from tdpa_jax.kinds import device_study
 from tdpa_jax import kinds
 
+from conftest import run_cli
+
 ROOT = Path(__file__).resolve().parents[1]
 RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "ch3-6dof-hug.toml").read_text())
 NAMES = ["no-delay", "coupled-no-compensator", "coupled-se3-compensator", "concatenated-no-compensator",
@@ -219,3 +221,33 @@ def test_device_limits_are_never_exceeded_and_the_observer_counts_the_applied_wr
     np.testing.assert_allclose(port, applied, rtol=0, atol=1e-12)
     assert rows["coupled-no-compensator"]["min_passivity_margin"] < -1e-6 and not rows["coupled-no-compensator"]["passive"]
     assert rows["coupled-se3-compensator-master-filter"]["passive"] and rows["concatenated-se3-compensator"]["passive"]
+
+
+@pytest.mark.slow
+def test_float32_pcs_switch_where_float64_ones_do(tmp_path):
+    """``run --precision float32`` of the hug study's coupled and concatenated cases without compensator
+    (the whole 42 s) against float64: the PCs' switching (step fractions and peak master force within 10 %,
+    onset rate within 25 %) and the margins within the PCs' floor. E_in is carried as
+    hi + lo, the allowance follows this step's energies (passivity's docstring); when it followed the run's
+    cumulative energies the float32 PCs acted later and in bursts once those had grown (coupled: master PC
+    fraction 0.13 against 0.23; in the 7-case study onset rate 21.7 against 0.38 /s, and concatenated peak
+    master force 5.2 against 2.4 N; at 12 s both versions agree)."""
+    text = (ROOT / "tdpa_jax" / "studies" / "ch3-6dof-hug.toml").read_text().split("[[cases]]")[0]
+    study = tmp_path / "hug-two.toml"
+    study.write_text(text + '[[cases]]\nname = "coupled"\ncompensator = "none"\n\n'
+                            '[[cases]]\nname = "concatenated"\npc = "concatenated"\ncompensator = "none"\n')
+    rows = {}
+    for precision in ("float64", "float32"):
+        res = run_cli("run", study, "--precision", precision, "--no-figures", "-q", "--out", tmp_path / precision,
+                      cwd=tmp_path, timeout=600)
+        assert res.returncode == 0, res.stderr
+        rows[precision] = json.loads((tmp_path / precision / "summary.json").read_text())["cases"]
+    # (not the wrench rate RMS: a few PC onsets make most of it, and it moved by 30 % in float32 with the
+    # batch's composition, 2 cases against 7)
+    tolerance = {"pc_fraction_master": 0.1, "pc_fraction_slave": 0.1, "peak_force_master": 0.1,
+                 "pc_onset_rate_master": 0.25}
+    for r64, r32 in zip(rows["float64"], rows["float32"]):
+        assert r64["pc_onset_rate_master"] > 0.1, r64  # the PCs work
+        for metric, rel in tolerance.items():
+            assert r32[metric] == pytest.approx(r64[metric], rel=rel), (r64["name"], metric, r32[metric], r64[metric])
+        assert r32["min_passivity_margin"] >= -1e-9, r32

@@ -86,3 +86,56 @@ def test_the_observer_is_the_cumulative_formula_and_a_pc_action_cuts_its_tangent
                                                    (jnp.array([1.0]), jnp.array([1.0])))
         assert abs(float(value[0])) <= 1e-12 * abs(float(w[0])) and float(w[0]) < 0
         assert abs(float(tangent[0])) <= 1e-12 * abs(float(w_tangent[0])) and float(w_tangent[0]) != 0
+
+
+def test_a_float32_port_carries_e_in_as_hi_plus_lo():
+    """Float32 ports carry E_in as hi + lo (passivity's docstring): over 10^4 steps of ~1 W (E_in -> ~10 J)
+    the increment the receiver takes from two consecutive payloads is this step's d_in to 2 ulp of d_in
+    (with hi alone it is off by up to ulp(E_in) / 2 ~ 5e-7 J, 4000x that), and hi + lo is the exact sum of
+    the float32 increments to 1e-6 of one increment; float64 ports carry E_in alone."""
+    dt = jnp.float32(1e-3)
+    powers = jnp.asarray(rng.exponential(1.0, 10_000), jnp.float32)
+
+    def step(carry, power):
+        port, received = carry
+        port = passivity.update_port(port, power[None], dt)
+        receiver = passivity.init_port(1, jnp.float32)._replace(received=received)
+        sent = passivity.payload(port)
+        return (port, sent), passivity.received_increment(receiver, sent)[0]
+
+    start = passivity.init_port(1, jnp.float32)
+    assert passivity.payload(start).shape == (2,) and passivity.payload(passivity.init_port(1)).shape == (1,)
+    (port, _), increments = jax.lax.scan(step, (start, passivity.payload(start)), powers)
+    d_in = np.asarray(dt * powers)  # split_energy's float32 increments
+    ulp = np.spacing(d_in)
+    assert np.all(np.abs(np.asarray(increments, np.float64) - d_in) <= 2 * ulp)
+    exact = np.sum(d_in.astype(np.float64))
+    assert exact > 5.0
+    assert abs(float(port.energy_in[0]) + float(port.energy_in_low[0]) - exact) <= 1e-6 * d_in.mean()
+
+
+def test_the_pc_allowance_covers_float32_rounding_of_this_steps_energies():
+    """The SE(3) ports compute one power in two frames, (Ad^-T F) . V and F . (Ad^-1 V): equal in exact
+    arithmetic, not in float32. Over 2000 random 6-D steps at ~15 W (15 mJ a step), the slave PO's W from
+    a zero start is that rounding; the allowance (16 ulp of ``rounding_scale``) lets 99 % of them pass,
+    where the 2.5e-10 J floor alone would let the PC act on a quarter."""
+    from tdpa_jax.core import lie, verdicts
+
+    n, dt = 2000, jnp.float32(1e-3)
+    draw = lambda scale: jnp.asarray(rng.normal(0, scale, (n, 6)), jnp.float32)
+    ad_inv = jax.vmap(lambda V: lie.adjoint(lie.inverse(lie.se3_exp(V))))(draw(0.3))
+    wrench, twist = draw(10.0), draw(1.0)
+
+    def one_step(A, F, V):
+        start = passivity.init_port(1, jnp.float32)
+        master = passivity.update_port(start, passivity.port_power(A.T @ F, V, True), dt)
+        slave = passivity.update_port(start, -passivity.port_power(F, A @ V, True), dt)
+        observed = passivity.observe(slave, passivity.payload(master))[0]
+        return observed, verdicts.pc_allowance(passivity.rounding_scale(slave), jnp.float32)[0], slave.out_step[0]
+
+    observed, allowance, output = map(np.asarray, jax.vmap(one_step)(ad_inv, wrench, twist))
+    flowing = output > 0  # the slave port's output: where the PC could act
+    deficit = -observed[flowing]
+    assert np.median(output[flowing]) > 0.01
+    assert np.mean(deficit > allowance[flowing]) < 0.01
+    assert np.mean(deficit > 0.25e-9) > 0.2

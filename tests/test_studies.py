@@ -8,6 +8,8 @@ from tdpa_jax.loops import teleop
 from tdpa_jax.core import verdicts
 from tdpa_jax.core.scanning import trajectory_arrays
 
+from conftest import as_float32
+
 
 def _short(name, duration):
     return kinds.with_duration(kinds.resolve_study(name), duration)
@@ -73,12 +75,9 @@ def test_float32_gives_the_same_verdicts_and_drift(wall_1dof):
     """GPU sweeps may run float32: the passivity verdicts match float64 and, for the smooth cases
     (none, gain-K), the drift RMS agrees to 15 %. The accumulator's impulse-like spikes make its
     trajectory sensitive to rounding, so only its verdict is compared."""
-    import jax
-    import jax.numpy as jnp
-
     study, s64, _, idx = wall_1dof
     params, axes = scenario.study_params(study)
-    params32 = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, params)
+    params32 = as_float32(params)
     s32 = teleop.batched_rollout(scenario.loop_config(study, record_every=0), params32, axes)[0]
     floats = {f: str(np.asarray(v).dtype) for f, v in s32._asdict().items() if np.issubdtype(np.asarray(v).dtype, np.floating)}
     assert set(floats.values()) == {"float32"}, floats  # the step fractions too (an int count / a Python float is float64 under x64)

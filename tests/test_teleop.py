@@ -9,6 +9,8 @@ from tdpa_jax import kinds
 from tdpa_jax.kinds import scenario
 from tdpa_jax.loops import teleop
 
+from conftest import as_float32
+
 rng = np.random.default_rng(7)
 
 
@@ -90,6 +92,21 @@ def test_vmap_equals_loop_and_no_recompile(random_1dof):
     assert teleop.batched_rollout._cache_size() == before
 
 
+def test_float32_pcs_act_where_float64_ones_do(random_1dof):
+    """A float32 rollout (GPU sweeps) switches its PCs at the steps float64 does: E_in is carried as hi + lo
+    and the PCs let pass only rounding of this step's energies (passivity's docstring). Over the 24 random
+    scenarios the PC step fractions of 9 in 10 agree to 1e-5 (measured 3e-8; when the allowance followed the
+    run's cumulative energies, 1.3e-3 and 5.7e-4: the float32 PCs acted later and in bursts), and no margin
+    falls below -1e-9 J (then -4.6e-3 J: deficits of that size passed as rounding)."""
+    study, (params, axes, cfg, summary, _) = random_1dof
+    summary32 = teleop.batched_rollout(cfg, as_float32(params), axes)[0]
+    for side in ("master", "slave"):
+        difference = np.asarray(getattr(summary32, f"pc_fraction_{side}"), float) - \
+            np.asarray(getattr(summary, f"pc_fraction_{side}"))
+        assert np.percentile(np.abs(difference), 90) < 1e-5, (side, difference)
+    assert np.all(np.asarray(summary32.min_passivity_margin) >= -1e-9), summary32.min_passivity_margin
+
+
 WALL_CASE = {
     "master": {"mass": 0.02, "damping": 0.05}, "slave": {"mass": 0.02, "damping": 0.05},
     "operator": {"stiffness": 5.0, "damping": 0.2, "offset": 0.95, "amplitude": 0.95, "frequency": 0.25, "phase": -1.5707963},
@@ -103,10 +120,18 @@ def test_transparency_at_zero_delay():
     cases = [dict(WALL_CASE, name=f"c{c}", compensator=c) for c in ("none", "gain")]
     for dof, pc in ((1, "coupled"), (3, "concatenated"), (3, "coupled")):
         cs = cases if dof == 1 else [dict(c, operator=dict(WALL_CASE["operator"], offset=[0.95, 0.1, 0.0], amplitude=[0.95, 0.3, 0.2])) for c in cases]
-        summary = _run(_study(cs, dof=dof, pc=pc, duration=6.0, max_delay_ms=10))[3]
+        study = _study(cs, dof=dof, pc=pc, duration=6.0, max_delay_ms=10)
+        summary = _run(study)[3]
         assert np.all(np.asarray(summary.pc_fraction_master) == 0)
         assert np.all(np.asarray(summary.pc_fraction_slave) == 0)
         assert np.all(np.asarray(summary.drift_max) == 0)
+        # float32: E_in carried as hi + lo (passivity's docstring), so the received increments are the sent
+        # ones and the POs read zero to well below the PCs' 2.5e-10 J floor (with E_in alone: -1e-7 J)
+        params, axes = scenario.study_params(study)
+        summary32 = teleop.batched_rollout(scenario.loop_config(study), as_float32(params), axes)[0]
+        assert np.all(np.asarray(summary32.pc_fraction_master) == 0)
+        assert np.all(np.asarray(summary32.pc_fraction_slave) == 0)
+        assert np.all(np.asarray(summary32.min_passivity_margin) >= -1e-9)
 
 
 def test_drift_contracts_in_the_loop_where_pc_is_inactive():

@@ -2,7 +2,8 @@
 
 A packet carries the sample (velocity or force, any dimension ``dim``), the sender's cumulative
 input energy E_in (3.8) (``energy_dim`` values: 1 for the coupled PO-PC, one per DoF for the
-concatenated one) and the send timestamp. Per packet:
+concatenated one; in float32 twice as many, E_in as hi + lo: ``passivity.payload``) and the send
+timestamp. Per packet:
 
 - delay d(k) = delay_steps + delay_trace[min(k, L-1)] + U{0..jitter_steps} steps, clipped to the
   static ``max_delay_steps`` (the config layer rejects parameters that could exceed it);

@@ -16,6 +16,16 @@ Constructions:
 - coupled (3.17)-(3.24): one PO, energies of shape (1,), the PC acts along the inertia metric:
   impedance F_pc = d_x Lambda V_m, admittance V_pc = d_f Lambda^-1 F_s.
 For one DoF the two coincide. Both are one function, ``pc_correction``.
+
+Float32 (``compensated``): E_in is a sum over the whole run, so each step's increment loses
+ulp(E_in) ~ 6e-7 J at 10 J, and the received increment E_in(k) - E_in(k-1) that the observer (3.11)
+uses is off by as much (~0.05 % of a 1 W step's 1 mJ), and a deficit of that size had to pass as
+rounding (the PC allowance), which made the float32 PC act later and in larger bursts than the float64
+one (pc_fraction 0.45 against 0.65 on ch5-sam-teleop, bench/RESULTS.md). So in float32 E_in is carried
+as an unevaluated sum hi + lo (a two-sum per step: lo keeps what hi's addition rounded away) and the
+channel carries both; the received increment (hi - hi') + (lo - lo') is then exact to ~ulp of the
+increment, and the allowance can follow this step's energies (``rounding_scale``). Float64 keeps one
+term: its rounding (2e-15 J at 10 J) is far below the PCs' 2.5e-10 J floor.
 """
 from __future__ import annotations
 
@@ -33,13 +43,49 @@ class PortEnergy(NamedTuple):
     energy_out: jnp.ndarray  # out of the channel into this side (before the PC)
     energy_pc: jnp.ndarray  # dissipated by this side's PC
     residual: jnp.ndarray  # W + dissipated after the last step: E_in^remote - E_out + E_PC then (>= 0)
-    received: jnp.ndarray  # the remote side's E_in as received at the last step
+    received: jnp.ndarray  # the remote side's ``payload`` as received at the last step (payload_dim,)
     out_step: jnp.ndarray  # this step's E_out increment (``update_port``)
+    energy_in_low: jnp.ndarray  # compensated: what energy_in's additions rounded away (E_in = hi + lo); else (0,)
+
+
+def compensated(dtype) -> bool:
+    """Whether ports of this dtype carry E_in as hi + lo (below float64; see the module docstring)."""
+    return jnp.finfo(dtype).bits < 64
+
+
+def payload_dim(energy_dim: int, dtype) -> int:
+    """The energy values a packet carries: E_in, and in float32 its low part too."""
+    return 2 * energy_dim if compensated(dtype) else energy_dim
 
 
 def init_port(energy_dim: int, dtype=jnp.float64) -> PortEnergy:
     z = jnp.zeros((energy_dim,), dtype)
-    return PortEnergy(z, z, z, z, z, z)
+    low = z if compensated(dtype) else jnp.zeros((0,), dtype)
+    return PortEnergy(z, z, z, z, jnp.zeros((payload_dim(energy_dim, dtype),), dtype), z, low)
+
+
+def two_sum(a, b):
+    """s = fl(a + b) and the error e with a + b = s + e exactly (Knuth's TwoSum, any magnitudes)."""
+    s = a + b
+    b_virtual = s - a
+    return s, (a - (s - b_virtual)) + (b - b_virtual)
+
+
+def payload(port: PortEnergy):
+    """What the channel carries of this port's E_in: [hi | lo] in float32, E_in in float64."""
+    if port.energy_in_low.shape[0] == 0:
+        return port.energy_in
+    return jnp.concatenate([port.energy_in, port.energy_in_low])
+
+
+def received_increment(port: PortEnergy, energy_in_remote):
+    """E_in^remote now minus as received at the last step, from the payloads: in float32 the high
+    parts' difference (exact: Sterbenz) plus the low parts' difference."""
+    change = energy_in_remote - port.received
+    if port.energy_in_low.shape[0] == 0:
+        return change
+    half = port.energy_in.shape[0]
+    return change[:half] + change[half:]
 
 
 def port_power(effort, flow, coupled: bool):
@@ -56,12 +102,18 @@ def split_energy(power, dt):
 def update_port(port: PortEnergy, power_in, dt) -> PortEnergy:
     """Accumulate E_in and E_out from the power flowing into the channel at this port."""
     d_in, d_out = split_energy(power_in, dt)
-    return port._replace(energy_in=port.energy_in + d_in, energy_out=port.energy_out + d_out, out_step=d_out)
+    if port.energy_in_low.shape[0] == 0:
+        energy_in, low = port.energy_in + d_in, port.energy_in_low
+    else:
+        high, rounded_away = two_sum(port.energy_in, d_in)
+        energy_in, low = two_sum(high, port.energy_in_low + rounded_away)  # renormalised: |lo| <= ulp(hi) / 2
+    return port._replace(energy_in=energy_in, energy_out=port.energy_out + d_out, out_step=d_out, energy_in_low=low)
 
 
 def observe(port: PortEnergy, energy_in_remote):
     """Passivity observer (3.11)/(3.12): W = E_in^remote(k - T) - E_out(k) + E_PC(k-1), computed as
     the last step's W + dissipated, plus the energy received since, minus this step's output.
+    ``energy_in_remote`` is the remote port's ``payload`` as received now.
 
     The same number in exact arithmetic, but not in its derivatives: differencing the cumulative sums
     cancels their tangents only to rounding, and where the PC acts at tiny forces (the slave before
@@ -70,7 +122,15 @@ def observe(port: PortEnergy, energy_in_remote):
     PC action the residual is W + dissipated = W - W: zero, and its tangent zero, to the rounding of
     this step's W (not of the run's cumulative energies), so the PO's memory is cut in the derivatives
     as it is in the values."""
-    return port.residual + (energy_in_remote - port.received) - port.out_step
+    return port.residual + received_increment(port, energy_in_remote) - port.out_step
+
+
+def rounding_scale(port: PortEnergy):
+    """The scale of W's rounding this step, |W + dissipated of the last step| + this step's output (float32:
+    the received increment is exact, see the module docstring). W < 0 needs the output to exceed the
+    other two terms, so wherever the PC could act this is at least half of all three. The PCs' allowance
+    (``verdicts.pc_allowance``) follows it."""
+    return jnp.abs(port.residual) + port.out_step
 
 
 def after_pc(port: PortEnergy, observed, dissipated, energy_in_remote) -> PortEnergy:

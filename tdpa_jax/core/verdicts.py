@@ -107,7 +107,10 @@ def passivity_tolerance(energy_scale, dtype):
 
 def pc_allowance(energy_scale, dtype):
     """The deficit the loops' PCs let pass as rounding (``passivity.pc_gain``'s tolerance): a quarter of
-    ``passivity_tolerance``, so a run's margin stays well inside the verdict's."""
+    ``passivity_tolerance``, so a run's margin stays well inside the verdict's. The loops pass the scale of
+    this step's observer terms (``passivity.rounding_scale``), not the run's cumulative energies: in
+    float32 the latter let deficits of ~1e-5 J pass at 10 J handled, and the PCs acted later and in bursts
+    (bench/RESULTS.md, session 24). In float64 both give the 2.5e-10 J floor."""
     return 0.25 * passivity_tolerance(energy_scale, dtype)
 
 

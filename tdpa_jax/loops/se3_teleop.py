@@ -297,7 +297,8 @@ def init(slave, config: SE3TeleopConfig, params: SE3TeleopParams) -> State:
     g0 = sense0.pose
     dtype = g0.p.dtype
     zero, izero = jnp.zeros((), dtype), jnp.array(0, jnp.int32)
-    ch = functools.partial(channel.init, 6, _energy_dim(config), config.max_delay_steps, dtype, config.steps)
+    ch = functools.partial(channel.init, 6, passivity.payload_dim(_energy_dim(config), dtype), config.max_delay_steps,
+                           dtype, config.steps)
     port = functools.partial(passivity.init_port, _energy_dim(config), dtype)
     at_rest = cartesian.CartesianState(g0, jnp.zeros(6, dtype))
     return State(
@@ -364,13 +365,14 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     v_in = ports.delayed_to_ref_twist @ (v_delayed + v_drift_comp)
     port_s = passivity.update_port(state.port_slave, -passivity.port_power(wrench_ref, v_in, coupled), dt)
     # 3. energies
-    fwd, energy_in_master_rx = channel.energy_phase(fwd, fwd_packet, port_m.energy_in, k)
-    bwd, energy_in_slave_rx = channel.energy_phase(bwd, bwd_packet, port_s.energy_in, k)
+    fwd, energy_in_master_rx = channel.energy_phase(fwd, fwd_packet, passivity.payload(port_m), k)
+    bwd, energy_in_slave_rx = channel.energy_phase(bwd, bwd_packet, passivity.payload(port_s), k)
     # 4. PCs: impedance with the master-port inertia, admittance with the slave's Lambda^-1 (3.21)
-    # rounding-level deficits pass (see passivity.pc_gain)
-    rounding = verdicts.pc_allowance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
+    # rounding-level deficits pass (see passivity.pc_gain), on the scale of this step's energies at each port
+    rounding_m = verdicts.pc_allowance(passivity.rounding_scale(port_m), dt.dtype)
+    rounding_s = verdicts.pc_allowance(passivity.rounding_scale(port_s), dt.dtype)
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
-    pc_m = passivity.pc_correction(observed_m, v_master, port_inertia, dt, coupled, rounding)
+    pc_m = passivity.pc_correction(observed_m, v_master, port_inertia, dt, coupled, rounding_m)
     wrench_port = -force_hat - pc_m.correction
     dissipated_m = pc_m.dissipated
     if not config.master_filter:  # the port is the device: its actuators apply the port's wrench within their limits
@@ -382,7 +384,7 @@ def step(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: State):
     observed_s = passivity.observe(port_s, energy_in_master_rx)
     # the tool's Lambda^-1 seen from D (Ad_{g_DT} Lambda^-1 Ad_{g_DT}^T), so V_pc is a twist of D
     inertia_inv_ref = ports.tool_to_ref_twist @ sense.inertia_inv @ ports.tool_to_ref_twist.T
-    pc_s = passivity.pc_correction(observed_s, wrench_ref, inertia_inv_ref, dt, coupled, rounding)
+    pc_s = passivity.pc_correction(observed_s, wrench_ref, inertia_inv_ref, dt, coupled, rounding_s)
     V_ref = v_in - pc_s.correction
     port_m = passivity.after_pc(port_m, observed_m, dissipated_m, energy_in_slave_rx)
     port_s = passivity.after_pc(port_s, observed_s, pc_s.dissipated, energy_in_master_rx)

@@ -155,7 +155,8 @@ def init(config: LoopConfig, params: Params) -> LoopState:
     n, dtype = config.dof, params.x0.dtype
     zero = jnp.zeros((), dtype)
     at_rest = euclidean.DeviceState(params.x0, jnp.zeros_like(params.x0))
-    ch = functools.partial(channel.init, n, config.energy_dim, config.max_delay_steps, dtype, config.steps)
+    ch = functools.partial(channel.init, n, passivity.payload_dim(config.energy_dim, dtype), config.max_delay_steps, dtype,
+                           config.steps)
     return LoopState(
         k=jnp.array(0, jnp.int32),
         master=at_rest,
@@ -197,15 +198,16 @@ def step(config: LoopConfig, state: LoopState, params: Params):
     v_in = v_delayed + v_drift_comp
     port_s = passivity.update_port(state.port_slave, -passivity.port_power(force_slave, v_in, coupled), dt)
     # 3. energies
-    fwd, energy_in_master_rx = channel.energy_phase(fwd, fwd_packet, port_m.energy_in, k)
-    bwd, energy_in_slave_rx = channel.energy_phase(bwd, bwd_packet, port_s.energy_in, k)
+    fwd, energy_in_master_rx = channel.energy_phase(fwd, fwd_packet, passivity.payload(port_m), k)
+    bwd, energy_in_slave_rx = channel.energy_phase(bwd, bwd_packet, passivity.payload(port_s), k)
     # 4. passivity observers and controllers
     observed_m = passivity.observe(port_m, energy_in_slave_rx)
     tau = config.pc_temperature
-    # rounding-level deficits pass (see passivity.pc_gain)
-    rounding = verdicts.pc_allowance(energy_in_master_rx + energy_in_slave_rx, dt.dtype)
+    # rounding-level deficits pass (see passivity.pc_gain), on the scale of this step's energies at each port
+    rounding_m = verdicts.pc_allowance(passivity.rounding_scale(port_m), dt.dtype)
+    rounding_s = verdicts.pc_allowance(passivity.rounding_scale(port_s), dt.dtype)
     pc_m = passivity.pc_correction(observed_m, v_master, euclidean.device_metric(params.master), dt, coupled,
-                                   rounding, tau)
+                                   rounding_m, tau)
     force_master, saturated_master = euclidean.saturate(-force_hat - pc_m.correction, params.master)
     # where the master actuator clipped, the PC dissipated what the applied force did, not what it asked
     # for (this can leave W + dissipated < 0 for the step: a limited motor cannot always passivate)
@@ -213,7 +215,7 @@ def step(config: LoopConfig, state: LoopState, params: Params):
                              dt * passivity.port_power(-force_master - force_hat, v_master, coupled), pc_m.dissipated)
     observed_s = passivity.observe(port_s, energy_in_master_rx)
     metric_s_inv = jnp.diag(1.0 / params.slave.mass)
-    pc_s = passivity.pc_correction(observed_s, force_slave, metric_s_inv, dt, coupled, rounding, tau)
+    pc_s = passivity.pc_correction(observed_s, force_slave, metric_s_inv, dt, coupled, rounding_s, tau)
     v_ref = v_in - pc_s.correction
     port_m = passivity.after_pc(port_m, observed_m, dissipated_m, energy_in_slave_rx)
     port_s = passivity.after_pc(port_s, observed_s, pc_s.dissipated, energy_in_master_rx)
