@@ -14,7 +14,8 @@ from conftest import as_float32
 rng = np.random.default_rng(7)
 
 
-def _random_case(i, dof, rng=rng):
+def _random_case(i, dof, draws=None):
+    rng = globals()["rng"] if draws is None else draws  # the module's generator unless the caller brings one
     vec = lambda lo, hi: [float(v) for v in rng.uniform(lo, hi, dof)] if dof > 1 else float(rng.uniform(lo, hi))
     ch = lambda: {
         "delay_ms": float(rng.uniform(0, 1000)),

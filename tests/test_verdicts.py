@@ -48,10 +48,8 @@ def termination_audit(traj, params, dt):
 
 
 def _seeded_cases(n, dof, seed=7):
-    import test_teleop
-
-    test_teleop.rng = np.random.default_rng(seed)
-    return [_random_case(i, dof) for i in range(n)]
+    draws = np.random.default_rng(seed)
+    return [_random_case(i, dof, draws) for i in range(n)]
 
 
 @pytest.fixture(scope="module")
