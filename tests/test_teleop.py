@@ -12,6 +12,7 @@ from tdpa_jax.loops import teleop
 from conftest import as_float32
 
 rng = np.random.default_rng(7)
+SEEDED_DRAWS = 2400  # scenario i of test_float32_pcs_act_where_float64_ones_do draws from default_rng(2400 + i)
 
 
 def _random_case(i, dof, draws=None):
@@ -99,9 +100,10 @@ def test_float32_pcs_act_where_float64_ones_do():
     x 5 s of their own draws: the median |float32 - float64| of the PC step fractions is below 1e-5 (measured
     1e-8 / 3e-8; when the allowance followed the run's cumulative energies, 6e-4 / 2e-4: the float32 PCs acted
     later and in bursts), and no float32 margin falls below -1e-9 J (measured -2.4e-10 J; then -7.8e-3 J:
-    deficits of that size passed as rounding). The median, not a tail: a few scenarios' switching is chaotic in any precision (a
+    deficits of that size passed as rounding). Figures: bench/experiments/float32_pc_statistics.py 32 5
+    --seeded. The median, not a tail: a few scenarios' switching is chaotic in any precision (a
     rounding-level change moves their fractions by 1e-2; see test_vmap_equals_loop_and_no_recompile)."""
-    study = _study([_random_case(i, 1, np.random.default_rng(2400 + i)) for i in range(32)], duration=5.0)
+    study = _study([_random_case(i, 1, np.random.default_rng(SEEDED_DRAWS + i)) for i in range(32)], duration=5.0)
     params, axes, cfg, summary, _ = _run(study)
     summary32 = teleop.batched_rollout(cfg, as_float32(params), axes)[0]
     for side in ("master", "slave"):
@@ -125,15 +127,13 @@ def test_transparency_at_zero_delay():
     cases = [dict(WALL_CASE, name=f"c{c}", compensator=c) for c in ("none", "gain")]
     for dof, pc in ((1, "coupled"), (3, "concatenated"), (3, "coupled")):
         cs = cases if dof == 1 else [dict(c, operator=dict(WALL_CASE["operator"], offset=[0.95, 0.1, 0.0], amplitude=[0.95, 0.3, 0.2])) for c in cases]
-        study = _study(cs, dof=dof, pc=pc, duration=6.0, max_delay_ms=10)
-        summary = _run(study)[3]
+        params, axes, cfg, summary, _ = _run(_study(cs, dof=dof, pc=pc, duration=6.0, max_delay_ms=10))
         assert np.all(np.asarray(summary.pc_fraction_master) == 0)
         assert np.all(np.asarray(summary.pc_fraction_slave) == 0)
         assert np.all(np.asarray(summary.drift_max) == 0)
         # float32: E_in carried as hi + lo (passivity's docstring), so the received increments are the sent
         # ones and the POs read zero to well below the PCs' 2.5e-10 J floor (with E_in alone: -1e-7 J)
-        params, axes = scenario.study_params(study)
-        summary32 = teleop.batched_rollout(scenario.loop_config(study), as_float32(params), axes)[0]
+        summary32 = teleop.batched_rollout(cfg, as_float32(params), axes)[0]
         assert np.all(np.asarray(summary32.pc_fraction_master) == 0)
         assert np.all(np.asarray(summary32.pc_fraction_slave) == 0)
         assert np.all(np.asarray(summary32.min_passivity_margin) >= -1e-9)

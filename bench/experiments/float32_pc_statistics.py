@@ -4,7 +4,10 @@ and in float32 (float32-cast parameters, x64 on, as the tests do) and prints, pe
 float64 values, the mean signed float32 - float64 difference and its spread over the scenarios (a bias shows
 as a mean difference many standard errors from 0; the loop's rounding chaos as spread only).
 
-    python3 bench/experiments/float32_pc_statistics.py [SCENARIOS] [SECONDS] [--energy-scale S] [--json OUT]
+    python3 bench/experiments/float32_pc_statistics.py [SCENARIOS] [SECONDS] [--energy-scale S] [--seeded] [--json OUT]
+
+``--seeded``: scenario i from its own generator, as tests/test_teleop.py::test_float32_pcs_act_where_float64_ones_do
+draws them (``32 5 --seeded`` is that test's set); else one generator for all, the module's.
 
 ``--energy-scale`` multiplies the operator's stiffness and amplitude, so the energies handled grow by ~S^2
 (the float32 allowance of session 23 grew with the run's cumulative energies). Run it from outside the
@@ -21,7 +24,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "tests"))
-from test_teleop import _random_case, _study  # noqa: E402  (the tests' scenario generator)
+from test_teleop import SEEDED_DRAWS, _random_case, _study  # noqa: E402  (the tests' scenario generator)
 
 from tdpa_jax.kinds import scenario  # noqa: E402
 from tdpa_jax.loops import teleop  # noqa: E402
@@ -30,10 +33,12 @@ parser = argparse.ArgumentParser()
 parser.add_argument("scenarios", type=int, nargs="?", default=64)
 parser.add_argument("seconds", type=float, nargs="?", default=5.0)
 parser.add_argument("--energy-scale", type=float, default=1.0)
+parser.add_argument("--seeded", action="store_true")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 
-cases = [_random_case(i, 1) for i in range(args.scenarios)]
+cases = [_random_case(i, 1, np.random.default_rng(SEEDED_DRAWS + i) if args.seeded else None)
+         for i in range(args.scenarios)]
 for case in cases:
     case["operator"]["amplitude"] *= args.energy_scale
     case["operator"]["offset"] *= args.energy_scale
@@ -53,5 +58,7 @@ for name in ("pc_fraction_master", "pc_fraction_slave", "peak_master_force", "pe
                   "median_abs_difference": float(np.median(np.abs(d)))}
     print(f"{name:22s} float64 mean {a.mean():10.4g}   float32 - float64: mean {d.mean():+10.3g} "
           f"(+- {d.std() / np.sqrt(len(d)):.2g})   median |.| {np.median(np.abs(d)):.3g}")
+print(f"worst margin: float64 {np.asarray(s64.min_passivity_margin).min():.3g} J, "
+      f"float32 {np.asarray(s32.min_passivity_margin).min():.3g} J")
 if args.json:
     json.dump({"tdpa_jax": teleop.__file__, "args": vars(args), "rows": rows}, open(args.json, "w"), indent=2)

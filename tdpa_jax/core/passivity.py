@@ -73,7 +73,7 @@ def two_sum(a, b):
 
 def payload(port: PortEnergy):
     """What the channel carries of this port's E_in: [hi | lo] in float32, E_in in float64."""
-    if port.energy_in_low.shape[0] == 0:
+    if not compensated(port.energy_in.dtype):
         return port.energy_in
     return jnp.concatenate([port.energy_in, port.energy_in_low])
 
@@ -82,7 +82,7 @@ def received_increment(port: PortEnergy, energy_in_remote):
     """E_in^remote now minus as received at the last step, from the payloads: in float32 the high
     parts' difference (exact: Sterbenz) plus the low parts' difference."""
     change = energy_in_remote - port.received
-    if port.energy_in_low.shape[0] == 0:
+    if not compensated(port.energy_in.dtype):
         return change
     half = port.energy_in.shape[0]
     return change[:half] + change[half:]
@@ -102,7 +102,7 @@ def split_energy(power, dt):
 def update_port(port: PortEnergy, power_in, dt) -> PortEnergy:
     """Accumulate E_in and E_out from the power flowing into the channel at this port."""
     d_in, d_out = split_energy(power_in, dt)
-    if port.energy_in_low.shape[0] == 0:
+    if not compensated(port.energy_in.dtype):
         energy_in, low = port.energy_in + d_in, port.energy_in_low
     else:
         high, rounded_away = two_sum(port.energy_in, d_in)
