@@ -1,4 +1,4 @@
-"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ...", "products: ...", "wbc: ...", "scanning: ..." and "tune: reverse ..." of session 23, "float32 E_in: ..." and "PCs: ..." of session 24): apply plausible one-line mutations of the numerics and the hard
+"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ...", "products: ...", "wbc: ...", "scanning: ..." and "tune: reverse ..." of session 23, "float32 E_in: ..." and "PCs: ..." of session 24, "SE(3) drift: ..." of session 25): apply plausible one-line mutations of the numerics and the hard
 edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
 (the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
 on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
@@ -168,6 +168,10 @@ MUTATIONS = [
     ("products: free dimensions swapped", "tdpa_jax/core/products.py", "rhs_e = rhs_t.reshape(rhs_t.shape[:nb] + (1,) * nl + rhs_t.shape[nb:])", "rhs_e = rhs_t.reshape(rhs_t.shape[:nb] + rhs_t.shape[nb:nb + nr] + (1,) * nl + rhs_t.shape[nb + nr:])", ["tests/test_products.py"]),
     ("products: the CPU lowers the products", "tdpa_jax/core/products.py", "cpu=as_written, default=_as_products(closed, tree)", "cpu=_as_products(closed, tree), default=as_written", ["tests/test_sam_wbc.py::test_the_gpu_programs_products_give_the_same_whole_body_terms"]),
     ("products: nested jit calls not rewritten", "tdpa_jax/core/products.py", 'elif name in ("pjit", "jit", "closed_call", "core_call"):', 'elif name in ():', ["tests/test_products.py"]),
+    ("SE(3) drift: the product g_D~^-1 g_D", "tdpa_jax/core/drift.py", "    return lie.SE3(eye + R_d_T @ (g_slave_ref.R - R_d), matvec(R_d_T, g_slave_ref.p - p_d))", "    return lie.compose(lie.inverse(g_delayed_master), g_slave_ref)", ["tests/test_drift.py", "tests/test_device_teleop.py::test_a_float32_zero_delay_run_is_exactly_transparent"]),
+    ("SE(3) drift: R_E without the identity", "tdpa_jax/core/drift.py", "    return lie.SE3(eye + R_d_T @ (g_slave_ref.R - R_d), matvec(R_d_T, g_slave_ref.p - p_d))", "    return lie.SE3(R_d_T @ (g_slave_ref.R - R_d), matvec(R_d_T, g_slave_ref.p - p_d))", ["tests/test_drift.py"]),
+    ("SE(3) drift: p_E in the world frame", "tdpa_jax/core/drift.py", "    return lie.SE3(eye + R_d_T @ (g_slave_ref.R - R_d), matvec(R_d_T, g_slave_ref.p - p_d))", "    return lie.SE3(eye + R_d_T @ (g_slave_ref.R - R_d), g_slave_ref.p - p_d)", ["tests/test_drift.py"]),
+    ("tune: reverse mode's unroll not applied", "tdpa_jax/engines/tune.py", "        training_unroll = spec.optimizer.unroll if self.gradient_mode == \"reverse\" else 1", "        training_unroll = 1", ["tests/test_tune.py::test_a_reverse_mode_tuning_checkpoints_and_segment_zero_keeps_every_step"]),
 ]
 
 

@@ -251,3 +251,29 @@ def test_float32_pcs_switch_where_float64_ones_do(tmp_path):
         for metric, rel in tolerance.items():
             assert r32[metric] == pytest.approx(r64[metric], rel=rel), (r64["name"], metric, r32[metric], r64[metric])
         assert r32["min_passivity_margin"] >= -1e-9, r32
+
+
+@pytest.mark.slow
+def test_a_float32_zero_delay_run_is_exactly_transparent(tmp_path):
+    """``run --precision float32`` of the hug study at zero delay, coupled and concatenated, without and with the
+    SE(3) compensator (4 s): the slave reference integrates the master's own twists, so the drift g_E stays the
+    identity exactly, the POs read no deficit and the PCs never act. Before ``drift.se3_drift`` took the poses'
+    difference, g_D~^-1 g_D was I only to float32 rounding: 2.5e-6 m of drift in 6 s, which the compensator
+    corrected as real (PCs on 9-12 % of the steps) and the concatenated PO saw across the two frames (1-5 %)."""
+    text = (ROOT / "tdpa_jax" / "studies" / "ch3-6dof-hug.toml").read_text().split("[[cases]]")[0]
+    study = tmp_path / "hug-zero-delay.toml"
+    cases = [("coupled-se3", ""), ("coupled-none", 'compensator = "none"\n'),
+             ("concatenated-se3", 'pc = "concatenated"\n'),
+             ("concatenated-none", 'pc = "concatenated"\ncompensator = "none"\n')]
+    study.write_text(text.replace("duration = 42.0", "duration = 4.0")
+                     + "".join(f'[[cases]]\nname = "{name}"\nrtt_ms = 0.0\n{extra}\n' for name, extra in cases))
+    res = run_cli("run", study, "--precision", "float32", "--no-figures", "-q", "--out", tmp_path / "out",
+                  cwd=tmp_path, timeout=600)
+    assert res.returncode == 0, res.stderr
+    rows = json.loads((tmp_path / "out" / "summary.json").read_text())["cases"]
+    assert [r["name"] for r in rows] == [name for name, _ in cases]
+    for r in rows:
+        assert r["pos_drift_max"] == 0.0 and r["rot_drift_max"] == 0.0, r
+        assert r["pc_fraction_master"] == 0.0 and r["pc_fraction_slave"] == 0.0, r
+        assert r["energy_pc_master"] == 0.0 and r["energy_pc_slave"] == 0.0, r
+        assert r["min_passivity_margin"] >= -1e-9, r

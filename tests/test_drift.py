@@ -54,3 +54,22 @@ def test_euclidean_law_is_the_translational_se3_law():
     V_ad = drift.se3_velocity(g, 0.5, K_T, 1e-3)
     np.testing.assert_allclose(V_ad[:3], 0.0, atol=1e-12)
     np.testing.assert_allclose(V_ad[3:], drift.euclidean_velocity(x_err, K_T, 1e-3), rtol=1e-12)
+
+
+def test_se3_drift_is_g_delayed_inverse_times_g_ref_and_the_identity_for_equal_poses():
+    """g_E (3.36) from the poses' difference: g_D~^-1 g_D to 1e-12 for rotations (float64), and exactly the
+    identity for equal poses in float32 too, where g_D~^-1 g_D = R^T R is I only to its rounding."""
+    product_inexact = 0
+    for _ in range(20):
+        g_delayed, g_ref = _random_drift(), _random_drift()
+        g_E = drift.se3_drift(g_delayed, g_ref)
+        expect = lie.compose(lie.inverse(g_delayed), g_ref)
+        np.testing.assert_allclose(g_E.R, expect.R, atol=1e-12)
+        np.testing.assert_allclose(g_E.p, expect.p, atol=1e-12)
+        g32 = lie.SE3(g_delayed.R.astype(jnp.float32), g_delayed.p.astype(jnp.float32))
+        same = drift.se3_drift(g32, g32)
+        assert same.R.dtype == jnp.float32
+        np.testing.assert_array_equal(same.R, np.eye(3))
+        np.testing.assert_array_equal(same.p, np.zeros(3))
+        product_inexact += bool(np.any(np.asarray(lie.compose(lie.inverse(g32), g32).R) != np.eye(3)))
+    assert product_inexact > 10  # the product form is not exact (why the difference form)

@@ -228,7 +228,9 @@ def test_sam_sweep_killed_after_a_chunk_resumes_to_the_same_table(sam_runner, tm
     sweep.run_sweep(spec, tmp_path / "killed", progress=False, runner=sam_runner)
     ref = pd.read_parquet(tmp_path / "ref" / "results.parquet")
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "killed" / "results.parquet"), ref)
-    assert ref["peak_force_slave"].min() > 0 and ref["pos_drift_max"].min() > 0  # the set exercises the loop
+    # the set exercises the loop: the slave pushes everywhere, and a PC made the reference drift somewhere (where
+    # none acts the slave reference integrates the delayed master's twists, and g_E stays the identity exactly)
+    assert ref["peak_force_slave"].min() > 0 and ref["pos_drift_max"].max() > 1e-6
     assert reference["fraction_thrust_feasible"] == float((ref["slave_feasible_fraction"] == 1.0).mean())
     assert ref["passive"].all() and ref["finite"].all()
 

@@ -154,6 +154,7 @@ def test_gradients_are_finite_at_zero_delay_and_at_rest():
     (("optimizer", {"name": "adamx"}), "optimizer.name"),
     (("optimizer", {"learning_rate": -1.0}), "learning_rate"),
     (("optimizer", {"gradient": "sideways"}), "optimizer.gradient"),
+    (("optimizer", {"unroll": 0}), "optimizer.unroll"),
 ])
 def test_bad_tuning_input_is_named(change, message):
     raw = small()
@@ -317,18 +318,35 @@ def test_quick_runs_a_smaller_variant_of_every_builtin_and_is_refused_without_on
     tune.parse_tune(raw, ROOT)  # without --quick the config is fine
 
 
+def _scan_unrolls(jaxpr):
+    """The ``unroll`` of every scan in a jaxpr, nested ones included."""
+    from jax.extend.core import jaxprs_in_params
+
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "scan":
+            yield eqn.params["unroll"]
+        for sub in jaxprs_in_params(eqn.params):
+            yield from _scan_unrolls(sub)
+
+
 def test_a_reverse_mode_tuning_checkpoints_and_segment_zero_keeps_every_step():
     """``optimizer.segment``: by default reverse mode checkpoints (scratch memory well below a scan that keeps
-    every step's residuals), 0 keeps them all; both give the same gradient."""
-    def compiled(segment, gradient):
+    every step's residuals), 0 keeps them all; ``optimizer.unroll`` unrolls the scan (its steps a loop
+    iteration, in the traced program); all give the same gradient."""
+    def compiled(segment, gradient, unroll=1):
         raw = small(train_s=2.0, holdout_s=0.1, scenarios=2)
-        raw["optimizer"].update(segment=segment, gradient=gradient)
+        raw["optimizer"].update(segment=segment, gradient=gradient, unroll=unroll)
         spec, train, holdout = tune.parse_tune(raw, ROOT)
         prob = tune.Problem(spec, train, holdout)
         theta = tune._strongly_typed({k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()})
-        program = prob._value_and_grad.lower(theta, prob.train_params).compile()
-        return program.memory_analysis().temp_size_in_bytes, program(theta, prob.train_params)[1]
+        traced = prob._value_and_grad.trace(theta, prob.train_params)
+        scans = list(_scan_unrolls(traced.jaxpr.jaxpr))
+        program = traced.lower().compile()
+        return program.memory_analysis().temp_size_in_bytes, program(theta, prob.train_params)[1], scans
 
-    (checkpointed, grad), (every_step, grad_all) = compiled(None, "reverse"), compiled(0, "reverse")
+    (checkpointed, grad, _), (every_step, grad_all, scans) = compiled(None, "reverse"), compiled(0, "reverse")
     assert checkpointed < 0.5 * every_step, (checkpointed, every_step)
     np.testing.assert_allclose(grad["K"], grad_all["K"], rtol=1e-10)
+    _, grad_unrolled, scans_unrolled = compiled(0, "reverse", unroll=4)
+    assert 4 in scans_unrolled and 4 not in scans, (scans_unrolled, scans)
+    np.testing.assert_allclose(grad_unrolled["K"], grad_all["K"], rtol=1e-10)

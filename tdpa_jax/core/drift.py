@@ -36,8 +36,17 @@ def update_drift(drift, v_delayed, v_used, dt):
 
 
 def se3_drift(g_delayed_master: lie.SE3, g_slave_ref: lie.SE3) -> lie.SE3:
-    """g_E = g_D~^-1 g_D (3.36): the slave reference seen from the delayed master pose."""
-    return lie.compose(lie.inverse(g_delayed_master), g_slave_ref)
+    """g_E = g_D~^-1 g_D (3.36): the slave reference seen from the delayed master pose.
+
+    Computed from the poses' difference, R_E = I + R_D~^T (R_D - R_D~) and p_E = R_D~^T (p_D - p_D~), which is
+    g_D~^-1 g_D wherever R_D~ is a rotation, and exactly the identity where the two poses are equal. As the
+    product R_D~^T R_D it was I only to the rounding of R^T R, so a transparent zero-delay run (the two
+    references integrating the same twists) drifted by its rounding: in float32 2.5e-6 m in 6 s, which the
+    compensator then corrected as a real drift (an energy source the PCs removed on 9-12 % of the steps)."""
+    R_d, p_d = g_delayed_master.R, g_delayed_master.p
+    R_d_T = jnp.swapaxes(R_d, -1, -2)
+    eye = jnp.eye(3, dtype=R_d.dtype)
+    return lie.SE3(eye + R_d_T @ (g_slave_ref.R - R_d), matvec(R_d_T, g_slave_ref.p - p_d))
 
 
 def se3_velocity(g_drift_prev: lie.SE3, k_rot, K_trans, dt):

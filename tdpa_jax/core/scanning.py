@@ -131,7 +131,10 @@ def checkpointed_scan(step, state, steps: int, segment: int | None = None, remat
     than its carry. In the TDPA loops they are not: the residuals are ~100 scalars, while the carry
     holds the ring buffers, which reverse mode does not need to save (reads and writes are linear in
     them), so the default is off (measured: the gradient/forward ratio drops by about one forward,
-    bench/RESULTS.md). ``unroll`` is ``lax.scan``'s, for the steps inside a segment."""
+    bench/RESULTS.md). ``unroll`` is ``lax.scan``'s, for the steps inside a segment (or of the plain scan): on a
+    GPU, where a small batch is bound by kernel launches, reverse mode through the plain scan unrolled 8 steps took
+    2.3x a forward against 4.2x (an H200, the 1-DoF objective at batch 1024, bench/RESULTS.md session 25); on a
+    CPU it is slower. Same numbers either way, to rounding."""
     # not jitted to share its trace with the segment's eval_shape (as recorded_scan does): a jitted step made
     # forward mode through the scan 6 % slower on an H100 (its jvp through the call)
     def one(s, _):

@@ -90,6 +90,9 @@ class OptimizerSpec(_Strict):
     checkpoint_every: Annotated[int, Field(ge=1)] = 5  # iterations between checkpoints (a rerun resumes)
     # reverse mode through ``scanning.checkpointed_scan``: 0 keeps every step's residuals (fastest; 3.6 GB for 20 s x 1024)
     segment: Annotated[int, Field(ge=0)] | None = None  # steps between checkpoints; default: least memory; 0: none
+    # reverse mode's scan unrolled this many steps a loop iteration: on a GPU, where a batch of 1024 is bound by kernel
+    # launches, segment = 0 and unroll = 8 took 2.3x a forward on an H200 (unroll 1: 4.2x); on a CPU it is slower
+    unroll: Annotated[int, Field(ge=1, le=64)] = 1
     # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain (1.4-1.7x a forward
     # for one gain, 1.7-2.2x for three, a forward's memory); reverse mode 4-8x whatever the count of gains
     gradient: Literal["auto", "forward", "reverse"] = "auto"  # auto: forward up to FORWARD_MODE_MAX_GAINS gains
@@ -362,9 +365,10 @@ class Problem:
         # checkpoints only where reverse mode stores residuals: forward mode and the evaluations run a plain
         # scan (segment 0), which also spares them the memory-optimal segment's trace of the step's vjp
         training_segment = spec.optimizer.segment if self.gradient_mode == "reverse" else 0
+        training_unroll = spec.optimizer.unroll if self.gradient_mode == "reverse" else 1
 
-        def one_on(loop, segment=0):
-            return lambda theta, prm: support.objective(loop, prm, constrain(theta), weights, segment)
+        def one_on(loop, segment=0, unroll=1):
+            return lambda theta, prm: support.objective(loop, prm, constrain(theta), weights, segment, unroll)
 
         def batch_loss(theta, params, loop):
             """Mean objective, and every term per scenario with the scenario's objective beside them."""
@@ -376,7 +380,8 @@ class Problem:
         def value_and_grad(theta, params):
             """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
             scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
-            gradient = gradient_fn(one_on(training, training_segment), self.gradient_mode, n_parameters)
+            gradient = gradient_fn(one_on(training, training_segment, training_unroll), self.gradient_mode,
+                                   n_parameters)
             (J, terms), grads = jax.vmap(gradient, in_axes=(None, 0))(theta, params)
             if robust:  # per parameter: the median over the scenarios (axis 0; a schedule has many parameters)
                 bounds = {k: robust * jnp.median(jnp.abs(g), axis=0) for k, g in grads.items()}

@@ -70,9 +70,9 @@ def with_gains(params: se3_teleop.SE3TeleopParams, gains: dict):
 
 
 def objective(slave, config: se3_teleop.SE3TeleopConfig, params: se3_teleop.SE3TeleopParams,
-              weights: SE3Weights = SE3Weights(), segment: int | None = None):
+              weights: SE3Weights = SE3Weights(), segment: int | None = None, unroll: int = 1):
     """(J, terms) of one case (``kinds.se3_common.loop_objective``)."""
-    return se3_common.loop_objective(slave, config, params, weights, segment)
+    return se3_common.loop_objective(slave, config, params, weights, segment, unroll)
 
 
 def batch_loss_fn(make_slave, config, in_axes, batch: int, weights: SE3Weights = SE3Weights(), segment=None):

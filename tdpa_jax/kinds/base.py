@@ -69,8 +69,9 @@ class TuneSupport(NamedTuple):
     """How ``tdpa-jax tune`` tunes a kind's gains (``tune``).
 
     ``tunables``: name -> "convergent" (a compensator gain, 2 sigmoid(theta) in (0, 2), (3.49)) or
-    "positive" (softplus(theta)); ``objective(loop, params, gains, weights, segment) -> (J, terms)``:
-    one scenario with the gains set, differentiable (a checkpointed scan), ``weights`` the config's
+    "positive" (softplus(theta)); ``objective(loop, params, gains, weights, segment, unroll) -> (J, terms)``:
+    one scenario with the gains set, differentiable (``scanning.checkpointed_scan`` with ``segment`` and
+    ``unroll``), ``weights`` the config's
     ``[objective]``; ``trajectory(loop, params, gains)``: one scenario's recorded rollout (field -> array) with the exact
     law; ``figure({label: trajectory}, title) -> matplotlib Figure``; ``relaxation``: the loop has a smooth PC relaxation
     (``optimizer.temperature``); ``rotation``: the objective has rotational drift terms; ``configure(loop,

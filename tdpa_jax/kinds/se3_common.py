@@ -187,11 +187,12 @@ def with_gains(params, gains: dict, leaf_fields: dict):
     return params
 
 
-def loop_objective(slave, config, params, weights, segment: int | None = None):
+def loop_objective(slave, config, params, weights, segment: int | None = None, unroll: int = 1):
     """(J, terms) of one scenario of the SE(3) loop: drift rms and final (position [m] and rotation
     angle [rad] of g_E (3.36)), smooth peaks of the slave and master forces and of the slave force rate,
     passivity: J = w_rms rms|p_E| + w_final |p_E(T)| + w_rot_rms rms|phi_E| + w_rot_final |phi_E(T)|
-    + w_peak (P_p(|f_s|) + P_p(|f_m|)) + w_rate P_p(|df_s/dt|) + w_passivity max(-min margin, 0)."""
+    + w_peak (P_p(|f_s|) + P_p(|f_m|)) + w_rate P_p(|df_s/dt|) + w_passivity max(-min margin, 0).
+    ``segment`` and ``unroll``: ``scanning.checkpointed_scan``'s."""
     import jax.numpy as jnp
 
     from ..core import drift, lie
@@ -215,7 +216,8 @@ def loop_objective(slave, config, params, weights, segment: int | None = None):
                 acc_rate + smooth_norm_p((force - previous) / config.dt), force), None
 
     start = (se3_teleop.init(slave, config, params), zero, zero, zero, zero, zero, jnp.zeros(3, zero.dtype))
-    state, acc_pos, acc_rot, acc_fs, acc_fm, acc_rate, _ = checkpointed_scan(body, start, config.steps, segment)
+    state, acc_pos, acc_rot, acc_fs, acc_fm, acc_rate, _ = checkpointed_scan(body, start, config.steps, segment,
+                                                                                unroll=unroll)
     n = float(config.steps)
     g_E = drift.se3_drift(state.g_delayed, state.g_ref)
     terms = {
@@ -242,9 +244,9 @@ def _recorded_rollout(loop, params):
 
 def tune_support(leaf_fields: dict, slave_tunables: tuple[str, ...]) -> TuneSupport:
     """k_R and K_T (convergent, (3.49)) and the slave's gains ``slave_tunables`` (positive), by field name."""
-    def objective(loop, params, gains, weights, segment=None):
+    def objective(loop, params, gains, weights, segment=None, unroll=1):
         params = with_gains(params, gains, leaf_fields)
-        return loop_objective(loop.make_slave(params), loop.config, params, weights, segment)
+        return loop_objective(loop.make_slave(params), loop.config, params, weights, segment, unroll)
 
     def trajectory(loop, params, gains):
         import jax

@@ -111,8 +111,9 @@ def apply_gains(params, gains: dict, dof: int):
     return params._replace(slave_pd=pd)
 
 
-def objective(config, params, weights, segment=None):
+def objective(config, params, weights, segment=None, unroll=1):
     """(J, terms) of one scenario; differentiable (checkpointed scan), exact law when config.pc_temperature == 0.
+    ``segment`` and ``unroll``: ``scanning.checkpointed_scan``'s.
 
     J = w_rms drift_rms + w_final |drift_final| + w_peak (P_p(F_s) + P_p(F_m)) + w_rate P_p(dF_s/dt)
     + w_passivity max(-min margin, 0) with P_p a smooth peak (``numerics.smooth_peak``, p = peak_power)."""
@@ -134,7 +135,7 @@ def objective(config, params, weights, segment=None):
                 acc_rate + power(rate), out.force_slave), None
 
     start = (teleop.init(config, params), zero, zero, zero, jnp.zeros_like(params.x0))
-    state, acc_slave, acc_master, acc_rate, _ = checkpointed_scan(body, start, config.steps, segment)
+    state, acc_slave, acc_master, acc_rate, _ = checkpointed_scan(body, start, config.steps, segment, unroll=unroll)
     s = teleop.summarize(state, config.steps)
     n = float(config.steps)
     terms = {
@@ -152,8 +153,8 @@ def objective(config, params, weights, segment=None):
     return J, terms
 
 
-def _tune_objective(loop, params, gains, weights, segment=None):
-    return objective(loop.config, apply_gains(params, gains, loop.config.dof), weights, segment)
+def _tune_objective(loop, params, gains, weights, segment=None, unroll=1):
+    return objective(loop.config, apply_gains(params, gains, loop.config.dof), weights, segment, unroll)
 
 
 def _trajectory(loop, params, gains):
