@@ -3,7 +3,7 @@ sizes (the study's nine cases tiled), no trajectory recorded, metrics accumulate
 
     python bench/bench_1dof.py [--batches 9,1024,65536] [--steps 2000] [--precision float32|float64]
              [--jitter-ms J] [--loss P] [--gilbert] [--max-delay-ms D] [--rtt-ms R,R,..]
-             [--hlo FILE] [--profile DIR] [--json OUT.json]
+             [--hlo FILE] [--profile DIR] [--unroll N] [--json OUT.json]
 
 ``--jitter-ms``/``--loss``/``--gilbert`` make every case's channel jittery and lossy (both directions;
 Gilbert-Elliott bursts with ``--gilbert``), the issue-9 "full-featured" loop; ``--max-delay-ms`` sets
@@ -13,6 +13,8 @@ Each row also reports the memory-traffic floor: the bytes one instance-step must
 32-byte sector per ring row touched), and the throughput that floor allows at ``--bandwidth-gbs``.
 """
 import argparse
+import contextlib
+import functools
 import json
 import os
 import time
@@ -29,6 +31,8 @@ parser.add_argument("--rtt-ms", default=None)
 parser.add_argument("--bandwidth-gbs", type=float, default=3350.0, help="H100 SXM HBM3: 3350 GB/s")
 parser.add_argument("--hlo", default=None, help="write the optimised HLO of the last batch's program here")
 parser.add_argument("--profile", default=None, help="trace one run of the last batch into this folder (perfetto json)")
+parser.add_argument("--unroll", type=int, default=1, help="an experiment: every lax.scan unrolled this many steps a "
+                    "loop iteration while the program is lowered (fewer kernel launches a step on a GPU?)")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
@@ -71,6 +75,18 @@ def traffic_floor_bytes(params_one):
     return 2 * carry + par + 32 * ring_rows, carry, par
 
 
+@contextlib.contextmanager
+def unrolled_scans(unroll):
+    """jax.lax.scan with ``unroll`` while the rollout is traced (the library's scans call jax.lax.scan)."""
+    plain = jax.lax.scan
+    if unroll > 1:
+        jax.lax.scan = functools.partial(plain, unroll=unroll)
+    try:
+        yield
+    finally:
+        jax.lax.scan = plain
+
+
 rows = []
 for batch in [int(b) for b in args.batches.split(",")]:
     # tile the nine cases up to `batch` (every leaf batched, as a sweep would be)
@@ -81,7 +97,8 @@ for batch in [int(b) for b in args.batches.split(",")]:
     params = jax.device_put(jax.tree_util.tree_map(np.asarray, params))
     axes = jax.tree_util.tree_map(lambda _: 0, base_axes, is_leaf=lambda x: x is None)
     t0 = time.perf_counter()
-    compiled = teleop.batched_rollout.lower(cfg, params, axes).compile()
+    with unrolled_scans(args.unroll):
+        compiled = teleop.batched_rollout.lower(cfg, params, axes).compile()
     t1 = time.perf_counter()
     jax.block_until_ready(compiled(params))
     times = []
@@ -108,7 +125,7 @@ for batch in [int(b) for b in args.batches.split(",")]:
     print(f"batch {batch:8d}  compile {t1 - t0:6.2f} s  run {run:8.4f} s  {rate:10.3e} instance-steps/s  "
           f"passive={passive}  floor {floor} B/step -> {floor_rate:.3e}/s ({rate / floor_rate:.1%})", flush=True)
 info = {"device": str(jax.devices()[0]), "backend": jax.default_backend(), "jax": jax.__version__,
-        "precision": args.precision, "random_channel": cfg.random_channel, "max_delay_steps": cfg.max_delay_steps,
+        "precision": args.precision, "unroll": args.unroll, "random_channel": cfg.random_channel, "max_delay_steps": cfg.max_delay_steps,
         "jitter_ms": args.jitter_ms, "loss": args.loss, "gilbert": args.gilbert, "rows": rows}
 if args.json:
     with open(args.json, "w") as f:

@@ -26,7 +26,8 @@ parser.add_argument("--memory-seconds", type=float, default=20.0)
 parser.add_argument("--gains", default=None, help="tuned gains and start values, e.g. K=0.0025,slave_kp=50,slave_kd=2 "
                     "(default: the tune-1dof-wall config's K)")
 parser.add_argument("--variants", default=None, help="comma-separated subset of the scans (default: all)")
-parser.add_argument("--profile", default=None, help="trace one forward and one value+gradient (default scan) into DIR/forward, DIR/gradient")
+parser.add_argument("--profile", default=None, help="trace one forward and one value+gradient (--profile-variant's scan) into DIR/forward, DIR/gradient")
+parser.add_argument("--profile-variant", default="segments", help="the scan of the profiled gradient (a --variants name)")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")
@@ -94,6 +95,12 @@ for length in (200, 500, 1000):
 VARIANTS["segments-sqrt"] = (with_segment(sqrt_steps), "reverse")
 VARIANTS["no-checkpoints"] = VARIANTS["plain"] = (with_segment(lambda steps: 0), "reverse")  # two names, one scan
 # forward mode through each scan structure (checkpoints do nothing to a jvp, the loop nesting may)
+# the plain scan unrolled (XLA fuses a few steps' elementwise work into one kernel: fewer launches a step on a GPU,
+# where batch 1024 is launch-bound); each of these also times its own forward (the evaluation unrolled alike)
+for unroll in (2, 4, 8):
+    VARIANTS[f"no-checkpoints-unroll{unroll}"] = (
+        lambda step, state, steps, segment=None, unroll=unroll, **options: LIBRARY_SCAN(step, state, steps, 0, unroll=unroll),
+        "reverse")
 VARIANTS["forward-mode-sqrt"] = (with_segment(sqrt_steps), "forward")
 VARIANTS["forward-mode-optimal"] = (with_segment(lambda steps: None), "forward")
 
@@ -123,9 +130,12 @@ for label in labels:
         if not all(np.all(np.isfinite(np.asarray(g))) for g in grad.values()):
             raise SystemExit(f"{label}: the gradient is not finite ({ {k: np.asarray(g).tolist() for k, g in grad.items()} }); "
                              "a time of a NaN gradient is not reported")
-    rows["timing"].append({"scan": label, "value_and_grad_s": t_grad, "ratio": t_grad / t_forward})
+        t_own = timed(prob_v.evaluate_train, theta) if "unroll" in label else t_forward  # the forward through the same scan
+    rows["timing"].append({"scan": label, "value_and_grad_s": t_grad, "ratio": t_grad / t_forward,
+                           "forward_same_scan_s": t_own, "ratio_to_same_scan_forward": t_grad / t_own})
     print(f"batch {args.batch}, {args.seconds} s, {label}: forward {t_forward:.3f} s, value+gradient {t_grad:.3f} s, "
-          f"ratio {t_grad / t_forward:.2f}", flush=True)
+          f"ratio {t_grad / t_forward:.2f}" + (f"; its own scan's forward {t_own:.3f} s, ratio {t_grad / t_own:.2f}"
+                                               if t_own != t_forward else ""), flush=True)
 
 for batch in [int(b) for b in args.memory_batches.split(",") if b]:  # "" skips the memory figures
     spec_m, prob_m = problem_for(batch, args.memory_seconds)
@@ -142,8 +152,10 @@ for batch in [int(b) for b in args.memory_batches.split(",") if b]:  # "" skips 
         print(f"gradient of a {args.memory_seconds:g} s rollout, batch {batch}, {label}: temp {temp / 2**20:.1f} MiB",
               flush=True)
 if args.profile:
-    jax.block_until_ready(prob.value_and_grad(theta))
-    for name, fn in (("forward", prob.evaluate_train), ("gradient", prob.value_and_grad)):  # one trace each
+    with scan_variant(args.profile_variant):
+        _, prob_p = problem_for(args.batch, args.seconds, VARIANTS[args.profile_variant][1])
+        jax.block_until_ready(prob_p.value_and_grad(theta))
+    for name, fn in (("forward", prob.evaluate_train), ("gradient", prob_p.value_and_grad)):  # one trace each
         with jax.profiler.trace(os.path.join(args.profile, name), create_perfetto_trace=True):
             jax.block_until_ready(fn(theta))
 if args.json:

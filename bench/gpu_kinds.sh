@@ -18,6 +18,8 @@
 #   run(command="bash bench/gpu_kinds.sh tf32", carry=[".whl"])   # float32 vs float64 on the card, default and "highest" matmuls
 #   run(command="bash bench/gpu_kinds.sh pc24", carry=[".whl", ".old_pc"])   # float32 E_in as hi + lo: its cost, before/after
 #   run(command="bash bench/gpu_kinds.sh ch5pc24", carry=[".whl"])   # ch5-sam-teleop's PC statistics, float32 vs float64
+#   run(command="bash bench/gpu_kinds.sh state25", carry=[".whl"])   # session 25: the 10^6 sweep (wall, profiled), the loop's kernels
+#   run(command="bash bench/gpu_kinds.sh unroll25", carry=[".whl", ".alt_unique"])  # session 25: unique ring writes, unrolled scans (loop, reverse mode)
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic, flatbuffers and their
 # dependencies; ignored by git, so build it in a new checkout, ~34 MB):
 #   mkdir -p .whl && cd .whl && python3 -m pip download --no-deps --python-version 3.12 --only-binary=:all: \
@@ -210,6 +212,74 @@ ch5pc24)
         cp "/tmp/pc24-$precision/summary.json" "$OUT/${card}_ch5_sam_teleop_summary_${precision}_pc24.json"
     done
     python3 bench/experiments/precision_audit.py /tmp/pc24-float64/summary.json /tmp/pc24-float32/summary.json | sed -n 1,40p
+    ;;
+state25)
+    # session 25: item 1 on one card in one call (the issue's figures were an H200's): the 10^6 sweep as a user
+    # types it, cold, warm and profiled (cProfile of the whole command, read with pstats), at chunks of 131072 and
+    # 524288; chunked against in-memory; the loop's batch scaling and its kernels (profile, HLO)
+    for run in cold warm; do
+        rm -rf /tmp/mc1; start=$(date +%s.%N)
+        (cd /tmp && python3 -m tdpa_jax sweep mc-1dof-stability --out /tmp/mc1 --precision float32 --no-progress \
+            --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10 | tail -1)
+        echo "mc-1dof-stability 1e6 x 10 s wall ($run): $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
+        cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_summary_${run}_s25.json"
+    done
+    rm -rf /tmp/mc1
+    (cd /tmp && python3 -m cProfile -o "$OUT/${card}_mc_1dof_1e6_s25.prof" -m tdpa_jax sweep mc-1dof-stability --out /tmp/mc1 \
+        --precision float32 --no-progress --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10 | tail -1)
+    rm -rf /tmp/mc1; start=$(date +%s.%N)
+    (cd /tmp && python3 -m tdpa_jax sweep mc-1dof-stability --out /tmp/mc1 --precision float32 --no-progress \
+        --set scenarios=1000000 --set chunk_size=524288 --set sim.duration=10 | tail -1)
+    echo "mc-1dof-stability 1e6 x 10 s wall (chunks of 524288): $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
+    cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_c524288_summary_s25.json"
+    python3 bench/bench_sweep.py --scenarios 1000000 --chunk-size 131072 --precision float32 \
+        --json "$OUT/${card}_sweep_1e6_f32_s25.json" 2>&1 | grep -vi warn | tail -4
+    python3 bench/bench_1dof.py --batches 131072,262144,1048576 --steps 1000 --precision float32 --max-delay-ms 520 \
+        --jitter-ms 5 --loss 0.1 --json "$OUT/${card}_1dof_f32_s25.json" 2>&1 | grep -E "^batch|rror"
+    # the loop's kernels at a chunk's batch and at 2^20 (what a step costs, kernel by kernel), and its HLO
+    for batch in 131072 1048576; do
+        python3 bench/bench_1dof.py --batches $batch --steps 200 --precision float32 --max-delay-ms 520 --jitter-ms 5 \
+            --loss 0.1 --profile /tmp/prof1dof_$batch --hlo "$OUT/${card}_1dof_f32_${batch}_s25.hlo.txt" 2>&1 | grep -E "^batch|rror"
+        python3 bench/profile_summary.py "$(find /tmp/prof1dof_$batch -name perfetto_trace.json.gz | head -1)" \
+            --match Stream --top 30 --steps 200 > "$OUT/${card}_profile_1dof_f32_${batch}_s25.txt" 2>&1 || true
+        python3 bench/profile_summary.py "$(find /tmp/prof1dof_$batch -name perfetto_trace.json.gz | head -1)" \
+            --match Stream --top 30 --by-kind --steps 200 >> "$OUT/${card}_profile_1dof_f32_${batch}_s25.txt" 2>&1 || true
+        head -34 "$OUT/${card}_profile_1dof_f32_${batch}_s25.txt"
+    done
+    ;;
+unroll25)
+    # session 25: scans unrolled on the card (on the CPU 3-7x slower): the 1-DoF loop (bench_1dof --unroll, every
+    # lax.scan unrolled while lowered) at a chunk's batch and at 2^20, and reverse mode through a plain scan unrolled
+    # (each against its own scan's forward as well), and a profile of reverse mode through the plain scan
+    # the ring write as a scatter declared unique and sorted ($2, default .alt_unique: main's tdpa_jax/ with
+    # unique_indices=True, indices_are_sorted=True in channel.energy_phase), alternated with main
+    alt=${2:-.alt_unique}
+    if [ -d "$alt" ]; then
+        for round in 1 2; do
+            for tree in . "$alt"; do
+                PYTHONPATH=/tmp/site:$PWD/$tree python3 bench/bench_1dof.py --batches 131072,1048576 --steps 1000 \
+                    --precision float32 --max-delay-ms 520 --jitter-ms 5 --loss 0.1 \
+                    --json "$OUT/${card}_1dof_f32_$([ "$tree" = . ] && echo main || echo unique)_${round}_s25.json" 2>&1 | grep -E "^batch|rror" \
+                    | sed "s|^|$tree round $round: |"
+            done
+        done
+    fi
+    for unroll in 1 2 4; do
+        python3 bench/bench_1dof.py --batches 131072,1048576 --steps 1000 --precision float32 --max-delay-ms 520 \
+            --jitter-ms 5 --loss 0.1 --unroll $unroll --json "$OUT/${card}_1dof_f32_unroll${unroll}_s25.json" 2>&1 \
+            | grep -E "^batch|rror" | sed "s/^/unroll $unroll: /"
+    done
+    JAX_ENABLE_X64=0 python3 bench/bench_tune.py --batch 1024 --seconds 2 --memory-batches 1024 --memory-seconds 20 \
+        --variants segments,no-checkpoints,no-checkpoints-unroll2,no-checkpoints-unroll4,no-checkpoints-unroll8,forward-mode \
+        --json "$OUT/${card}_tune_f32_b1024_unroll_s25.json" 2>&1 | grep -E "^batch|rror|temp"
+    # where a reverse-mode step's time goes now (session 6 profiled the checkpointed segments: 107 kernels a step)
+    JAX_ENABLE_X64=0 python3 bench/bench_tune.py --batch 1024 --seconds 2 --memory-batches "" --variants no-checkpoints \
+        --profile /tmp/prof_tune --profile-variant no-checkpoints 2>&1 | grep -E "^batch|rror"
+    for name in forward gradient; do
+        python3 bench/profile_summary.py "$(find /tmp/prof_tune/$name -name perfetto_trace.json.gz | head -1)" --match Stream \
+            --top 25 --by-kind --steps 2000 > "$OUT/${card}_profile_tune_f32_b1024_nocheckpoints_${name}_s25.txt" 2>&1 || true
+        head -30 "$OUT/${card}_profile_tune_f32_b1024_nocheckpoints_${name}_s25.txt"
+    done
     ;;
 before)
     # the same benchmarks from an older checkout of tdpa_jax/ in the folder $2 (default .old; made with
