@@ -92,9 +92,10 @@ class OptimizerSpec(_Strict):
     segment: Annotated[int, Field(ge=0)] | None = None  # steps between checkpoints; default: least memory; 0: none
     # reverse mode's scan unrolled this many steps a loop iteration: on a GPU, where a batch of 1024 is bound by kernel
     # launches, segment = 0 and unroll = 8 took 2.3x a forward on an H200 (unroll 1: 4.2x); on a CPU it is slower
-    unroll: Annotated[int, Field(ge=1, le=64)] = 1
+    unroll: Annotated[int, Field(ge=1, le=64)] = 1  # reverse mode's steps a loop iteration; 8 with segment = 0 on a GPU
     # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain (1.4-1.7x a forward
-    # for one gain, 1.7-2.2x for three, a forward's memory); reverse mode 4-8x whatever the count of gains
+    # for one gain, 1.7-2.2x for three, a forward's memory); reverse mode 4-8x whatever the count of gains (2.3x
+    # with segment = 0 and unroll = 8 on an H200)
     gradient: Literal["auto", "forward", "reverse"] = "auto"  # auto: forward up to FORWARD_MODE_MAX_GAINS gains
     # independent runs, run k on training scenarios drawn with train.seed + k (the held-out set is shared): the
     # spread of the tuned gains over them says how much the result depends on which scenarios were drawn
