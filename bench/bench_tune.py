@@ -68,8 +68,6 @@ def timed(fn, *a):
 VARIANTS = {
     "segments": (scanning.checkpointed_scan, "reverse"),
     "segments+steps": (functools.partial(scanning.checkpointed_scan, remat_steps=True), "reverse"),
-    "segments+unroll4": (functools.partial(scanning.checkpointed_scan, unroll=4), "reverse"),
-    "segments+unroll16": (functools.partial(scanning.checkpointed_scan, unroll=16), "reverse"),
     "forward-mode": (scanning.checkpointed_scan, "forward"),
 }
 
@@ -77,11 +75,12 @@ VARIANTS = {
 LIBRARY_SCAN = scanning.checkpointed_scan  # bound now: scan_variant swaps the module's name
 
 
-def with_segment(choose):
+def with_segment(choose, unroll=None):
     """checkpointed_scan with the segment ``choose(steps)`` whatever the caller asks (None: the library's
-    memory-optimal default, 0: no checkpoints): the segment-length questions of issue 22 item 3"""
+    memory-optimal default, 0: no checkpoints): the segment-length questions of issue 22 item 3; and with
+    ``unroll`` steps a loop iteration where given, whatever the caller's (the objectives pass their own)"""
     def scan(step, state, steps, segment=None, **options):
-        return LIBRARY_SCAN(step, state, steps, choose(steps), **options)
+        return LIBRARY_SCAN(step, state, steps, choose(steps), **(options if unroll is None else {**options, "unroll": unroll}))
     return scan
 
 
@@ -94,13 +93,13 @@ for length in (200, 500, 1000):
     VARIANTS[f"segments{length}"] = (with_segment(lambda steps, length=length: length), "reverse")
 VARIANTS["segments-sqrt"] = (with_segment(sqrt_steps), "reverse")
 VARIANTS["no-checkpoints"] = VARIANTS["plain"] = (with_segment(lambda steps: 0), "reverse")  # two names, one scan
-# forward mode through each scan structure (checkpoints do nothing to a jvp, the loop nesting may)
-# the plain scan unrolled (XLA fuses a few steps' elementwise work into one kernel: fewer launches a step on a GPU,
+# the scans unrolled (XLA fuses a few steps' elementwise work into one kernel: fewer launches a step on a GPU,
 # where batch 1024 is launch-bound); each of these also times its own forward (the evaluation unrolled alike)
+for unroll in (4, 16):
+    VARIANTS[f"segments+unroll{unroll}"] = (with_segment(lambda steps: None, unroll), "reverse")
 for unroll in (2, 4, 8):
-    VARIANTS[f"no-checkpoints-unroll{unroll}"] = (
-        lambda step, state, steps, segment=None, unroll=unroll, **options: LIBRARY_SCAN(step, state, steps, 0, unroll=unroll),
-        "reverse")
+    VARIANTS[f"no-checkpoints-unroll{unroll}"] = (with_segment(lambda steps: 0, unroll), "reverse")
+# forward mode through each scan structure (checkpoints do nothing to a jvp, the loop nesting may)
 VARIANTS["forward-mode-sqrt"] = (with_segment(sqrt_steps), "forward")
 VARIANTS["forward-mode-optimal"] = (with_segment(lambda steps: None), "forward")
 
