@@ -19,6 +19,8 @@
 #   run(command="bash bench/gpu_kinds.sh pc24", carry=[".whl", ".old_pc"])   # float32 E_in as hi + lo: its cost, before/after
 #   run(command="bash bench/gpu_kinds.sh ch5pc24", carry=[".whl"])   # ch5-sam-teleop's PC statistics, float32 vs float64
 #   run(command="bash bench/gpu_kinds.sh state25", carry=[".whl"])   # session 25: the 10^6 sweep (wall, profiled), the loop's kernels
+#   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
+#   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
 #   run(command="bash bench/gpu_kinds.sh unroll25", carry=[".whl", ".alt_unique"])  # session 25: unique ring writes, unrolled scans (loop, reverse mode)
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic, flatbuffers and their
 # dependencies; ignored by git, so build it in a new checkout, ~34 MB):
@@ -246,6 +248,67 @@ state25)
             --match Stream --top 30 --by-kind --steps 200 >> "$OUT/${card}_profile_1dof_f32_${batch}_s25.txt" 2>&1 || true
         head -34 "$OUT/${card}_profile_1dof_f32_${batch}_s25.txt"
     done
+    ;;
+candidates26|candidates26wbc)
+    # session 26's two GPU candidates, kept out of the library until a card has measured them (no GPU came that
+    # session): bench/experiments/gpu_candidates_s26.patch (library, tests, mutation rows) applied to a copy in
+    # /tmp/after: (a) the 1-DoF loop's batched rollout as a scan of the vmapped step with the channels' rings
+    # slot-major outside the vmap (channel.detach_rings / commit_rings, scanning.batched_recorded_scan); (b)
+    # core.products with the contraction ahead of the free dimensions (a middle-axis sum, not a row reduction).
+    # candidates26: ring_layout.py, the loop this tree / patched alternated twice, both profiled at 2^20, the 10^6
+    # sweep cold + warm from each; candidates26wbc: whole_body twice each, then the controller-model teleop step.
+    root=$PWD
+    rm -rf /tmp/after && mkdir -p /tmp/after && cp -r tdpa_jax tests dev /tmp/after/
+    patch_file=$root/bench/experiments/gpu_candidates_s26.patch
+    (cd /tmp/after && (patch -p1 -s < "$patch_file" || git apply "$patch_file"))
+    # from /tmp: python3 -c puts the working directory (the checkout) ahead of PYTHONPATH
+    (cd /tmp && PYTHONPATH=/tmp/site:/tmp/after python3 -c "from tdpa_jax.core import channel; assert hasattr(channel, 'commit_rings')")
+    tag_of() { [ "$1" = . ] && echo main || echo patched; }
+    if [ "$1" = candidates26 ]; then
+        python3 bench/experiments/ring_layout.py --batches 131072,1048576 --steps 200 --json "$OUT/${card}_ring_layout_s26.json"
+        for round in 1 2; do
+            for tree in . /tmp/after; do
+                PYTHONPATH=/tmp/site:$tree python3 bench/bench_1dof.py --batches 131072,1048576 --steps 1000 \
+                    --precision float32 --max-delay-ms 520 --jitter-ms 5 --loss 0.1 \
+                    --json "$OUT/${card}_1dof_f32_$(tag_of $tree)_${round}_s26.json" 2>&1 | grep -E "^batch|rror" \
+                    | sed "s|^|$(tag_of $tree) round $round: |"
+            done
+        done
+        for tree in . /tmp/after; do
+            tag=$(tag_of $tree)
+            PYTHONPATH=/tmp/site:$tree python3 bench/bench_1dof.py --batches 1048576 --steps 200 --precision float32 \
+                --max-delay-ms 520 --jitter-ms 5 --loss 0.1 --profile /tmp/prof1dof_$tag \
+                --hlo "$OUT/${card}_1dof_f32_1048576_${tag}_s26.hlo.txt" 2>&1 | grep -E "^batch|rror"
+            python3 bench/profile_summary.py "$(find /tmp/prof1dof_$tag -name perfetto_trace.json.gz | head -1)" \
+                --match Stream --top 30 --steps 200 > "$OUT/${card}_profile_1dof_f32_1048576_${tag}_s26.txt" 2>&1 || true
+            python3 bench/profile_summary.py "$(find /tmp/prof1dof_$tag -name perfetto_trace.json.gz | head -1)" \
+                --match Stream --top 30 --by-kind --steps 200 >> "$OUT/${card}_profile_1dof_f32_1048576_${tag}_s26.txt" 2>&1 || true
+            head -20 "$OUT/${card}_profile_1dof_f32_1048576_${tag}_s26.txt" | sed "s|^|$tag: |"
+        done
+        for tree in . /tmp/after; do
+            for run in cold warm; do
+                rm -rf /tmp/mc1; start=$(date +%s.%N)
+                (cd /tmp && PYTHONPATH=/tmp/site:$([ "$tree" = . ] && echo "$root" || echo "$tree") python3 -m tdpa_jax sweep \
+                    mc-1dof-stability --out /tmp/mc1 --precision float32 --no-progress --set scenarios=1000000 \
+                    --set chunk_size=131072 --set sim.duration=10 | tail -1)
+                echo "$(tag_of $tree): mc-1dof-stability 1e6 x 10 s wall ($run): $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
+                cp /tmp/mc1/summary.json "$OUT/${card}_mc_1dof_1e6_summary_$(tag_of $tree)_${run}_s26.json"
+            done
+        done
+    else
+        for round in 1 2; do
+            for tree in . /tmp/after; do
+                PYTHONPATH=/tmp/site:$tree python3 bench/bench_wbc_parts.py --batch 65536 --parts mjx.step,whole_body \
+                    --json "$OUT/${card}_wbc_parts_65536_f32_$(tag_of $tree)_${round}_s26.json" 2>&1 | grep -vi warn \
+                    | tail -2 | cut -c1-110 | sed "s|^|$(tag_of $tree) $round: |"
+            done
+        done
+        for tree in . /tmp/after; do
+            PYTHONPATH=/tmp/site:$tree python3 bench/bench_wbc.py --loop teleop --plants controller-model --batches 65536 \
+                --steps 200 --precision float32 --json "$OUT/${card}_teleop_cm_f32_$(tag_of $tree)_s26.json" 2>&1 \
+                | grep -vi warn | tail -3 | sed "s|^|$(tag_of $tree): |"
+        done
+    fi
     ;;
 unroll25)
     # session 25: scans unrolled on the card (on the CPU 3-7x slower): the 1-DoF loop (bench_1dof --unroll, every
