@@ -21,6 +21,7 @@
 #   run(command="bash bench/gpu_kinds.sh state25", carry=[".whl"])   # session 25: the 10^6 sweep (wall, profiled), the loop's kernels
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
+#   run(command="bash bench/gpu_kinds.sh candidates26quick", carry=[".whl"])  # session 26: the least of both that decides
 #   run(command="bash bench/gpu_kinds.sh unroll25", carry=[".whl", ".alt_unique"])  # session 25: unique ring writes, unrolled scans (loop, reverse mode)
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic, flatbuffers and their
 # dependencies; ignored by git, so build it in a new checkout, ~34 MB):
@@ -249,7 +250,7 @@ state25)
         head -34 "$OUT/${card}_profile_1dof_f32_${batch}_s25.txt"
     done
     ;;
-candidates26|candidates26wbc)
+candidates26|candidates26wbc|candidates26quick)
     # session 26's two GPU candidates, kept out of the library until a card has measured them (no GPU came that
     # session): bench/experiments/gpu_candidates_s26.patch (library, tests, mutation rows) applied to a copy in
     # /tmp/after: (a) the 1-DoF loop's batched rollout as a scan of the vmapped step with the channels' rings
@@ -264,7 +265,19 @@ candidates26|candidates26wbc)
     # from /tmp: python3 -c puts the working directory (the checkout) ahead of PYTHONPATH
     (cd /tmp && PYTHONPATH=/tmp/site:/tmp/after python3 -c "from tdpa_jax.core import channel; assert hasattr(channel, 'commit_rings')")
     tag_of() { [ "$1" = . ] && echo main || echo patched; }
-    if [ "$1" = candidates26 ]; then
+    if [ "$1" = candidates26quick ]; then  # the least that decides both: ~2 min after the start
+        python3 bench/experiments/ring_layout.py --batches 1048576 --jitters 5 --steps 200 --json "$OUT/${card}_ring_layout_s26.json"
+        for tree in . /tmp/after; do
+            PYTHONPATH=/tmp/site:$tree python3 bench/bench_1dof.py --batches 131072,1048576 --steps 1000 --precision float32 \
+                --max-delay-ms 520 --jitter-ms 5 --loss 0.1 --json "$OUT/${card}_1dof_f32_$(tag_of $tree)_s26.json" 2>&1 \
+                | grep -E "^batch|rror" | sed "s|^|$(tag_of $tree): |"
+        done
+        for tree in . /tmp/after; do
+            PYTHONPATH=/tmp/site:$tree python3 bench/bench_wbc_parts.py --batch 65536 --parts whole_body \
+                --json "$OUT/${card}_wbc_parts_65536_f32_$(tag_of $tree)_s26.json" 2>&1 | grep -vi warn | tail -1 \
+                | cut -c1-110 | sed "s|^|$(tag_of $tree): |"
+        done
+    elif [ "$1" = candidates26 ]; then
         python3 bench/experiments/ring_layout.py --batches 131072,1048576 --steps 200 --json "$OUT/${card}_ring_layout_s26.json"
         for round in 1 2; do
             for tree in . /tmp/after; do
