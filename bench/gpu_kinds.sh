@@ -21,6 +21,8 @@
 #   run(command="bash bench/gpu_kinds.sh state25", carry=[".whl"])   # session 25: the 10^6 sweep (wall, profiled), the loop's kernels
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
+#   run(command="bash bench/gpu_kinds.sh ring27", carry=[".whl"])  # session 27: ring writes declared unique (next to measure)
+#   run(command="bash bench/gpu_kinds.sh order27", carry=[".whl", ".old_s27", ".alt_noorder"])  # session 27: chunks sorted by delay
 #   run(command="bash bench/gpu_kinds.sh candidates26quick", carry=[".whl"])  # session 26: the least of both that decides
 #   run(command="bash bench/gpu_kinds.sh unroll25", carry=[".whl", ".alt_unique"])  # session 25: unique ring writes, unrolled scans (loop, reverse mode)
 # .whl/ holds the wheels the GPU machine lacks (mujoco, mujoco-mjx, pydantic, flatbuffers and their
@@ -39,6 +41,57 @@ mkdir -p "$OUT"
 card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr ' ' '_')
 echo "card: $card"
 case "$1" in
+ring27)
+    # session 27: the ring's work alone in three layouts (instance-major, slot-major, blocks of 32 instances slot-major
+    # inside), random and sorted delays, jitter 10 / 20 (mc-1dof-stability draws 0-20 ms), with the slot-major and
+    # blocked writes as jax declares them and declared unique (--unique: the instance-major write carries
+    # unique_indices=true in the HLO, the slot-major one does not). Session 27 ran the first line on an H100.
+    python3 bench/experiments/ring_layout.py --batches 1048576 --jitters 10,20 --delays random,sorted --steps 200 \
+        --json "$OUT/${card}_ring_layout_s27.json"
+    python3 bench/experiments/ring_layout.py --batches 1048576 --jitters 10,20 --delays random,sorted --steps 200 \
+        --layouts slot-major,blocked --unique --json "$OUT/${card}_ring_layout_unique_s27.json" | sed "s|^|unique: |"
+    ;;
+order27|order27wbc)
+    # session 27: the slot-major rings with a sweep's chunk run sorted by delay (ChunkProgram.order), against the same
+    # tree without the order ($noorder: a copy with order=None in kinds/teleop.py) and session 26's main ($before:
+    # fcd6239's tdpa_jax/). It ran with both bench/experiments/gpu_candidates_s26.patch and chunk_order_s27.patch
+    # applied to the checkout (git apply each; neither is in the library); both folders are built here before the
+    # call (ignored by git), e.g.:
+    #   mkdir -p .old_s27 .alt_noorder && git archive fcd6239 tdpa_jax | tar -x -C .old_s27 && cp -r tdpa_jax .alt_noorder/
+    #   sed -i 's/Loop(cfg), order=delay_order)/Loop(cfg))/' .alt_noorder/tdpa_jax/kinds/teleop.py
+    # run(command="bash bench/gpu_kinds.sh order27", carry=[".whl", ".old_s27", ".alt_noorder"]); order27wbc: the
+    # controller-model teleop step, before and after the products (session 27 ran its two bench_wbc lines on an H100
+    # by hand: the H200 was taken back twice).
+    root=$PWD; before=$root/.old_s27; noorder=$root/.alt_noorder; res=/tmp/res27; mkdir -p $res
+    tag_of() { case "$1" in "$root") echo after;; "$before") echo before;; *) echo noorder;; esac; }
+    if [ "$1" = order27 ]; then
+        for tree in "$root" "$noorder" "$before"; do
+            for run in cold warm; do
+                rm -rf /tmp/mc1; start=$(date +%s.%N)
+                (cd /tmp && PYTHONPATH=/tmp/site:$tree python3 -m tdpa_jax sweep mc-1dof-stability --out /tmp/mc1 \
+                    --precision float32 --no-progress --set scenarios=1000000 --set chunk_size=131072 \
+                    --set sim.duration=10 | tail -1)
+                wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
+                python3 -c "import json; t = json.load(open('/tmp/mc1/summary.json'))['timing']; print('$(tag_of $tree) $run: wall $wall s, compile %.2f s, run %.2f s, %.3g instance-steps/s' % (t['compile_s'], t['run_s'], t['instance_steps_per_s']))"
+                cp /tmp/mc1/summary.json "$res/${card}_mc_1dof_1e6_summary_$(tag_of $tree)_${run}_s27.json"
+            done
+        done
+        for tree in "$root" "$before"; do
+            (cd /tmp && PYTHONPATH=/tmp/site:$tree python3 $root/bench/bench_sweep.py --scenarios 1000000 --chunk-size 131072 \
+                --precision float32 --json "$res/${card}_sweep_1e6_131072_$(tag_of $tree)_s27.json" 2>&1 | grep -E "instance_steps|over_in_memory|total_s|run_s" \
+                | sed "s|^|$(tag_of $tree) bench_sweep: |")
+        done
+    else
+        for tree in "$root" "$before"; do
+            PYTHONPATH=/tmp/site:$tree python3 bench/bench_wbc.py --loop teleop --plants controller-model --batches 65536 \
+                --steps 200 --precision float32 --json "$res/${card}_teleop_cm_f32_$(tag_of $tree)_s27.json" 2>&1 \
+                | grep -vi warn | tail -3 | sed "s|^|$(tag_of $tree): |"
+        done
+        PYTHONPATH=/tmp/site:$root python3 bench/bench_wbc_parts.py --batch 65536 --parts mjx.step,whole_body \
+            --json "$res/${card}_wbc_parts_65536_f32_after_s27.json" 2>&1 | grep -vi warn | tail -2 | cut -c1-110
+    fi
+    tar czf "$OUT/${card}_$1.tgz" -C $res .
+    ;;
 sweep)
     # the built-in whole-body control sweep as a user runs it (4096 scenarios x 10 s, one chunk)
     start=$(date +%s.%N)

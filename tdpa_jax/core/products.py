@@ -21,17 +21,22 @@ from jax.extend import core as jex_core
 
 
 def dot_as_product(lhs, rhs, dimension_numbers, preferred_element_type=None, **_):
-    """``lax.dot_general(lhs, rhs, dimension_numbers)`` as a broadcast multiply and a sum."""
+    """``lax.dot_general(lhs, rhs, dimension_numbers)`` as a broadcast multiply and a sum.
+
+    The contracted dimensions go right after the batch dimensions, ahead of the free ones: vmapped, the sum then
+    runs over a middle dimension with the free ones minor (one thread an output element, reading along the
+    contraction with the neighbouring threads' addresses adjacent), not over the minor dimension, which on a GPU
+    is a row reduction of 3-13 elements a row."""
     (lhs_contract, rhs_contract), (lhs_batch, rhs_batch) = dimension_numbers
     lhs_free = [d for d in range(lhs.ndim) if d not in lhs_contract and d not in lhs_batch]
     rhs_free = [d for d in range(rhs.ndim) if d not in rhs_contract and d not in rhs_batch]
-    # lhs -> (batch..., lhs_free..., 1 x len(rhs_free), contract...); rhs -> (batch..., 1 x len(lhs_free), rhs_free..., contract...)
-    lhs_t = jnp.transpose(lhs, [*lhs_batch, *lhs_free, *lhs_contract])
-    rhs_t = jnp.transpose(rhs, [*rhs_batch, *rhs_free, *rhs_contract])
+    # lhs -> (batch..., contract..., lhs_free..., 1 x len(rhs_free)); rhs -> (batch..., contract..., 1 x len(lhs_free), rhs_free...)
+    lhs_t = jnp.transpose(lhs, [*lhs_batch, *lhs_contract, *lhs_free])
+    rhs_t = jnp.transpose(rhs, [*rhs_batch, *rhs_contract, *rhs_free])
     nb, nl, nr, nc = len(lhs_batch), len(lhs_free), len(rhs_free), len(lhs_contract)
-    lhs_e = lhs_t.reshape(lhs_t.shape[:nb + nl] + (1,) * nr + lhs_t.shape[nb + nl:])
-    rhs_e = rhs_t.reshape(rhs_t.shape[:nb] + (1,) * nl + rhs_t.shape[nb:])
-    out = jnp.sum(lhs_e * rhs_e, axis=tuple(range(nb + nl + nr, nb + nl + nr + nc)))
+    lhs_e = lhs_t.reshape(lhs_t.shape + (1,) * nr)
+    rhs_e = rhs_t.reshape(rhs_t.shape[:nb + nc] + (1,) * nl + rhs_t.shape[nb + nc:])
+    out = jnp.sum(lhs_e * rhs_e, axis=tuple(range(nb, nb + nc)))
     return out.astype(preferred_element_type) if preferred_element_type is not None else out
 
 
