@@ -304,11 +304,11 @@ state25)
     done
     ;;
 candidates26|candidates26wbc|candidates26quick)
-    # session 26's two GPU candidates, kept out of the library until a card has measured them (no GPU came that
-    # session): bench/experiments/gpu_candidates_s26.patch (library, tests, mutation rows) applied to a copy in
-    # /tmp/after: (a) the 1-DoF loop's batched rollout as a scan of the vmapped step with the channels' rings
-    # slot-major outside the vmap (channel.detach_rings / commit_rings, scanning.batched_recorded_scan); (b)
-    # core.products with the contraction ahead of the free dimensions (a middle-axis sum, not a row reduction).
+    # session 26's two GPU candidates, measured in session 27: bench/experiments/gpu_candidates_s26.patch (library,
+    # tests, mutation rows) applied to a copy in /tmp/after: (a) the 1-DoF loop's batched rollout as a scan of the
+    # vmapped step with the channels' rings slot-major outside the vmap (channel.detach_rings / commit_rings,
+    # scanning.batched_recorded_scan); (b) core.products with the contraction ahead of the free dimensions. (b) is in
+    # the library since session 27, so the patch now holds (a) alone (its write declared unique since then).
     # candidates26: ring_layout.py, the loop this tree / patched alternated twice, both profiled at 2^20, the 10^6
     # sweep cold + warm from each; candidates26wbc: whole_body twice each, then the controller-model teleop step.
     root=$PWD
