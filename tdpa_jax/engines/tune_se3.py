@@ -75,11 +75,13 @@ def objective(slave, config: se3_teleop.SE3TeleopConfig, params: se3_teleop.SE3T
     return se3_common.loop_objective(slave, config, params, weights, segment, unroll)
 
 
-def batch_loss_fn(make_slave, config, in_axes, batch: int, weights: SE3Weights = SE3Weights(), segment=None):
-    """theta, params -> (mean J, per-case terms): the tuned gains set on every case of a batch of ``batch``."""
+def batch_loss_fn(make_slave, config, in_axes, batch: int, weights: SE3Weights = SE3Weights(), segment=None,
+                  unroll: int = 1):
+    """theta, params -> (mean J, per-case terms): the tuned gains set on every case of a batch of ``batch``
+    (``segment``, ``unroll``: the scan's, ``scanning.checkpointed_scan``)."""
     def one(theta, params):
         params = with_gains(params, constrain(theta))
-        return objective(make_slave(params), config, params, weights, segment)
+        return objective(make_slave(params), config, params, weights, segment, unroll)
 
     def loss(theta, params):
         J, terms = jax.vmap(one, in_axes=(None, in_axes), axis_size=batch)(theta, params)
@@ -90,12 +92,14 @@ def batch_loss_fn(make_slave, config, in_axes, batch: int, weights: SE3Weights =
 
 def tune_gains(make_slave, config, params, in_axes, batch: int, start: dict, iterations: int = 20, learning_rate: float = 0.3,
                optimizer: str = "adam", weights: SE3Weights = SE3Weights(), segment=None, progress=None,
-               gradient: str = "auto"):
+               gradient: str = "auto", unroll: int = 1):
     """Optimise ``start``'s gains (a subset of k_R, K_T, values in (0, 2)) with an optax optimiser by name.
 
     Returns {"history": [{"iteration", "loss", "k_R", "K_T"}...] (the gains before each step, then the
     final ones), "gains": final values}. ``progress(i, loss, gains)`` is called each iteration. ``gradient``:
-    "auto" (forward mode for these at most two gains), "forward" or "reverse" (``tune.gradient_fn``)."""
+    "auto" (forward mode for these at most two gains), "forward" or "reverse" (``tune.gradient_fn``). Reverse mode
+    only: ``segment`` (checkpoint segment length, 0 none) and ``unroll`` (steps a loop iteration, 1-64; on a GPU
+    ``segment=0, unroll=8`` as ``tdpa-jax tune``'s ``optimizer.unroll``, bench/RESULTS.md session 25)."""
     import optax
 
     unknown = set(start) - set(GAINS)
@@ -104,8 +108,11 @@ def tune_gains(make_slave, config, params, in_axes, batch: int, start: dict, ite
     for key, value in start.items():
         if not 0.0 < float(value) < 2.0:
             raise ValueError(f"start value '{key}' = {value}: allowed range (0, 2) (3.49)")
+    if isinstance(unroll, bool) or not isinstance(unroll, (int, np.integer)) or not 1 <= unroll <= 64:
+        raise ValueError(f"unroll = {unroll!r}: allowed an integer in [1, 64] (steps a loop iteration)")
     reverse = resolved_gradient_mode(gradient, len(start)) == "reverse"
-    loss = batch_loss_fn(make_slave, config, in_axes, batch, weights, segment if reverse else 0)  # checkpoints: reverse only
+    # checkpoints and unrolling: reverse mode only (forward mode carries its tangents through the plain scan)
+    loss = batch_loss_fn(make_slave, config, in_axes, batch, weights, segment if reverse else 0, unroll if reverse else 1)
     value_and_grad = jax.jit(gradient_fn(loss, gradient, len(start)))
     dtype = params.K_trans.dtype
     theta = {k: jnp.asarray(v, dtype) for k, v in to_unconstrained({k: float(v) for k, v in start.items()}).items()}
