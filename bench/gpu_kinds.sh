@@ -21,6 +21,7 @@
 #   run(command="bash bench/gpu_kinds.sh state25", carry=[".whl"])   # session 25: the 10^6 sweep (wall, profiled), the loop's kernels
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
+#   run(command="bash bench/gpu_kinds.sh next28", carry=[".whl"])  # the next session: ring27, then whole_body profiled after the products
 #   run(command="bash bench/gpu_kinds.sh ring27", carry=[".whl"])  # session 27: ring writes declared unique (next to measure)
 #   run(command="bash bench/gpu_kinds.sh order27", carry=[".whl", ".old_s27", ".alt_noorder"])  # session 27: chunks sorted by delay
 #   run(command="bash bench/gpu_kinds.sh candidates26quick", carry=[".whl"])  # session 26: the least of both that decides
@@ -41,6 +42,20 @@ mkdir -p "$OUT"
 card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr ' ' '_')
 echo "card: $card"
 case "$1" in
+next28)
+    # for the next session with a card (~4 min after the start): (1) the ring write declared unique (ring27), (2) where
+    # the whole-body controller's time goes now that the products are contraction-major (item 2: the controller-model
+    # teleop step 0.756x raw mjx.step on an H100 in session 27), a kernel profile of whole_body alone at 65536, and
+    # every part of bench_wbc_parts beside mjx.step.
+    bash "$0" ring27
+    python3 bench/bench_wbc_parts.py --batch 65536 --profile /tmp/prof \
+        --json "$OUT/${card}_wbc_parts_65536_f32_s28.json" 2>&1 | grep -vi warn | cut -c1-110
+    python3 bench/profile_summary.py "$(find /tmp/prof -path '*wbc_whole_body*' -name perfetto_trace.json.gz | head -1)" \
+        --match Stream --top 40 > "$OUT/${card}_profile_whole_body_65536_f32_s28.txt" 2>&1 || true
+    python3 bench/profile_summary.py "$(find /tmp/prof -path '*wbc_whole_body*' -name perfetto_trace.json.gz | head -1)" \
+        --match Stream --top 40 --by-kind >> "$OUT/${card}_profile_whole_body_65536_f32_s28.txt" 2>&1 || true
+    head -45 "$OUT/${card}_profile_whole_body_65536_f32_s28.txt"
+    ;;
 ring27)
     # session 27: the ring's work alone in three layouts (instance-major, slot-major, blocks of 32 instances slot-major
     # inside), random and sorted delays, jitter 10 / 20 (mc-1dof-stability draws 0-20 ms), with the slot-major and
