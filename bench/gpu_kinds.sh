@@ -21,7 +21,7 @@
 #   run(command="bash bench/gpu_kinds.sh state25", carry=[".whl"])   # session 25: the 10^6 sweep (wall, profiled), the loop's kernels
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
-#   run(command="bash bench/gpu_kinds.sh next28", carry=[".whl"])  # the next session: ring27, then whole_body profiled after the products
+#   run(command="bash bench/gpu_kinds.sh next28", carry=[".whl", ".old_s27"])  # the next session: unrolled scans after the in-place fix, ring27, whole_body profiled
 #   run(command="bash bench/gpu_kinds.sh ring27", carry=[".whl"])  # session 27: ring writes declared unique (next to measure)
 #   run(command="bash bench/gpu_kinds.sh order27", carry=[".whl", ".old_s27", ".alt_noorder"])  # session 27: chunks sorted by delay
 #   run(command="bash bench/gpu_kinds.sh candidates26quick", carry=[".whl"])  # session 26: the least of both that decides
@@ -43,10 +43,26 @@ card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr ' ' '_')
 echo "card: $card"
 case "$1" in
 next28)
-    # for the next session with a card (~4 min after the start): (1) the ring write declared unique (ring27), (2) where
-    # the whole-body controller's time goes now that the products are contraction-major (item 2: the controller-model
-    # teleop step 0.756x raw mjx.step on an H100 in session 27), a kernel profile of whole_body alone at 65536, and
-    # every part of bench_wbc_parts beside mjx.step.
+    # for the next session with a card (~6 min after the start; carry=[".whl", ".old_s27"], built first with
+    # `mkdir -p .old_s27 && git archive fcd6239 tdpa_jax | tar -x -C .old_s27`: the tree before session 27):
+    # (1) scans unrolled: session 27 made every reader of a step's due row an input of the next write
+    #     (channel.energy_phase), so an unrolled scan no longer copies both rings every iteration (CPU HLO: 4 copies ->
+    #     0; at 2^20 they were ~35 GB an iteration, session 25's collapse). The 1-DoF loop unrolled 1 / 2 / 4 and
+    #     reverse mode unrolled, before and after: if unroll 2 or 4 now wins at 131072 and 2^20, the sweep's loop
+    #     could unroll (item 1) and optimizer.unroll = 8 may gain more (item 3);
+    # (2) the ring write declared unique (ring27); (3) where whole_body's time goes after the products (item 2).
+    for tree in "$PWD" "$PWD/.old_s27"; do
+        tag=$([ "$tree" = "$PWD" ] && echo after || echo before)
+        for unroll in 1 2 4; do
+            PYTHONPATH=/tmp/site:$tree python3 bench/bench_1dof.py --batches 131072,1048576 --steps 1000 --precision float32 \
+                --max-delay-ms 520 --jitter-ms 5 --loss 0.1 --unroll $unroll \
+                --json "$OUT/${card}_1dof_f32_unroll${unroll}_${tag}_s28.json" 2>&1 | grep -E "^batch|rror" \
+                | cut -c1-100 | sed "s/^/$tag unroll $unroll: /"
+        done
+        PYTHONPATH=/tmp/site:$tree JAX_ENABLE_X64=0 python3 bench/bench_tune.py --batch 1024 --seconds 2 --memory-batches "" \
+            --variants no-checkpoints,no-checkpoints-unroll4,no-checkpoints-unroll8,forward-mode 2>&1 \
+            | grep -E "^batch|rror" | sed "s/^/$tag tune: /"
+    done
     bash "$0" ring27
     python3 bench/bench_wbc_parts.py --batch 65536 --profile /tmp/prof \
         --json "$OUT/${card}_wbc_parts_65536_f32_s28.json" 2>&1 | grep -vi warn | cut -c1-110

@@ -1,4 +1,4 @@
-"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ...", "products: ...", "wbc: ...", "scanning: ..." and "tune: reverse ..." of session 23, "float32 E_in: ..." and "PCs: ..." of session 24, "SE(3) drift: ..." of session 25, "products: ..." of session 26, contraction-major since session 27, "tune: the SE(3) tuner ..." of session 27): apply plausible one-line mutations of the numerics and the hard
+"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ...", "products: ...", "wbc: ...", "scanning: ..." and "tune: reverse ..." of session 23, "float32 E_in: ..." and "PCs: ..." of session 24, "SE(3) drift: ..." of session 25, "products: ..." of session 26, contraction-major since session 27, "tune: the SE(3) tuner ..." and "rings: ..." of session 27): apply plausible one-line mutations of the numerics and the hard
 edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
 (the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
 on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
@@ -175,6 +175,8 @@ MUTATIONS = [
     ("tune: the SE(3) tuner unrolls forward mode", "tdpa_jax/engines/tune_se3.py", "segment if reverse else 0, unroll if reverse else 1)", "segment if reverse else 0, unroll)", ["tests/test_tune_se3.py"]),
     ("tune: the SE(3) batch loss drops unroll", "tdpa_jax/engines/tune_se3.py", "        return objective(make_slave(params), config, params, weights, segment, unroll)", "        return objective(make_slave(params), config, params, weights, segment)", ["tests/test_tune_se3.py"]),
     ("tune: the SE(3) tuner takes unroll 0", "tdpa_jax/engines/tune_se3.py", "not 1 <= unroll <= 64", "not 0 <= unroll <= 64", ["tests/test_tune_se3.py"]),
+    ("rings: the due-row readers not inputs of the next write", "tdpa_jax/core/channel.py", "    packet = jnp.where(state.held_stamp > k, held, packet)", "    packet = packet", ["tests/test_teleop.py::test_each_step_writes_the_rings_in_place_unrolled_or_not"]),
+    ("rings: the held packet written", "tdpa_jax/core/channel.py", "    packet = jnp.where(state.held_stamp > k, held, packet)", "    packet = jnp.where(state.held_stamp < k, held, packet)", ["tests/test_channel.py", "tests/test_teleop.py"]),
     ("tune: reverse mode's unroll not applied", "tdpa_jax/engines/tune.py", "        training_unroll = spec.optimizer.unroll if self.gradient_mode == \"reverse\" else 1", "        training_unroll = 1", ["tests/test_tune.py::test_a_reverse_mode_tuning_checkpoints_and_segment_zero_keeps_every_step"]),
 ]
 

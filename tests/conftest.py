@@ -56,3 +56,14 @@ def as_float32(tree):
     import jax.numpy as jnp
 
     return jax.tree_util.tree_map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, tree)
+
+
+def scan_unrolls(jaxpr):
+    """The ``unroll`` of every scan in a jaxpr, nested ones included."""
+    from jax.extend.core import jaxprs_in_params
+
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "scan":
+            yield eqn.params["unroll"]
+        for sub in jaxprs_in_params(eqn.params):
+            yield from scan_unrolls(sub)

@@ -9,7 +9,7 @@ from tdpa_jax import kinds
 from tdpa_jax.kinds import scenario
 from tdpa_jax.loops import teleop
 
-from conftest import as_float32
+from conftest import as_float32, scan_unrolls
 
 rng = np.random.default_rng(7)
 SEEDED_DRAWS = 2400  # scenario i of test_float32_pcs_act_where_float64_ones_do draws from default_rng(2400 + i)
@@ -184,6 +184,43 @@ def test_deterministic_channel_path_is_the_random_path_without_draws():
 
     sweep = load_sweep("mc-1dof-stability")
     assert sweep_loop_config(sweep, sweep_study(sweep)).random_channel  # the base is lossless, the sweep is not
+
+
+def _copies_in_loop_bodies(compiled_text: str, shape) -> int:
+    """The copy instructions with a result of ``shape`` in the while-loop bodies of a compiled program's HLO."""
+    import re
+
+    computations, name = {}, None
+    for line in compiled_text.splitlines():
+        if line and not line.startswith(" ") and line.rstrip().endswith("{"):
+            name = line.split()[1] if line.startswith("ENTRY") else line.split()[0]
+        elif name is not None:
+            computations.setdefault(name, []).append(line)
+    bodies = set(re.findall(r"body=(%[\w.\-]+)", compiled_text))
+    pattern = re.compile(r"= [a-z0-9]+\[" + ",".join(map(str, shape)) + r"\]\{[0-9,]*\} copy\(")
+    return sum(bool(pattern.search(line)) for body in bodies for line in computations.get(body, []))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("unroll", [1, 2])
+def test_each_step_writes_the_rings_in_place_unrolled_or_not(monkeypatch, unroll):
+    """The loop body holds no copy of a channel's ring buffer, also with every scan unrolled 2 steps an iteration
+    (as bench_1dof.py --unroll). Unrolled, XLA fused one step's due-row read into the next step's consumers and
+    copied both rings every iteration: 4 copies of 8.7 GB a ring at 2^20 (bench/RESULTS.md, session 27);
+    ``channel.energy_phase`` makes those reads inputs of the next write."""
+    draws = np.random.default_rng(27)  # not the module's generator: the later tests keep their cases
+    study = _study([_random_case(i, 1, draws) for i in range(3)])
+    params, axes = scenario.study_params(study)
+    cfg = scenario.loop_config(study, steps=50 + unroll)  # its own static config: jit traces it anew, unrolled
+    state = jax.eval_shape(lambda p: jax.vmap(lambda q: teleop.init(cfg, q), in_axes=(axes,))(p), params)
+    shapes = {state.forward.ring.shape, state.backward.ring.shape}
+    plain = jax.lax.scan
+    monkeypatch.setattr(jax.lax, "scan", lambda *a, **k: plain(*a, **{**k, "unroll": unroll}))
+    traced = teleop.batched_rollout.trace(cfg, params, axes)
+    assert unroll in set(scan_unrolls(traced.jaxpr.jaxpr))  # the rollout's scan was traced unrolled
+    text = traced.lower().compile().as_text()
+    for shape in shapes:
+        assert _copies_in_loop_bodies(text, shape) == 0, shape
 
 
 @pytest.mark.slow

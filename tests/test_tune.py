@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import run_cli, scan_unrolls
 from tdpa_jax.io import config
 from tdpa_jax.engines import tune
 
@@ -318,17 +318,6 @@ def test_quick_runs_a_smaller_variant_of_every_builtin_and_is_refused_without_on
     tune.parse_tune(raw, ROOT)  # without --quick the config is fine
 
 
-def _scan_unrolls(jaxpr):
-    """The ``unroll`` of every scan in a jaxpr, nested ones included."""
-    from jax.extend.core import jaxprs_in_params
-
-    for eqn in jaxpr.eqns:
-        if eqn.primitive.name == "scan":
-            yield eqn.params["unroll"]
-        for sub in jaxprs_in_params(eqn.params):
-            yield from _scan_unrolls(sub)
-
-
 def test_a_reverse_mode_tuning_checkpoints_and_segment_zero_keeps_every_step():
     """``optimizer.segment``: by default reverse mode checkpoints (scratch memory well below a scan that keeps
     every step's residuals), 0 keeps them all; ``optimizer.unroll`` unrolls the scan (its steps a loop
@@ -340,7 +329,7 @@ def test_a_reverse_mode_tuning_checkpoints_and_segment_zero_keeps_every_step():
         prob = tune.Problem(spec, train, holdout)
         theta = tune._strongly_typed({k: jnp.asarray(v) for k, v in tune.to_unconstrained(spec.tune).items()})
         traced = prob._value_and_grad.trace(theta, prob.train_params)
-        scans = list(_scan_unrolls(traced.jaxpr.jaxpr))
+        scans = list(scan_unrolls(traced.jaxpr.jaxpr))
         program = traced.lower().compile()
         return program.memory_analysis().temp_size_in_bytes, program(theta, prob.train_params)[1], scans
 

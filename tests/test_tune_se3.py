@@ -60,13 +60,13 @@ def test_reverse_mode_alone_gets_the_callers_segment_and_unroll(monkeypatch, gra
 def test_the_batch_loss_unrolls_its_scan_as_asked():
     """``batch_loss_fn(..., unroll=4)`` traces the SE(3) loop's scan with unroll 4 (traced, not compiled)."""
     import jax
-    from test_tune import _scan_unrolls
+    from conftest import scan_unrolls
 
     groups, make_slave = tune_se3.study_problem(kinds.resolve_study("ch3-6dof-hug"))
     indices, params, in_axes, config = next(iter(groups.values()))
     config, batch = config._replace(steps=4), len(indices)
     theta = tune_se3.to_unconstrained({"k_R": 0.02, "K_T": 0.02})
-    unrolls = {u: set(_scan_unrolls(jax.make_jaxpr(tune_se3.batch_loss_fn(make_slave, config, in_axes, batch,
+    unrolls = {u: set(scan_unrolls(jax.make_jaxpr(tune_se3.batch_loss_fn(make_slave, config, in_axes, batch,
                                                                             segment=0, unroll=u))(theta, params).jaxpr))
                for u in (1, 4)}
     assert 4 in unrolls[4] and 4 not in unrolls[1], unrolls

@@ -151,6 +151,12 @@ def energy_phase(state: ChannelState, pending: Pending, energy, k):
     (sample, the sender's E_in ``energy``, stamp k) goes into the ring. Returns (state, held energy)."""
     held_energy = jnp.where(pending.direct, energy, jnp.where(pending.fresh, pending.ring_energy, state.held_energy))
     packet = jnp.concatenate([pending.sample, energy, jnp.asarray(k, energy.dtype)[None]])
+    # Never taken (a held packet was sent at k or before), but it makes every value read from the due row (the
+    # held sample, stamp and energy) an input of this write, so XLA orders those reads before it and writes the
+    # ring in place. Without it, a scan unrolled U steps an iteration fused step k's due-row read into step
+    # k + 1's consumers and copied both rings every iteration (8.7 GB a ring at 2^20: bench/RESULTS.md, session 27).
+    held = jnp.concatenate([state.held_sample, held_energy, state.held_stamp.astype(energy.dtype)[None]])
+    packet = jnp.where(state.held_stamp > k, held, packet)
     ring = state.ring.at[pending.slot].set(packet, mode="drop")  # slot N (lost): no write
     # the row due next step is read after this write: reading a ring before writing it in the same
     # step made XLA:CPU copy the whole ring every step (20x slower); a packet sent at k + 1 can only
