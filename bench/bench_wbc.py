@@ -19,6 +19,9 @@ parser.add_argument("--plants", default="mujoco,controller-model")
 parser.add_argument("--batches", default="1,1024,4096,16384")
 parser.add_argument("--steps", type=int, default=1000)
 parser.add_argument("--precision", choices=["float32", "float64"], default="float32")
+parser.add_argument("--linalg-elementwise", action="store_true",
+                    help="session 28's candidate: whole_body's Cholesky factorisations and triangular solves unrolled "
+                         "off the CPU too (products.dots_as_products_off_cpu(..., linalg=True))")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
@@ -29,6 +32,12 @@ import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from tdpa_jax import kinds  # noqa: E402
+from tdpa_jax.core import products  # noqa: E402
+
+if args.linalg_elementwise:  # read by wbc.whole_body while it is traced
+    import functools
+
+    products.dots_as_products_off_cpu = functools.partial(products.dots_as_products_off_cpu, linalg=True)
 from tdpa_jax.slaves.sam import physics, simulate, teleop  # noqa: E402
 from tdpa_jax.kinds import sam_teleop_study, sam_wbc_study  # noqa: E402
 
@@ -104,7 +113,8 @@ for batch in [int(b) for b in args.batches.split(",")]:
     rows.append(row)
     print(line, flush=True)
     info = {"device": str(jax.devices()[0]), "backend": jax.default_backend(), "jax": jax.__version__,
-            "precision": args.precision, "loop": args.loop, "plants": plants, "rows": rows}
+            "precision": args.precision, "loop": args.loop, "plants": plants,
+            "linalg_elementwise": args.linalg_elementwise, "rows": rows}
     if args.json:  # after every batch, so a run cut short keeps what it measured
         with open(args.json, "w") as f:
             json.dump(info, f, indent=2)

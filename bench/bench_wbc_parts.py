@@ -6,7 +6,8 @@ Jacobian from MJX (``plant.mjx_dynamics``, before session 17 ``plant.dynamics``)
 (``plant.dynamics``, where the checkout has it); ``wbc.whole_body``. Before/after a change: run it from each checkout in turn on
 the same quiet machine (``PYTHONPATH=<old checkout> python bench/bench_wbc_parts.py``), as bench/RESULTS.md does.
 
-    python bench/bench_wbc_parts.py [--batch 1024] [--precision float32|float64] [--fusion on|off] [--parts a,b] [--json OUT]
+    python bench/bench_wbc_parts.py [--batch 1024] [--precision float32|float64] [--fusion on|off] [--parts a,b]
+             [--dots-as-products] [--linalg-elementwise] [--json OUT]
 """
 import argparse
 import collections
@@ -25,6 +26,9 @@ parser.add_argument("--parts", default=None, help="comma-separated names (or par
 parser.add_argument("--dots-as-products", action="store_true",
                     help="also time rigid_tree's dynamics and whole_body with every dot_general as multiply + sum "
                          "(tdpa_jax.core.products), and print each part's kernels by kind")
+parser.add_argument("--linalg-elementwise", action="store_true",
+                    help="also time whole_body with its products as multiply + sum and its Cholesky factorisations and "
+                         "triangular solves unrolled (tdpa_jax.core.products.with_elementwise_linalg; session 28's candidate)")
 parser.add_argument("--profile", default=None, help="trace one call of each part into DIR/<part> (perfetto_trace.json.gz, "
                     "for bench/profile_summary.py)")
 parser.add_argument("--json", default=None)
@@ -99,12 +103,19 @@ parts = {"mjx.step": raw_step, "position pass + full M": position_and_m, "dynami
 if hasattr(plant, "mjx_dynamics"):  # a checkout with rigid_tree
     parts["dynamics (rigid_tree)"] = tree_dynamics
 parts["wbc.whole_body"] = whole_body
+REWRITES = {", dots as products": "with_dots_as_products", ", linalg elementwise": "with_elementwise_linalg"}
 if args.dots_as_products:
     from tdpa_jax.core.products import with_dots_as_products
 
     for name in ("dynamics (rigid_tree)", "wbc.whole_body"):
         if name in parts:
             parts[name + ", dots as products"] = with_dots_as_products(parts[name])
+if args.linalg_elementwise:
+    from tdpa_jax.core.products import with_elementwise_linalg
+
+    # whole_body as written (its own switch would lower the GPU's products around it), every rewrite applied
+    parts["wbc.whole_body, linalg elementwise"] = with_elementwise_linalg(
+        lambda q, qd: wbc._whole_body(mx, sites, q, qd, None, wbc.MANIPULABILITY_JOINT))
 if args.parts:
     parts = {name: fn for name, fn in parts.items() if name == "mjx.step" or any(key in name for key in args.parts.split(","))}
 
@@ -132,11 +143,11 @@ for name, fn in parts.items():
         with jax.profiler.trace(os.path.join(args.profile, re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")),
                                 create_perfetto_trace=True):
             jax.block_until_ready(compiled(*fn_args))
-    if args.dots_as_products:
-        if name.endswith(", dots as products"):  # the same outputs as the part it rewrites
-            reference = jax.block_until_ready(jax.jit(jax.vmap(parts[name[:-len(", dots as products")]]))(*fn_args))
-            rows[-1]["max_abs_difference"] = max(float(jnp.max(jnp.abs(a - b))) for a, b in
-                                                 zip(jax.tree.leaves(reference), jax.tree.leaves(out)))
+    suffix = next((s for s in REWRITES if name.endswith(s)), None)
+    if suffix is not None:  # the same outputs as the part it rewrites
+        reference = jax.block_until_ready(jax.jit(jax.vmap(parts[name[:-len(suffix)]]))(*fn_args))
+        rows[-1]["max_abs_difference"] = max(float(jnp.max(jnp.abs(a - b))) for a, b in
+                                             zip(jax.tree.leaves(reference), jax.tree.leaves(out)))
     print(f"{name:42s} {rate:10.3e}/s  x{rate / raw_rate:6.2f} of mjx.step  (compile {compile_s:5.1f} s)",
           {k: rows[-1][k] for k in ("kernels", "max_abs_difference") if k in rows[-1]}, flush=True)
 

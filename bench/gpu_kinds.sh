@@ -21,6 +21,7 @@
 #   run(command="bash bench/gpu_kinds.sh state25", carry=[".whl"])   # session 25: the 10^6 sweep (wall, profiled), the loop's kernels
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
+#   run(command="bash bench/gpu_kinds.sh linalg28", carry=[".whl"])  # session 28's candidate: whole_body's factorisations unrolled (~5 min)
 #   run(command="bash bench/gpu_kinds.sh next28", carry=[".whl", ".old_s27"])  # the next session: unrolled scans after the in-place fix, ring27, whole_body profiled
 #   run(command="bash bench/gpu_kinds.sh ring27", carry=[".whl"])  # session 27: ring writes declared unique (next to measure)
 #   run(command="bash bench/gpu_kinds.sh order27", carry=[".whl", ".old_s27", ".alt_noorder"])  # session 27: chunks sorted by delay
@@ -42,6 +43,24 @@ mkdir -p "$OUT"
 card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr ' ' '_')
 echo "card: $card"
 case "$1" in
+linalg28)
+    # session 28 (item 2): whole_body's four Cholesky factorisations and ten triangular solves unrolled into
+    # elementwise recurrences (core.products.with_elementwise_linalg) beside the products, against the main's GPU
+    # program (products only; cuSOLVER potrf + cuBLAS trsm were ~27 % of whole_body on an H100, session 23). The
+    # part alone, then the controller-model teleop step without and with it (one tree, one warm machine:
+    # bench_wbc.py --linalg-elementwise turns it on for whole_body). If the step gains, adopt it as
+    # wbc.whole_body's products.dots_as_products_off_cpu(terms, linalg=True).
+    python3 bench/bench_wbc_parts.py --batch 65536 --parts whole_body --linalg-elementwise \
+        --json "$OUT/${card}_wbc_parts_65536_f32_linalg_s28.json" 2>&1 | grep -vi warn | cut -c1-160
+    for round in 1 2; do
+        for variant in main linalg; do
+            flag=$([ $variant = linalg ] && echo --linalg-elementwise || true)
+            python3 bench/bench_wbc.py --loop teleop --plants controller-model --batches 16384,65536 --steps 200 \
+                --precision float32 $flag --json "$OUT/${card}_teleop_cm_f32_${variant}_${round}_s28.json" 2>&1 \
+                | grep -E "^batch|rror" | cut -c1-220 | sed "s/^/$variant $round: /"
+        done
+    done
+    ;;
 next28)
     # for the next session with a card (~6 min after the start; carry=[".whl", ".old_s27"], built first with
     # `mkdir -p .old_s27 && git archive fcd6239 tdpa_jax | tar -x -C .old_s27`: the tree before session 27):

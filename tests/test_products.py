@@ -1,5 +1,6 @@
 """``core.products``: a dot_general as multiply + sum gives lax.dot_general's values for every layout of
-batch, free and contracting dimensions, and composes with vmap, jvp and grad."""
+batch, free and contracting dimensions, the unrolled Cholesky and triangular solves give lax.linalg's for every
+option, and the rewrites compose with vmap, jvp and grad."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,6 +28,14 @@ def dot_generals(jaxpr) -> int:
 
     return sum((e.primitive.name == "dot_general") + sum(dot_generals(j) for j in jaxprs_in_params(e.params))
                for e in jaxpr.eqns)
+
+
+def names(jaxpr) -> set[str]:
+    """The primitives in ``jaxpr`` and every jaxpr nested in it."""
+    from jax.extend.core import jaxprs_in_params
+
+    return {e.primitive.name for e in jaxpr.eqns} | {n for e in jaxpr.eqns for j in jaxprs_in_params(e.params)
+                                                     for n in names(j)}
 
 
 @pytest.mark.parametrize("lhs_shape, rhs_shape, dims", LAYOUTS)
@@ -58,3 +67,85 @@ def test_a_rewritten_function_under_jit_vmap_and_grad():
     # closing over a traced value (a batched model field in the library's use)
     closed = jax.vmap(lambda A, x: products.with_dots_as_products(lambda x: A @ x)(x))(A, x)
     np.testing.assert_allclose(closed, jnp.einsum("bij,bj->bi", A, x), rtol=1e-12)
+
+
+def spd_with_garbage_above(rng, shape):
+    """Symmetric positive definite matrices (..., n, n) whose strict upper triangle is overwritten with noise:
+    a Cholesky that reads only the lower triangle (as lax's does) must not see it."""
+    n = shape[-1]
+    G = rng.normal(size=shape)
+    A = G @ np.swapaxes(G, -1, -2) + n * np.eye(n)
+    return np.where(np.triu(np.ones((n, n)), 1) > 0, rng.normal(size=shape), A), A
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (6, 6), (13, 13), (2, 3, 7, 7)])
+def test_elementwise_cholesky_is_lax_cholesky(shape):
+    rng = np.random.default_rng(shape[-1])
+    A_stored, A = spd_with_garbage_above(rng, shape)
+    expected = jax.lax.linalg.cholesky(jnp.asarray(A_stored), symmetrize_input=False)
+    got = products.cholesky_elementwise(jnp.asarray(A_stored))
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got @ np.swapaxes(got, -1, -2), A, rtol=1e-12, atol=1e-12)
+    assert np.all(np.triu(np.asarray(got)[..., :, :], 1) == 0)
+    indefinite = A.copy()
+    indefinite[..., -1, -1] = -1.0
+    assert not np.all(np.isfinite(products.cholesky_elementwise(jnp.asarray(indefinite))))  # as lax: NaN, no error
+
+
+@pytest.mark.parametrize("left_side", [True, False])
+@pytest.mark.parametrize("lower", [True, False])
+@pytest.mark.parametrize("transpose_a", [True, False])
+@pytest.mark.parametrize("unit_diagonal", [True, False])
+def test_elementwise_triangular_solve_is_lax_triangular_solve(left_side, lower, transpose_a, unit_diagonal):
+    rng = np.random.default_rng(7)
+    n, k = 7, 3
+    a = rng.normal(size=(2, n, n)) + 4 * np.eye(n)  # both triangles filled: only `lower`'s may be read
+    b = rng.normal(size=(2, n, k) if left_side else (2, k, n))
+    options = dict(left_side=left_side, lower=lower, transpose_a=transpose_a, unit_diagonal=unit_diagonal)
+    expected = jax.lax.linalg.triangular_solve(jnp.asarray(a), jnp.asarray(b), **options)
+    got = products.triangular_solve_elementwise(jnp.asarray(a), jnp.asarray(b), **options)
+    np.testing.assert_allclose(got, expected, rtol=1e-11, atol=1e-12)
+
+
+def test_linalg_rewrite_leaves_no_factorisation_and_keeps_values_and_gradients():
+    rng = np.random.default_rng(5)
+    A, x = jnp.asarray(rng.normal(size=(4, 5, 5))), jnp.asarray(rng.normal(size=(4, 5, 2)))
+
+    def f(A, x):  # cho_factor / cho_solve (a cholesky and two triangular solves inside nested jits) and products
+        factor = jax.scipy.linalg.cho_factor(A @ A.T + 5 * jnp.eye(5))
+        return jnp.sum(jax.scipy.linalg.cho_solve(factor, x) * x) + jnp.sum(jnp.diagonal(factor[0]))
+
+    g = products.with_elementwise_linalg(f)
+    assert {"cholesky", "triangular_solve"} <= names(jax.make_jaxpr(f)(A[0], x[0]).jaxpr)
+    assert not {"cholesky", "triangular_solve", "dot_general"} & names(jax.make_jaxpr(g)(A[0], x[0]).jaxpr)
+    loss = lambda fn: lambda A: jnp.sum(jax.vmap(fn)(A, x))
+    value_and_grad = lambda fn: jax.jit(jax.value_and_grad(loss(fn)))(A)  # jitted: eager, the unrolled graph is slow
+    (value, grad), (value_ref, grad_ref) = value_and_grad(g), value_and_grad(f)
+    np.testing.assert_allclose(value, value_ref, rtol=1e-12)
+    np.testing.assert_allclose(grad, grad_ref, rtol=1e-10, atol=1e-12)
+
+
+def test_cholesky_rule_symmetrizes_where_the_primitive_asks():
+    """A cholesky primitive that symmetrizes its input itself (as lax's can) gets the same from the rule."""
+    rng = np.random.default_rng(11)
+    _, A = spd_with_garbage_above(rng, (6, 6))
+    skewed = jnp.asarray(A + 0.1 * rng.normal(size=(6, 6)))
+    (got,) = products._cholesky_rule([skewed], {"symmetrize_input": True})
+    np.testing.assert_allclose(got, jax.lax.linalg.cholesky(skewed, symmetrize_input=True), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("linalg", [False, True])
+def test_the_platform_switch_rewrites_only_the_non_cpu_branch(linalg):
+    """``dots_as_products_off_cpu``: one branch (the CPU's) as written, the other with the dots rewritten, and
+    with ``linalg`` the factorisations and triangular solves too."""
+    def f(A, x):
+        return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A @ A.T + 5 * jnp.eye(5)), x)
+
+    A, x = jnp.eye(5), jnp.ones(5)
+    switched = jax.make_jaxpr(products.dots_as_products_off_cpu(f, linalg=linalg))(A, x).jaxpr
+    (cond,) = [e for e in switched.eqns if e.primitive.name == "cond"]
+    branches = sorted((names(b.jaxpr) for b in cond.params["branches"]), key=lambda n: "dot_general" in n)
+    rewritten, as_written = branches
+    assert {"dot_general", "cholesky", "triangular_solve"} <= as_written
+    assert "dot_general" not in rewritten
+    assert bool({"cholesky", "triangular_solve"} & rewritten) is not linalg

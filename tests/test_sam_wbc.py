@@ -132,22 +132,47 @@ def test_whole_body_terms_match_the_c_api_construction(sam):
         np.testing.assert_allclose(wb.manipulability_gradient, fd, rtol=1e-6, atol=1e-8)
 
 
-def test_the_gpu_programs_products_give_the_same_whole_body_terms(sam):
+@pytest.fixture(scope="module")
+def cpu_whole_body_terms(sam):
+    """(q, qd, whole_body as written, its value and tangent along (qd, q) from the CPU's program), shared."""
+    model, mx, sites, _ = sam
+    q, qd = random_state(model, np.random.default_rng(3))
+    plain = lambda q, qd: wbc._whole_body(mx, sites, q, qd, None, wbc.MANIPULABILITY_JOINT)
+    return q, qd, plain, jax.jvp(jax.jit(plain), (q, qd), (qd, q))
+
+
+def assert_same_terms(got, ref):
+    for r, g in zip(jax.tree.leaves(ref), jax.tree.leaves(got)):
+        np.testing.assert_allclose(g, r, rtol=1e-11, atol=1e-11 * (1 + np.abs(r).max()))
+
+
+def test_the_gpu_programs_products_give_the_same_whole_body_terms(sam, cpu_whole_body_terms):
     """What a GPU lowers (every dot_general as multiply + sum, ``core.products``), evaluated here: the same
     terms and the same tangents as the CPU's program, to float64 rounding."""
     from tdpa_jax.core import products
 
-    model, mx, sites, whole_body = sam
-    q, qd = random_state(model, np.random.default_rng(3))
-    plain = lambda q, qd: wbc._whole_body(mx, sites, q, qd, None, wbc.MANIPULABILITY_JOINT)
+    whole_body = sam[3]
+    q, qd, plain, reference = cpu_whole_body_terms
     rewritten = products.with_dots_as_products(plain)
     assert not any(e.primitive.name == "dot_general" for e in jax.make_jaxpr(rewritten)(q, qd).jaxpr.eqns)
-    (value, tangent), (value_p, tangent_p) = (jax.jvp(jax.jit(f), (q, qd), (qd, q)) for f in (plain, rewritten))
-    for ref, got in zip(jax.tree.leaves((value, tangent)), jax.tree.leaves((value_p, tangent_p))):
-        np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-11 * (1 + np.abs(ref).max()))
+    assert_same_terms(jax.jvp(jax.jit(rewritten), (q, qd), (qd, q)), reference)
     cpu = jax.tree.map(np.asarray, whole_body(q, qd))  # the platform switch lowers the CPU's program here
     for ref, got in zip(jax.tree.leaves(jax.jit(plain)(q, qd)), jax.tree.leaves(cpu)):
         np.testing.assert_array_equal(got, ref)
+
+
+def test_unrolled_factorisations_give_the_same_whole_body_terms(cpu_whole_body_terms):
+    """Session 28's GPU candidate (``products.with_elementwise_linalg``: the products as above, and the four
+    Cholesky factorisations and ten triangular solves unrolled), evaluated here: the same terms as the CPU's
+    program, to float64 rounding (values only: their derivatives are jax's of the same jnp code, checked in
+    test_products)."""
+    from tdpa_jax.core import products
+
+    q, qd, plain, (value, _) = cpu_whole_body_terms
+    rewritten = products.with_elementwise_linalg(plain)
+    left = {e.primitive.name for e in jax.make_jaxpr(rewritten)(q, qd).jaxpr.eqns}
+    assert not left & {"dot_general", "cholesky", "triangular_solve"}
+    assert_same_terms(jax.jit(rewritten)(q, qd), value)
 
 
 def test_nullspace_basis_dot_is_the_basis_derivative():

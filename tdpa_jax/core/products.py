@@ -14,6 +14,11 @@ not from the process's default device).
 ``with_dots_as_products(f)`` evaluates ``f``'s jaxpr with every ``dot_general`` as multiply + sum (nested jit
 calls included; other higher-order primitives, custom derivative rules among them, are bound as they are,
 their dots left as dots); it composes with jit, vmap, jvp and grad like any jax function.
+``with_elementwise_linalg(f)`` rewrites also the small factorisations and solves (``cholesky``,
+``triangular_solve``) as unrolled elementwise recurrences (``cholesky_elementwise``,
+``triangular_solve_elementwise``): on a GPU they are batched cuSOLVER / cuBLAS kernels that fuse with
+nothing (a quarter of ``wbc.whole_body``'s time on an H100, bench/RESULTS.md session 23); unrolled, they are
+elementwise work over the batch like the products. A candidate until measured on a card (session 28).
 """
 import jax
 import jax.numpy as jnp
@@ -40,7 +45,67 @@ def dot_as_product(lhs, rhs, dimension_numbers, preferred_element_type=None, **_
     return out.astype(preferred_element_type) if preferred_element_type is not None else out
 
 
-def _eval(jaxpr, consts, *args):
+def cholesky_elementwise(a):
+    """The lower Cholesky factor L of a symmetric positive definite ``a`` (..., n, n), L L^T = a, as
+    ``lax.linalg.cholesky`` computes it (from a's lower triangle; NaN where a is not positive definite), written
+    out entry by entry (the Cholesky-Banachiewicz recurrence, n^3/6 multiply-adds, unrolled for a small static
+    n): under vmap every entry is an elementwise operation over the batch."""
+    n = a.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            s = a[..., i, j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k]
+            L[i][j] = jnp.sqrt(s) if i == j else s / L[j][j]
+    zero = jnp.zeros_like(a[..., 0, 0])
+    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)], axis=-1) for i in range(n)], axis=-2)
+
+
+def triangular_solve_elementwise(a, b, left_side=False, lower=False, transpose_a=False, conjugate_a=False,
+                                 unit_diagonal=False):
+    """``lax.linalg.triangular_solve``'s x (its arguments and conventions: op(a) x = b for ``left_side``,
+    x op(a) = b otherwise, op(a) = a^T (conjugated if ``conjugate_a``) for ``transpose_a``; only a's triangle
+    ``lower`` is read), written out as forward or back substitution row by row (unrolled for a small static n):
+    each row of x is an elementwise combination of b's row and the rows solved before it."""
+    if not left_side:  # x op(a) = b  <=>  op(a)^T x^T = b^T
+        swap = lambda m: jnp.swapaxes(m, -1, -2)
+        return swap(triangular_solve_elementwise(a, swap(b), True, lower, not transpose_a, conjugate_a, unit_diagonal))
+    if conjugate_a:
+        a = jnp.conj(a)
+    n = a.shape[-1]
+    entry = (lambda i, j: a[..., j, i, None]) if transpose_a else (lambda i, j: a[..., i, j, None])
+    forward = lower != transpose_a  # op(a) is lower triangular
+    order = range(n) if forward else range(n - 1, -1, -1)
+    x = [None] * n
+    for i in order:
+        row = b[..., i, :]
+        for j in (range(i) if forward else range(i + 1, n)):
+            row = row - entry(i, j) * x[j]
+        x[i] = row if unit_diagonal else row / entry(i, i)
+    return jnp.stack(x, axis=-2)
+
+
+def _dot_rule(invals, params):
+    return [dot_as_product(*invals, **params)]
+
+
+def _cholesky_rule(invals, params):
+    (a,) = invals
+    if params.get("symmetrize_input", False):
+        a = 0.5 * (a + jnp.conj(jnp.swapaxes(a, -1, -2)))
+    return [cholesky_elementwise(a)]
+
+
+def _triangular_solve_rule(invals, params):
+    return [triangular_solve_elementwise(*invals, **params)]
+
+
+DOTS = {"dot_general": _dot_rule}  # primitive name -> rule(input values, params) -> output values
+LINALG = {**DOTS, "cholesky": _cholesky_rule, "triangular_solve": _triangular_solve_rule}
+
+
+def _eval(jaxpr, consts, *args, rules=DOTS):
     env = {}
     read = lambda v: v.val if isinstance(v, jex_core.Literal) else env[v]
     for var, val in zip(jaxpr.constvars, consts):
@@ -50,11 +115,11 @@ def _eval(jaxpr, consts, *args):
     for eqn in jaxpr.eqns:
         invals = [read(v) for v in eqn.invars]
         name = eqn.primitive.name
-        if name == "dot_general":
-            outs = [dot_as_product(*invals, **eqn.params)]
+        if name in rules:
+            outs = rules[name](invals, eqn.params)
         elif name in ("pjit", "jit", "closed_call", "core_call"):
             inner = eqn.params.get("jaxpr") or eqn.params.get("call_jaxpr")
-            outs = _eval(inner.jaxpr, inner.consts, *invals)
+            outs = _eval(inner.jaxpr, inner.consts, *invals, rules=rules)
         else:  # custom derivative rules too: bound as they are, so their rules stay (their dots are left as dots)
             bound = eqn.primitive.get_bind_params(eqn.params)  # (subfuns, params) in some jax versions, params in others
             subfuns, params = bound if isinstance(bound, tuple) else ((), bound)
@@ -71,9 +136,9 @@ def _traced(f, args):
     return closed, jax.tree_util.tree_structure(out_shape)
 
 
-def _as_products(closed, tree):
-    """The function of a traced ``closed`` jaxpr (outputs in ``tree``) with its dot_generals as products."""
-    return lambda *args: jax.tree_util.tree_unflatten(tree, _eval(closed.jaxpr, closed.consts, *args))
+def _as_products(closed, tree, rules=DOTS):
+    """The function of a traced ``closed`` jaxpr (outputs in ``tree``) with the primitives of ``rules`` rewritten."""
+    return lambda *args: jax.tree_util.tree_unflatten(tree, _eval(closed.jaxpr, closed.consts, *args, rules=rules))
 
 
 def with_dots_as_products(f):
@@ -82,12 +147,20 @@ def with_dots_as_products(f):
     return lambda *args: _as_products(*_traced(f, args))(*args)
 
 
-def dots_as_products_off_cpu(f):
-    """``f`` as it is where the program is lowered for a CPU, ``with_dots_as_products(f)`` elsewhere (GPU).
-    ``f`` is traced once and both branches evaluate its jaxpr. The switch still costs tracing: the vmapped
-    ``wbc.whole_body`` lowers in 2.3 s on the 2-core CPU against 1.0 s unswitched (2.4 s tracing f per branch)."""
+def with_elementwise_linalg(f):
+    """``with_dots_as_products(f)`` with also every Cholesky factorisation and triangular solve unrolled
+    (``cholesky_elementwise``, ``triangular_solve_elementwise``): the same values up to rounding."""
+    return lambda *args: _as_products(*_traced(f, args), rules=LINALG)(*args)
+
+
+def dots_as_products_off_cpu(f, linalg: bool = False):
+    """``f`` as it is where the program is lowered for a CPU, ``with_dots_as_products(f)`` elsewhere (GPU;
+    ``with_elementwise_linalg(f)`` with ``linalg``). ``f`` is traced once and both branches evaluate its jaxpr.
+    The switch still costs tracing: the vmapped ``wbc.whole_body`` lowers in 2.3 s on the 2-core CPU against
+    1.0 s unswitched (2.4 s tracing f per branch)."""
     def switched(*args):
         closed, tree = _traced(f, args)
         as_written = lambda *a: jax.tree_util.tree_unflatten(tree, jex_core.jaxpr_as_fun(closed)(*a))
-        return jax.lax.platform_dependent(*args, cpu=as_written, default=_as_products(closed, tree))
+        return jax.lax.platform_dependent(*args, cpu=as_written,
+                                          default=_as_products(closed, tree, LINALG if linalg else DOTS))
     return switched
