@@ -55,7 +55,7 @@ linalg28)
     for round in 1 2; do
         for variant in main linalg; do
             flag=$([ $variant = linalg ] && echo --linalg-elementwise || true)
-            python3 bench/bench_wbc.py --loop teleop --plants controller-model --batches 16384,65536 --steps 200 \
+            python3 bench/bench_wbc.py --loop teleop --plants controller-model --batches 65536 --steps 200 \
                 --precision float32 $flag --json "$OUT/${card}_teleop_cm_f32_${variant}_${round}_s28.json" 2>&1 \
                 | grep -E "^batch|rror" | cut -c1-220 | sed "s/^/$variant $round: /"
         done
