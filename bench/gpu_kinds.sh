@@ -22,6 +22,7 @@
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
 #   run(command="bash bench/gpu_kinds.sh linalg28", carry=[".whl"])  # session 28's candidate: whole_body's factorisations unrolled (~5 min)
+#   run(command="bash bench/gpu_kinds.sh sweep28", carry=[".whl"])  # session 28: the 10^6 command with its scans unrolled 1 / 2 (~3 min)
 #   run(command="bash bench/gpu_kinds.sh next28", carry=[".whl", ".old_s27"])  # the next session: unrolled scans after the in-place fix, ring27, whole_body profiled
 #   run(command="bash bench/gpu_kinds.sh ring27", carry=[".whl"])  # session 27: ring writes declared unique (next to measure)
 #   run(command="bash bench/gpu_kinds.sh order27", carry=[".whl", ".old_s27", ".alt_noorder"])  # session 27: chunks sorted by delay
@@ -60,6 +61,37 @@ linalg28)
                 | grep -E "^batch|rror" | cut -c1-220 | sed "s/^/$variant $round: /"
         done
     done
+    ;;
+sweep28)
+    # session 28 (item 1): the 10^6-scenario command itself with every lax.scan unrolled (bench/experiments/
+    # sweep_unrolled.py; since session 27 an unrolled loop no longer copies its rings), each unroll with its own
+    # compilation cache, cold then warm; then how far the results moved (on the CPU, unroll 2 changed float32
+    # metrics beyond 1e-3 relative in up to 2 % of the scenarios, most near 0, and no verdict).
+    root=$PWD
+    for unroll in 1 2; do
+        cache=$(mktemp -d)
+        for run in cold warm; do
+            rm -rf /tmp/mc_u$unroll; start=$(date +%s.%N)
+            (cd /tmp && XDG_CACHE_HOME=$cache python3 "$root/bench/experiments/sweep_unrolled.py" \
+                $unroll sweep mc-1dof-stability --out /tmp/mc_u$unroll --precision float32 --no-progress \
+                --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10 | tail -1)
+            wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
+            echo "unroll $unroll $run: wall $wall s"
+            python3 -c "import json,sys; d=json.load(open('/tmp/mc_u$unroll/summary.json')); d['timing']['wall_s']=$wall; \
+                json.dump(d, open('$OUT/${card}_mc_1dof_1e6_unroll${unroll}_${run}_s28.json','w'), indent=1); \
+                print({k: d['timing'][k] for k in ('run_s', 'compile_s', 'trace_cache', 'instance_steps_per_s')})"
+        done
+    done
+    python3 - <<'PYEOF' | tee "$OUT/${card}_mc_1dof_1e6_unroll_compare_s28.txt"
+import numpy as np, pandas as pd
+a, b = (pd.read_parquet(f"/tmp/mc_u{u}/results.parquet") for u in (1, 2))
+for c in [c for c in a.columns if pd.api.types.is_numeric_dtype(a[c]) and a[c].dtype != bool]:
+    x, y = a[c].to_numpy(float), b[c].to_numpy(float)
+    rel = np.abs(x - y) / (np.abs(x) + 1e-12)
+    print(f"{c:28s} scenarios differing: >1e-6 {np.mean(rel > 1e-6):.4f}  >1e-3 {np.mean(rel > 1e-3):.4f}")
+for c in [c for c in a.columns if a[c].dtype == bool]:
+    print(f"verdict {c}: {int((a[c] != b[c]).sum())} scenarios differ")
+PYEOF
     ;;
 next28)
     # for the next session with a card (~6 min after the start; carry=[".whl", ".old_s27"], built first with
