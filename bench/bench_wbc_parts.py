@@ -72,6 +72,12 @@ def whole_body(q, qd):
     return wbc.whole_body(mx, sites, q, qd)
 
 
+def whole_body_as_written(q, qd):
+    """whole_body without its platform switch: what the rewrites below start from (rewriting the switched function
+    would leave its branches, bound as they are, untouched and time the CPU's program)."""
+    return wbc._whole_body(mx, sites, q, qd, None, wbc.MANIPULABILITY_JOINT)
+
+
 def kernel_counts(compiled_text: str) -> dict:
     """Instructions of a compiled module's ENTRY computation by kind (``compiled.as_text()``; on a GPU each
     fusion or custom call is about one kernel launch; while loops' bodies are not counted)."""
@@ -107,15 +113,13 @@ REWRITES = {", dots as products": "with_dots_as_products", ", linalg elementwise
 if args.dots_as_products:
     from tdpa_jax.core.products import with_dots_as_products
 
-    for name in ("dynamics (rigid_tree)", "wbc.whole_body"):
-        if name in parts:
-            parts[name + ", dots as products"] = with_dots_as_products(parts[name])
+    if "dynamics (rigid_tree)" in parts:
+        parts["dynamics (rigid_tree), dots as products"] = with_dots_as_products(tree_dynamics)
+    parts["wbc.whole_body, dots as products"] = with_dots_as_products(whole_body_as_written)
 if args.linalg_elementwise:
     from tdpa_jax.core.products import with_elementwise_linalg
 
-    # whole_body as written (its own switch would lower the GPU's products around it), every rewrite applied
-    parts["wbc.whole_body, linalg elementwise"] = with_elementwise_linalg(
-        lambda q, qd: wbc._whole_body(mx, sites, q, qd, None, wbc.MANIPULABILITY_JOINT))
+    parts["wbc.whole_body, linalg elementwise"] = with_elementwise_linalg(whole_body_as_written)
 if args.parts:
     parts = {name: fn for name, fn in parts.items() if name == "mjx.step" or any(key in name for key in args.parts.split(","))}
 

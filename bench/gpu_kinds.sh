@@ -66,7 +66,8 @@ sweep28)
     # session 28 (item 1): the 10^6-scenario command itself with every lax.scan unrolled (bench/experiments/
     # sweep_unrolled.py; since session 27 an unrolled loop no longer copies its rings), each unroll with its own
     # compilation cache, cold then warm; then how far the results moved (on the CPU, unroll 2 changed float32
-    # metrics beyond 1e-3 relative in up to 2 % of the scenarios, most near 0, and no verdict).
+    # metrics of ordinary size beyond 1e-3 relative in 0.1-0.6 % of the scenarios, near-zero ones in up to 9 %, and no
+    # verdict; bench/experiments/compare_sweeps.py prints it).
     root=$PWD
     for unroll in 1 2; do
         cache=$(mktemp -d)
@@ -82,16 +83,7 @@ sweep28)
                 print({k: d['timing'][k] for k in ('run_s', 'compile_s', 'trace_cache', 'instance_steps_per_s')})"
         done
     done
-    python3 - <<'PYEOF' | tee "$OUT/${card}_mc_1dof_1e6_unroll_compare_s28.txt"
-import numpy as np, pandas as pd
-a, b = (pd.read_parquet(f"/tmp/mc_u{u}/results.parquet") for u in (1, 2))
-for c in [c for c in a.columns if pd.api.types.is_numeric_dtype(a[c]) and a[c].dtype != bool]:
-    x, y = a[c].to_numpy(float), b[c].to_numpy(float)
-    rel = np.abs(x - y) / (np.abs(x) + 1e-12)
-    print(f"{c:28s} scenarios differing: >1e-6 {np.mean(rel > 1e-6):.4f}  >1e-3 {np.mean(rel > 1e-3):.4f}")
-for c in [c for c in a.columns if a[c].dtype == bool]:
-    print(f"verdict {c}: {int((a[c] != b[c]).sum())} scenarios differ")
-PYEOF
+    python3 bench/experiments/compare_sweeps.py /tmp/mc_u1 /tmp/mc_u2 | tee "$OUT/${card}_mc_1dof_1e6_unroll_compare_s28.txt"
     ;;
 next28)
     # for the next session with a card (~6 min after the start; carry=[".whl", ".old_s27"], built first with

@@ -86,7 +86,7 @@ def test_elementwise_cholesky_is_lax_cholesky(shape):
     got = products.cholesky_elementwise(jnp.asarray(A_stored))
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(got @ np.swapaxes(got, -1, -2), A, rtol=1e-12, atol=1e-12)
-    assert np.all(np.triu(np.asarray(got)[..., :, :], 1) == 0)
+    assert np.all(np.triu(np.asarray(got), 1) == 0)
     indefinite = A.copy()
     indefinite[..., -1, -1] = -1.0
     assert not np.all(np.isfinite(products.cholesky_elementwise(jnp.asarray(indefinite))))  # as lax: NaN, no error

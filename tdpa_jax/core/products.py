@@ -136,7 +136,7 @@ def _traced(f, args):
     return closed, jax.tree_util.tree_structure(out_shape)
 
 
-def _as_products(closed, tree, rules=DOTS):
+def _rewritten(closed, tree, rules=DOTS):
     """The function of a traced ``closed`` jaxpr (outputs in ``tree``) with the primitives of ``rules`` rewritten."""
     return lambda *args: jax.tree_util.tree_unflatten(tree, _eval(closed.jaxpr, closed.consts, *args, rules=rules))
 
@@ -144,13 +144,13 @@ def _as_products(closed, tree, rules=DOTS):
 def with_dots_as_products(f):
     """``f`` (arrays -> pytree of arrays; it may close over traced values) with every dot_general as a
     broadcast product and a sum: the same values up to the summation order's rounding."""
-    return lambda *args: _as_products(*_traced(f, args))(*args)
+    return lambda *args: _rewritten(*_traced(f, args))(*args)
 
 
 def with_elementwise_linalg(f):
     """``with_dots_as_products(f)`` with also every Cholesky factorisation and triangular solve unrolled
     (``cholesky_elementwise``, ``triangular_solve_elementwise``): the same values up to rounding."""
-    return lambda *args: _as_products(*_traced(f, args), rules=LINALG)(*args)
+    return lambda *args: _rewritten(*_traced(f, args), rules=LINALG)(*args)
 
 
 def dots_as_products_off_cpu(f, linalg: bool = False):
@@ -162,5 +162,5 @@ def dots_as_products_off_cpu(f, linalg: bool = False):
         closed, tree = _traced(f, args)
         as_written = lambda *a: jax.tree_util.tree_unflatten(tree, jex_core.jaxpr_as_fun(closed)(*a))
         return jax.lax.platform_dependent(*args, cpu=as_written,
-                                          default=_as_products(closed, tree, LINALG if linalg else DOTS))
+                                          default=_rewritten(closed, tree, LINALG if linalg else DOTS))
     return switched

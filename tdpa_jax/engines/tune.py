@@ -77,6 +77,9 @@ class ObjectiveSpec(_Strict):
     peak_power: Annotated[float, Field(ge=2.0, le=64.0)] = 8.0  # p of the smooth peak (mean |f|^p)^(1/p)
 
 
+MAX_UNROLL = 64  # reverse mode's steps a loop iteration at most (optimizer.unroll, tune_se3.tune_gains)
+
+
 class OptimizerSpec(_Strict):
     name: str = "adam"  # any optax optimiser taking learning_rate
     learning_rate: Pos = 0.1  # of the unconstrained parameters theta
@@ -92,7 +95,7 @@ class OptimizerSpec(_Strict):
     segment: Annotated[int, Field(ge=0)] | None = None  # steps between checkpoints; default: least memory; 0: none
     # reverse mode's scan unrolled this many steps a loop iteration: on a GPU, where a batch of 1024 is bound by kernel
     # launches, segment = 0 and unroll = 8 took 2.3x a forward on an H200 (unroll 1: 4.2x); on a CPU it is slower
-    unroll: Annotated[int, Field(ge=1, le=64)] = 1  # reverse mode's steps a loop iteration; 8 with segment = 0 on a GPU
+    unroll: Annotated[int, Field(ge=1, le=MAX_UNROLL)] = 1  # reverse mode's steps a loop iteration; 8 with segment = 0 on a GPU
     # how the gradient is computed (``gradient_fn``): forward mode, one tangent per tuned gain (1.4-1.7x a forward
     # for one gain, 1.7-2.2x for three, a forward's memory); reverse mode 4-8x whatever the count of gains (2.3x
     # with segment = 0 and unroll = 8 on an H200)

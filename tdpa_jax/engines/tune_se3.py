@@ -32,7 +32,7 @@ import numpy as np
 
 from ..loops import se3_teleop
 from ..kinds import se3_common
-from .tune import OptimizerSpec, constrain, gradient_fn, optimizer as make_optimizer, resolved_gradient_mode, to_unconstrained
+from .tune import MAX_UNROLL, OptimizerSpec, constrain, gradient_fn, optimizer as make_optimizer, resolved_gradient_mode, to_unconstrained
 
 GAINS = ("k_R", "K_T")
 
@@ -108,8 +108,8 @@ def tune_gains(make_slave, config, params, in_axes, batch: int, start: dict, ite
     for key, value in start.items():
         if not 0.0 < float(value) < 2.0:
             raise ValueError(f"start value '{key}' = {value}: allowed range (0, 2) (3.49)")
-    if isinstance(unroll, bool) or not isinstance(unroll, (int, np.integer)) or not 1 <= unroll <= 64:
-        raise ValueError(f"unroll = {unroll!r}: allowed an integer in [1, 64] (steps a loop iteration)")
+    if isinstance(unroll, bool) or not isinstance(unroll, (int, np.integer)) or not 1 <= unroll <= MAX_UNROLL:
+        raise ValueError(f"unroll = {unroll!r}: allowed an integer in [1, {MAX_UNROLL}] (steps a loop iteration)")
     reverse = resolved_gradient_mode(gradient, len(start)) == "reverse"
     # checkpoints and unrolling: reverse mode only (forward mode carries its tangents through the plain scan)
     loss = batch_loss_fn(make_slave, config, in_axes, batch, weights, segment if reverse else 0, unroll if reverse else 1)
