@@ -21,6 +21,7 @@
 #   run(command="bash bench/gpu_kinds.sh state25", carry=[".whl"])   # session 25: the 10^6 sweep (wall, profiled), the loop's kernels
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
+#   run(command="bash bench/gpu_kinds.sh plant29", carry=[".whl"])  # session 29: the MuJoCo plant step's parts (limits on/off, the tree's share)
 #   run(command="bash bench/gpu_kinds.sh linalg28", carry=[".whl"])  # session 28's candidate: whole_body's factorisations unrolled (~5 min)
 #   run(command="bash bench/gpu_kinds.sh sweep28", carry=[".whl"])  # session 28: the 10^6 command with its scans unrolled 1 / 2 (~3 min)
 #   run(command="bash bench/gpu_kinds.sh next28", carry=[".whl", ".old_s27"])  # the next session: unrolled scans after the in-place fix, ring27, whole_body profiled
@@ -44,6 +45,12 @@ mkdir -p "$OUT"
 card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr ' ' '_')
 echo "card: $card"
 case "$1" in
+plant29)
+    # session 29 (item 2, the MuJoCo plant): the plant's mjx.step with the arm's joint-limit rows and without, and
+    # the rigid tree's share of such a step (bench/experiments/plant_step_parts.py), at the target's batch
+    python3 bench/experiments/plant_step_parts.py --batch 65536 --json "$OUT/${card}_plant_step_parts_65536_f32_s29.json" \
+        2>&1 | grep -vi warn | cut -c1-160
+    ;;
 linalg28)
     # session 28 (item 2): whole_body's four Cholesky factorisations and ten triangular solves unrolled into
     # elementwise recurrences (core.products.with_elementwise_linalg) beside the products, against the main's GPU

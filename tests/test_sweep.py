@@ -205,6 +205,10 @@ def test_reference_outputs(reference_run):
     assert len(df) == 192 and list(df["scenario"]) == list(range(192))
     summary = json.loads((d / "ref" / "summary.json").read_text())
     assert summary["fraction_passive"] == 1.0 and len(summary["worst"]["drift_rms"]) == 5
+    worst_margin = df["min_passivity_margin"].idxmin()  # the tolerance beside the margin is that scenario's
+    assert summary["min_passivity_margin"] == df["min_passivity_margin"][worst_margin]
+    assert summary["passivity_tolerance_at_min_margin"] == df["passivity_tolerance"][worst_margin]
+    assert summary["passivity_tolerance_max"] == df["passivity_tolerance"].max() >= summary["passivity_tolerance_at_min_margin"]
     manifest = json.loads((d / "ref" / "manifest.json").read_text())
     assert {"config_hash", "versions", "git_commit", "devices"} <= set(manifest)
     for png in ("drift_force_map.png", "passivity_margin_hist.png"):

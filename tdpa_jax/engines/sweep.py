@@ -438,7 +438,7 @@ def read_results(out_dir: Path, sweep: SweepSpec, tables: dict | None = None):
 
 def aggregate(df, sweep: SweepSpec) -> dict:
     """summary.json: the fraction of every boolean verdict, the kind's fractions, quantiles and worst
-    scenarios (``SweepReport``), and the smallest passivity margin where the kind has one."""
+    scenarios (``SweepReport``), and the smallest passivity margin with its tolerance where the kind has one."""
     support = sweep.study_kind().sweep
     report = support.report
     qs = [0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0]
@@ -453,10 +453,25 @@ def aggregate(df, sweep: SweepSpec) -> dict:
         "scenarios": int(len(df)),
         **{f"fraction_{name}": float(df[name].mean()) for name in support.verdicts()[1] if df[name].dtype == bool},
         **{name: fraction(df) for name, fraction in report.fractions.items()},
-        **({"min_passivity_margin": float(df["min_passivity_margin"].min())} if "min_passivity_margin" in df else {}),
+        **passivity_margin_summary(df),
         "quantiles": {col: quant(col) for col in report.quantiles},
         "worst": {col: worst(col, ascending) for col, ascending in report.worst},
     }
+
+
+def passivity_margin_summary(df) -> dict:
+    """The smallest passivity margin, and beside it the tolerance the ``passive`` verdict applied to that
+    scenario and the largest it applied to any (float32 margins of a few -1e-8 J are rounding, passive by a
+    tolerance of 64 ulp of the energies handled: core.verdicts.passivity_tolerance). {} for kinds without."""
+    if "min_passivity_margin" not in df:
+        return {}
+    margins = df["min_passivity_margin"]
+    summary = {"min_passivity_margin": float(margins.min())}
+    if "passivity_tolerance" in df and margins.notna().any():
+        tolerance = df["passivity_tolerance"]
+        summary["passivity_tolerance_at_min_margin"] = float(tolerance[margins.idxmin()])
+        summary["passivity_tolerance_max"] = float(tolerance.max())
+    return summary
 
 
 def finalize(sweep: SweepSpec, out_dir: Path, timing: dict, tables: dict | None = None) -> dict:
