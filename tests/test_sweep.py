@@ -189,6 +189,24 @@ def test_a_float32_chunk_is_float32_and_keeps_the_float64_verdicts():
     assert np.median(relative) < 0.05 and relative.max() < 0.3
 
 
+def test_the_summary_gives_each_margin_the_tolerance_its_verdict_applied():
+    """float32 tolerances differ per scenario (64 ulp of the energies it handled): the one beside the smallest
+    margin must be that scenario's, and the largest the largest of all; NaN margins (a non-finite run) are
+    skipped, and a kind without margins gets none of the three keys."""
+    from tdpa_jax.engines.sweep import passivity_margin_summary
+
+    rng = np.random.default_rng(3)
+    margins = rng.normal(0.0, 1e-8, 40)
+    margins[[5, 17]] = np.nan
+    df = pd.DataFrame({"min_passivity_margin": margins, "passivity_tolerance": rng.uniform(1e-9, 1e-6, 40)})
+    summary = passivity_margin_summary(df)
+    worst = int(np.nanargmin(margins))
+    assert summary == {"min_passivity_margin": margins[worst],
+                       "passivity_tolerance_at_min_margin": df["passivity_tolerance"][worst],
+                       "passivity_tolerance_max": float(np.max(df["passivity_tolerance"]))}
+    assert passivity_margin_summary(pd.DataFrame({"drift_rms": [1.0]})) == {}
+
+
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory):
     """An uninterrupted single-device CLI run of the sweep (the reference for identity tests)."""
