@@ -21,6 +21,8 @@
 #   run(command="bash bench/gpu_kinds.sh state25", carry=[".whl"])   # session 25: the 10^6 sweep (wall, profiled), the loop's kernels
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
+#   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
+#   run(command="bash bench/gpu_kinds.sh s29", carry=[".whl"])  # session 29's first call: plant29, profile29, then linalg28's teleop step (teleop28)
 #   run(command="bash bench/gpu_kinds.sh plant29", carry=[".whl"])  # session 29: the MuJoCo plant step's parts (limits on/off, the tree's share)
 #   run(command="bash bench/gpu_kinds.sh linalg28", carry=[".whl"])  # session 28's candidate: whole_body's factorisations unrolled (~5 min)
 #   run(command="bash bench/gpu_kinds.sh sweep28", carry=[".whl"])  # session 28: the 10^6 command with its scans unrolled 1 / 2 (~3 min)
@@ -45,6 +47,21 @@ mkdir -p "$OUT"
 card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr ' ' '_')
 echo "card: $card"
 case "$1" in
+s29)
+    bash "$0" plant29; bash "$0" profile29; bash "$0" teleop28
+    ;;
+profile29)
+    # session 29 (item 2): where whole_body's time goes now (the products since session 27) and with session 28's
+    # unrolled factorisations, one traced call of each at 65536 (bench/profile_summary.py, the stream's kernels)
+    python3 bench/bench_wbc_parts.py --batch 65536 --parts whole_body --linalg-elementwise --profile /tmp/prof \
+        --json "$OUT/${card}_wbc_parts_65536_f32_profiled_s29.json" 2>&1 | grep -vi warn | cut -c1-110
+    for part in wbc_whole_body wbc_whole_body_linalg_elementwise; do
+        trace=$(find "/tmp/prof/$part" -name perfetto_trace.json.gz | head -1)
+        { python3 bench/profile_summary.py "$trace" --match Stream --top 25
+          python3 bench/profile_summary.py "$trace" --match Stream --top 25 --by-kind; } > "$OUT/${card}_profile_${part}_65536_f32_s29.txt" 2>&1 || true
+        echo "== $part"; head -32 "$OUT/${card}_profile_${part}_65536_f32_s29.txt"
+    done
+    ;;
 plant29)
     # session 29 (item 2, the MuJoCo plant): the plant's mjx.step with the arm's joint-limit rows and without, and
     # the rigid tree's share of such a step (bench/experiments/plant_step_parts.py), at the target's batch
@@ -60,6 +77,10 @@ linalg28)
     # wbc.whole_body's products.dots_as_products_off_cpu(terms, linalg=True).
     python3 bench/bench_wbc_parts.py --batch 65536 --parts whole_body --linalg-elementwise \
         --json "$OUT/${card}_wbc_parts_65536_f32_linalg_s28.json" 2>&1 | grep -vi warn | cut -c1-160
+    bash "$0" teleop28
+    ;;
+teleop28)
+    # linalg28's teleop step, main and unrolled factorisations alternated twice on one warm machine
     for round in 1 2; do
         for variant in main linalg; do
             flag=$([ $variant = linalg ] && echo --linalg-elementwise || true)
