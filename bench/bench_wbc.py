@@ -20,8 +20,8 @@ parser.add_argument("--batches", default="1,1024,4096,16384")
 parser.add_argument("--steps", type=int, default=1000)
 parser.add_argument("--precision", choices=["float32", "float64"], default="float32")
 parser.add_argument("--linalg-elementwise", action="store_true",
-                    help="session 28's candidate: whole_body's Cholesky factorisations and triangular solves unrolled "
-                         "off the CPU too (products.dots_as_products_off_cpu(..., linalg=True))")
+                    help="sim.factorisations = 'unrolled': whole_body's Cholesky factorisations and triangular solves "
+                         "unrolled off the CPU too (session 28's candidate, an option since session 29)")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
@@ -32,21 +32,18 @@ import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from tdpa_jax import kinds  # noqa: E402
-from tdpa_jax.core import products  # noqa: E402
-
-if args.linalg_elementwise:  # read by wbc.whole_body while it is traced
-    import functools
-
-    products.dots_as_products_off_cpu = functools.partial(products.dots_as_products_off_cpu, linalg=True)
 from tdpa_jax.slaves.sam import physics, simulate, teleop  # noqa: E402
 from tdpa_jax.kinds import sam_teleop_study, sam_wbc_study  # noqa: E402
+
+
+FACTORISATIONS = "unrolled" if args.linalg_elementwise else "library"  # sim.factorisations of the SAM kinds
 
 
 def program(plant_kind):
     """(jitted params -> (summary, _), params, with_q0, models) of the loop on one plant, q0 batched."""
     if args.loop == "wbc":
         study = kinds.resolve_study("ch4-wbc")
-        study = study.model_copy(update={"cases": study.cases[2:], "sim": study.sim.model_copy(update={"plant": plant_kind})})
+        study = study.model_copy(update={"cases": study.cases[2:], "sim": study.sim.model_copy(update={"plant": plant_kind, "factorisations": FACTORISATIONS})})
         models, _, params, in_axes, _ = sam_wbc_study.build(study)
         cfg = simulate.TrackingConfig(steps=args.steps, dt=study.sim.dt, record_every=0)
         params = jax.tree.map(lambda x, a: np.asarray(x)[0] if a == 0 else x, params, in_axes)  # the one case
@@ -55,7 +52,7 @@ def program(plant_kind):
         return fn, lambda q0: params._replace(q0=q0), models
     study = kinds.resolve_study("ch5-sam-teleop")
     study = study.model_copy(update={"cases": [c for c in study.cases if c.name == "tdpa-se3-compensator"],
-                                     "sim": study.sim.model_copy(update={"plant": plant_kind})})
+                                     "sim": study.sim.model_copy(update={"plant": plant_kind, "factorisations": FACTORISATIONS})})
     batches, models = sam_teleop_study.build(study)
     _, params, in_axes, cfg = next(iter(batches.values()))
     cfg = cfg._replace(steps=args.steps, record_every=0)

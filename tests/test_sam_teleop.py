@@ -210,3 +210,34 @@ def test_mujoco_plant_stays_passive_with_payload_contact_and_cables(drift_jvp):
     assert np.all(np.asarray(summary.actuator_limit_excess) == 0.0)
     assert summary.slave_feasible_fraction[0] == 1.0  # free-flying: the allocation stays in [0, u_max]
     assert summary.thrust_saturated_fraction[2] > 0.0  # suspended: small stabilising demands dip below zero
+
+
+def test_sim_factorisations_reaches_the_whole_body_controller_and_the_programs_identity():
+    """``sim.factorisations = "unrolled"`` (the SAM kinds): the slave's whole_body lowers its GPU branch without
+    cuSOLVER/cuBLAS factorisations (the CPU's branch keeps them), the trace cache's identity tells the two
+    programs apart, and another value is refused by name before anything is built. Traced, not compiled."""
+    from jax.extend.core import jaxprs_in_params
+
+    from tdpa_jax.io import trace_cache
+
+    def count(jaxpr, name):
+        return sum((e.primitive.name == name) + sum(count(j, name) for j in jaxprs_in_params(e.params)) for e in jaxpr.eqns)
+
+    found = {}
+    for factorisations in ("library", "unrolled"):
+        raw = copy.deepcopy(RAW)
+        raw["sim"].update(plant="controller-model", factorisations=factorisations)
+        batches, models = sam_teleop_study.build(kinds.parse_any_study(raw))
+        _, params, in_axes, _ = next(iter(batches.values()))
+        params = jax.tree.map(lambda x, a: np.asarray(x)[0] if a == 0 else x, params, in_axes)  # one case
+        slave = teleop.make_slave(physics.put(models))(params)
+        state = slave.init(params.slave)
+        jaxpr = jax.make_jaxpr(lambda p, s: slave.sense(p, s).cache)(params.slave, state).jaxpr
+        found[factorisations] = (count(jaxpr, "cholesky"), count(jaxpr, "triangular_solve"),
+                                 trace_cache.models_identity(models)["unrolled_factorisations"])
+    assert found["library"][:2] == tuple(2 * n for n in found["unrolled"][:2])  # both branches / the CPU's only
+    assert found["unrolled"][0] > 0 and (found["library"][2], found["unrolled"][2]) == (False, True)
+    raw = copy.deepcopy(RAW)
+    raw["sim"]["factorisations"] = "fast"
+    with pytest.raises(config.StudyError, match="sim: field 'factorisations'.*'library' or 'unrolled'"):
+        kinds.parse_any_study(raw)

@@ -341,3 +341,27 @@ def test_rollout_derivatives_match_finite_differences(rollout_jvp):
         fd = (plus - minus) / (2 * h)
         assert np.isfinite(value) and np.isfinite(derivative) and abs(derivative) > 0
         np.testing.assert_allclose(derivative, fd, rtol=1e-4, atol=1e-9)
+
+
+def test_sim_factorisations_reaches_the_tracking_loops_whole_body():
+    """sam-wbc's ``sim.factorisations = "unrolled"``: the tracking step's whole_body keeps cuSOLVER/cuBLAS
+    factorisations in the CPU's branch only (sam-teleop's slave: tests/test_sam_teleop.py). Traced, not compiled."""
+    from jax.extend.core import jaxprs_in_params
+
+    from tdpa_jax import kinds
+    from tdpa_jax.kinds import sam_wbc_study
+
+    def count(jaxpr, name):
+        return sum((e.primitive.name == name) + sum(count(j, name) for j in jaxprs_in_params(e.params)) for e in jaxpr.eqns)
+
+    found = {}
+    for factorisations in ("library", "unrolled"):
+        study = kinds.resolve_study("ch4-wbc", {"sim": {"plant": "controller-model", "factorisations": factorisations}})
+        models, _, params, in_axes, _ = sam_wbc_study.build(study)
+        params = jax.tree.map(lambda x, a: np.asarray(x)[0] if a == 0 else x, params, in_axes)  # one case
+        cfg = simulate.TrackingConfig(steps=2, dt=study.sim.dt, record_every=0)
+        on_device = physics.put(models)
+        state = simulate.init(on_device, params)
+        jaxpr = jax.make_jaxpr(lambda p, s: simulate.step(on_device, cfg, p, s))(params, state).jaxpr
+        found[factorisations] = count(jaxpr, "cholesky")
+    assert found["library"] == 2 * found["unrolled"] > 0  # both branches / the CPU's only

@@ -77,11 +77,11 @@ def program_identity(program: str, config, in_axes=None, **closes_over) -> dict:
     return {"program": program, "config": fingerprint(config), "in_axes": fingerprint(in_axes), **closes_over}
 
 
-def models_identity(models) -> dict | str | None:
-    """``model_digest`` of a MuJoCo model, or of each model of a NamedTuple of them (``SamModels``), None
-    for None: what a program built on them closes over."""
-    if models is None:
-        return None
+def models_identity(models) -> dict | str | bool | None:
+    """``model_digest`` of a MuJoCo model, or of each model of a NamedTuple of them (``SamModels``, whose
+    settings, Python bools, stand for themselves), None for None: what a program built on them closes over."""
+    if models is None or isinstance(models, bool):
+        return models
     if hasattr(models, "_asdict"):
         return {name: models_identity(model) for name, model in models._asdict().items()}
     return model_digest(models)

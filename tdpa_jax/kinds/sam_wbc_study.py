@@ -77,6 +77,11 @@ class WbcSimSpec(_Strict):
     rotor_time_constant: NonNeg = 0.0  # s: first-order rotor lag; 0: none
     joint_friction: bool = False  # allocate the arm joints' friction rows (on when a case has joint_friction > 0)
     contact: ContactSpec = ContactSpec()
+    # off the CPU, the whole-body controller's Cholesky factorisations and triangular solves as cuSOLVER/cuBLAS
+    # calls ("library"), or unrolled into elementwise recurrences ("unrolled": the controller-model teleop step
+    # 1.24x faster on an H100, its compile ~10x longer, ~220 s; worth it beyond ~1e9 instance-steps, and float32
+    # results differ by rounding); a CPU always uses LAPACK
+    factorisations: Literal["library", "unrolled"] = "library"
 
     @property
     def steps(self) -> int:
@@ -224,13 +229,15 @@ def sam_models(study, wall: bool = False):
     from ..slaves.sam import physics, plant
 
     controller = model_of(study)
+    unrolled = study.sim.factorisations == "unrolled"
     if study.sim.plant == "controller-model":
-        return physics.SamModels(controller)
+        return physics.SamModels(controller, unrolled_factorisations=unrolled)
     path = study.sim.model or plant.DEFAULT_MODEL
     hanging = [c for c in study.cases if _gains(c).suspension == "cables"] or study.cases
     q0 = initial_q(controller, _gains(hanging[0]))
     try:
-        return physics.SamModels(controller, physics.build_model(path, plant_options(study, wall), q0, study.sim.dt))
+        return physics.SamModels(controller, physics.build_model(path, plant_options(study, wall), q0, study.sim.dt),
+                                 unrolled)
     except (plant.ModelError, ValueError) as err:
         raise StudyError(f"field '{'sim.cables' if 'cable' in str(err) else 'sim.model'}': {err}") from None
 

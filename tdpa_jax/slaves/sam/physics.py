@@ -389,10 +389,12 @@ def no_actuation(tau, u, torque_limits, u_max) -> Actuation:
 
 
 class SamModels(NamedTuple):
-    """The controller's model and the plant's (None: the controller-model plant integrates the former)."""
+    """The controller's model and the plant's (None: the controller-model plant integrates the former), and
+    how the controller factorises off the CPU (``wbc.whole_body``'s ``unrolled_factorisations``)."""
 
     controller: mujoco.MjModel
     physics: mujoco.MjModel | None = None
+    unrolled_factorisations: bool = False
 
 
 class OnDevice(NamedTuple):
@@ -402,13 +404,14 @@ class OnDevice(NamedTuple):
     sites: plant.Sites
     physics_mx: object | None  # the plant's mjx.Model (nominal; ``apply_physics`` per scenario)
     handles: Handles | None
+    unrolled_factorisations: bool = False  # a Python bool, read while tracing (``wbc.whole_body``)
 
 
 def put(models: SamModels) -> OnDevice:
     mx, sites = plant.put(models.controller)
     if models.physics is None:
-        return OnDevice(mx, sites, None, None)
-    return OnDevice(mx, sites, mjx.put_model(models.physics), handles(models.physics))
+        return OnDevice(mx, sites, None, None, models.unrolled_factorisations)
+    return OnDevice(mx, sites, mjx.put_model(models.physics), handles(models.physics), models.unrolled_factorisations)
 
 
 class SamPlantState(NamedTuple):

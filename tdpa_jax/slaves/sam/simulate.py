@@ -137,7 +137,7 @@ def step(models: physics.OnDevice, config: TrackingConfig, params: TrackingParam
     mx, sites = models.mx, models.sites
     q, qd = state.plant.q, state.plant.qd
     t = state.k.astype(q.dtype) * config.dt
-    wb = wbc.whole_body(mx, sites, q, qd)
+    wb = wbc.whole_body(mx, sites, q, qd, unrolled_factorisations=models.unrolled_factorisations)
     g_tool = lie.SE3(wb.R_world_tool, wb.p_world_tool)
     g_des, V_des = trajectory.reference_pose_and_twist(state.g0, params.reference, t)
     g = params.gains

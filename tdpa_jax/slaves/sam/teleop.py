@@ -34,7 +34,7 @@ class SamSlaveParams(NamedTuple):
 
 # jitted so the loop's init and its step share one trace of it (the whole-body pass is most of a SAM
 # step's tracing time: ch5-sam-teleop's second compile 33 -> 26 s with recorded_scan's jit, bench/RESULTS.md)
-_whole_body = jax.jit(wbc.whole_body, static_argnums=1)
+_whole_body = jax.jit(wbc.whole_body, static_argnums=1, static_argnames="unrolled_factorisations")
 
 
 class SamSlave(NamedTuple):
@@ -44,7 +44,8 @@ class SamSlave(NamedTuple):
         return physics.init_plant(self.models.physics_mx, params.q0, jnp.zeros_like(params.q0))
 
     def sense(self, params: SamSlaveParams, state: physics.SamPlantState) -> se3_teleop.SlaveSense:
-        wb = _whole_body(self.models.mx, self.models.sites, state.q, state.qd)
+        wb = _whole_body(self.models.mx, self.models.sites, state.q, state.qd,
+                         unrolled_factorisations=self.models.unrolled_factorisations)
         return se3_teleop.SlaveSense(lie.SE3(wb.R_world_tool, wb.p_world_tool), wb.V, wb.Lambda_x_inv, wb.Lambda_x, wb)
 
     def limit(self, params: SamSlaveParams, wrench):

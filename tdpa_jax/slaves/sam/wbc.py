@@ -126,7 +126,8 @@ def nullspace_basis_dot(J, J_dot, selection, u, gram_parts=None):
     return selection @ projector_dot_u
 
 
-def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joint: int = MANIPULABILITY_JOINT) -> WholeBody:
+def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joint: int = MANIPULABILITY_JOINT,
+               unrolled_factorisations: bool = False) -> WholeBody:
     """Every quantity of (4.1)-(4.9) and (4.17) at (q, qd) from one position pass and one linearised
     velocity pass (``rigid_tree``); no derivative is taken through the position pass.
 
@@ -147,10 +148,14 @@ def whole_body(mx, sites: plant.Sites, q, qd, selection=None, manipulability_joi
       and 10 triangular solves, no LU (the same speed as 1 + 3 LU and 16 solves on an H100, bench/RESULTS.md).
 
     Lowered for a GPU, its small matrix products are multiply + sum (``core.products``: 1.1x on an H100, and
-    float32 instead of cuBLAS's TF32); for a CPU the program is unchanged.
+    float32 instead of cuBLAS's TF32); for a CPU the program is unchanged. ``unrolled_factorisations`` (the
+    SAM kinds' ``sim.factorisations = "unrolled"``): off the CPU the Cholesky factorisations and triangular
+    solves too are elementwise recurrences instead of cuSOLVER/cuBLAS calls (``products.with_elementwise_linalg``):
+    the controller-model teleop step 1.24x faster on an H100 at 65536, its compile 10x longer (bench/RESULTS.md,
+    session 29).
     """
     terms = lambda q, qd: _whole_body(mx, sites, q, qd, selection, manipulability_joint)
-    return products.dots_as_products_off_cpu(terms)(q, qd)
+    return products.dots_as_products_off_cpu(terms, linalg=unrolled_factorisations)(q, qd)
 
 
 def _whole_body(mx, sites: plant.Sites, q, qd, selection, manipulability_joint: int) -> WholeBody:
