@@ -22,6 +22,7 @@
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
+#   run(command="bash bench/gpu_kinds.sh columns29", carry=[".whl"])  # next: the factorisations column by column (O(n) ops): the 1.24x with a short compile?
 #   run(command="bash bench/gpu_kinds.sh s29", carry=[".whl"])  # session 29's first call: plant29, profile29, then linalg28's teleop step (teleop28)
 #   run(command="bash bench/gpu_kinds.sh plant29", carry=[".whl"])  # session 29: the MuJoCo plant step's parts (limits on/off, the tree's share)
 #   run(command="bash bench/gpu_kinds.sh linalg28", carry=[".whl"])  # session 28's candidate: whole_body's factorisations unrolled (~5 min)
@@ -47,6 +48,23 @@ mkdir -p "$OUT"
 card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr ' ' '_')
 echo "card: $card"
 case "$1" in
+columns29)
+    # for the next session with a card (item 2): sim.factorisations = "unrolled" with the factorisations column by
+    # column (bench/experiments/column_linalg.py: O(n) whole-matrix operations instead of O(n^3) scalar ones; same
+    # values, checked by its --check) against session 29's entry-by-entry version (1.24x the teleop step at 10x the
+    # compile, H100) and the main's library calls. If the step keeps ~1.24x with a compile near 20 s, move
+    # the column versions into core.products and make "unrolled" the default.
+    python3 bench/experiments/column_linalg.py --run bench/bench_wbc_parts.py --batch 65536 --parts whole_body \
+        --linalg-elementwise --json "$OUT/${card}_wbc_parts_65536_f32_columns_s29.json" 2>&1 | grep -vi warn | cut -c1-160
+    for variant in columns entries; do
+        python3 $([ $variant = columns ] && echo "bench/experiments/column_linalg.py --run") bench/bench_wbc.py \
+            --loop teleop --plants controller-model --batches 65536 --steps 200 --precision float32 --linalg-elementwise \
+            --json "$OUT/${card}_teleop_cm_f32_${variant}_unrolled_s29.json" 2>&1 | grep -E "^batch|rror" | cut -c1-220 \
+            | sed "s/^/$variant: /"
+    done
+    python3 bench/bench_wbc.py --loop teleop --plants controller-model --batches 65536 --steps 200 --precision float32 \
+        --json "$OUT/${card}_teleop_cm_f32_library_s29.json" 2>&1 | grep -E "^batch|rror" | cut -c1-220 | sed "s/^/library: /"
+    ;;
 s29)
     bash "$0" plant29; bash "$0" profile29; bash "$0" teleop28
     ;;

@@ -18,7 +18,9 @@ their dots left as dots); it composes with jit, vmap, jvp and grad like any jax 
 ``triangular_solve``) as unrolled elementwise recurrences (``cholesky_elementwise``,
 ``triangular_solve_elementwise``): on a GPU they are batched cuSOLVER / cuBLAS kernels that fuse with
 nothing (a quarter of ``wbc.whole_body``'s time on an H100, bench/RESULTS.md session 23); unrolled, they are
-elementwise work over the batch like the products. A candidate until measured on a card (session 28).
+elementwise work over the batch like the products. Measured on an H100 (session 29): the controller-model
+teleop step 1.24x faster, its compile 10x longer, so ``wbc.whole_body`` uses them only when asked
+(``unrolled_factorisations``, the SAM kinds' ``sim.factorisations = "unrolled"``).
 """
 import jax
 import jax.numpy as jnp
