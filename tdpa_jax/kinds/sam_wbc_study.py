@@ -77,11 +77,10 @@ class WbcSimSpec(_Strict):
     rotor_time_constant: NonNeg = 0.0  # s: first-order rotor lag; 0: none
     joint_friction: bool = False  # allocate the arm joints' friction rows (on when a case has joint_friction > 0)
     contact: ContactSpec = ContactSpec()
-    # off the CPU, the whole-body controller's Cholesky factorisations and triangular solves as cuSOLVER/cuBLAS
-    # calls ("library"), or unrolled into elementwise recurrences ("unrolled": the controller-model teleop step
-    # 1.24x faster on an H100, its compile ~10x longer, ~220 s; worth it beyond ~1e9 instance-steps, and float32
-    # results differ by rounding); a CPU always uses LAPACK
-    factorisations: Literal["library", "unrolled"] = "library"
+    # off the CPU, whole_body's Cholesky factorisations and triangular solves as cuSOLVER/cuBLAS calls, or unrolled
+    # into elementwise recurrences: 1.24x the teleop step on an H100 but ~10x its compile (~220 s), so for runs
+    # beyond ~1e9 instance-steps; float32 numbers change by rounding; a CPU always uses LAPACK
+    factorisations: Literal["library", "unrolled"] = "library"  # GPU: library calls or unrolled (long runs only)
 
     @property
     def steps(self) -> int:
