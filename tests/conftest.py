@@ -67,3 +67,12 @@ def scan_unrolls(jaxpr):
             yield eqn.params["unroll"]
         for sub in jaxprs_in_params(eqn.params):
             yield from scan_unrolls(sub)
+
+
+def primitive_count(jaxpr, name: str) -> int:
+    """How often primitive ``name`` is bound in ``jaxpr`` and in every jaxpr nested in it (jit calls, solves,
+    custom rules, both branches of a cond such as ``lax.platform_dependent``'s)."""
+    from jax.extend.core import jaxprs_in_params
+
+    return sum((e.primitive.name == name) + sum(primitive_count(j, name) for j in jaxprs_in_params(e.params))
+               for e in jaxpr.eqns)

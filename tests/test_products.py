@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import primitive_count
 
 from tdpa_jax.core import products
 
@@ -20,14 +21,6 @@ LAYOUTS = [
     ((3, 4, 6), (6, 4, 5), (((1, 2), (1, 0)), ((), ()))),  # two contracting dimensions
     ((2, 3, 4, 7), (4, 2, 5, 6), (((2,), (0,)), ((0,), (1,)))),  # two free dimensions each side
 ]
-
-
-def dot_generals(jaxpr) -> int:
-    """dot_generals in ``jaxpr`` and every jaxpr nested in it (jit calls, solves, custom rules)."""
-    from jax.extend.core import jaxprs_in_params
-
-    return sum((e.primitive.name == "dot_general") + sum(dot_generals(j) for j in jaxprs_in_params(e.params))
-               for e in jaxpr.eqns)
 
 
 def names(jaxpr) -> set[str]:
@@ -60,10 +53,10 @@ def test_a_rewritten_function_under_jit_vmap_and_grad():
     loss = lambda fn: lambda A: jnp.sum(jax.vmap(fn)(A, x))
     np.testing.assert_allclose(jax.jit(loss(g))(A), loss(f)(A), rtol=1e-12)
     np.testing.assert_allclose(jax.grad(loss(g))(A), jax.grad(loss(f))(A), rtol=1e-10, atol=1e-12)
-    assert dot_generals(jax.make_jaxpr(f)(A[0], x[0]).jaxpr) > 3  # the nested jit's two among them
+    assert primitive_count(jax.make_jaxpr(f)(A[0], x[0]).jaxpr, "dot_general") > 3  # the nested jit's two among them
     # none left but those of the solve (a higher-order primitive, bound as it is)
-    assert dot_generals(jax.make_jaxpr(g)(A[0], x[0]).jaxpr) == dot_generals(jax.make_jaxpr(
-        lambda A, x: jnp.linalg.solve(A @ A.T + 3 * jnp.eye(3), x))(A[0], x[0]).jaxpr) - 1
+    assert primitive_count(jax.make_jaxpr(g)(A[0], x[0]).jaxpr, "dot_general") == primitive_count(jax.make_jaxpr(
+        lambda A, x: jnp.linalg.solve(A @ A.T + 3 * jnp.eye(3), x))(A[0], x[0]).jaxpr, "dot_general") - 1
     # closing over a traced value (a batched model field in the library's use)
     closed = jax.vmap(lambda A, x: products.with_dots_as_products(lambda x: A @ x)(x))(A, x)
     np.testing.assert_allclose(closed, jnp.einsum("bij,bj->bi", A, x), rtol=1e-12)

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import primitive_count
 
 from tdpa_jax.io import config
 from tdpa_jax import kinds
@@ -216,12 +217,7 @@ def test_sim_factorisations_reaches_the_whole_body_controller_and_the_programs_i
     """``sim.factorisations = "unrolled"`` (the SAM kinds): the slave's whole_body lowers its GPU branch without
     cuSOLVER/cuBLAS factorisations (the CPU's branch keeps them), the trace cache's identity tells the two
     programs apart, and another value is refused by name before anything is built. Traced, not compiled."""
-    from jax.extend.core import jaxprs_in_params
-
     from tdpa_jax.io import trace_cache
-
-    def count(jaxpr, name):
-        return sum((e.primitive.name == name) + sum(count(j, name) for j in jaxprs_in_params(e.params)) for e in jaxpr.eqns)
 
     found = {}
     for factorisations in ("library", "unrolled"):
@@ -233,7 +229,7 @@ def test_sim_factorisations_reaches_the_whole_body_controller_and_the_programs_i
         slave = teleop.make_slave(physics.put(models))(params)
         state = slave.init(params.slave)
         jaxpr = jax.make_jaxpr(lambda p, s: slave.sense(p, s).cache)(params.slave, state).jaxpr
-        found[factorisations] = (count(jaxpr, "cholesky"), count(jaxpr, "triangular_solve"),
+        found[factorisations] = (primitive_count(jaxpr, "cholesky"), primitive_count(jaxpr, "triangular_solve"),
                                  trace_cache.models_identity(models)["unrolled_factorisations"])
     assert found["library"][:2] == tuple(2 * n for n in found["unrolled"][:2])  # both branches / the CPU's only
     assert found["unrolled"][0] > 0 and (found["library"][2], found["unrolled"][2]) == (False, True)

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import primitive_count
 
 from tdpa_jax.core import trajectory
 from tdpa_jax.slaves.sam import physics, plant, simulate, thrust, wbc
@@ -346,13 +347,8 @@ def test_rollout_derivatives_match_finite_differences(rollout_jvp):
 def test_sim_factorisations_reaches_the_tracking_loops_whole_body():
     """sam-wbc's ``sim.factorisations = "unrolled"``: the tracking step's whole_body keeps cuSOLVER/cuBLAS
     factorisations in the CPU's branch only (sam-teleop's slave: tests/test_sam_teleop.py). Traced, not compiled."""
-    from jax.extend.core import jaxprs_in_params
-
     from tdpa_jax import kinds
     from tdpa_jax.kinds import sam_wbc_study
-
-    def count(jaxpr, name):
-        return sum((e.primitive.name == name) + sum(count(j, name) for j in jaxprs_in_params(e.params)) for e in jaxpr.eqns)
 
     found = {}
     for factorisations in ("library", "unrolled"):
@@ -363,5 +359,5 @@ def test_sim_factorisations_reaches_the_tracking_loops_whole_body():
         on_device = physics.put(models)
         state = simulate.init(on_device, params)
         jaxpr = jax.make_jaxpr(lambda p, s: simulate.step(on_device, cfg, p, s))(params, state).jaxpr
-        found[factorisations] = count(jaxpr, "cholesky")
+        found[factorisations] = primitive_count(jaxpr, "cholesky")
     assert found["library"] == 2 * found["unrolled"] > 0  # both branches / the CPU's only

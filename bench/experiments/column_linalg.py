@@ -12,6 +12,7 @@ no scalar assembly, and the subtractions happen in the same order as the entry-b
 values up to the compiler's contractions).
 
     python3 bench/experiments/column_linalg.py --check          # against lax.linalg and core.products, CPU
+    python3 bench/experiments/column_linalg.py --count          # whole_body's jaxpr size and trace/lower time, both
     python3 bench/experiments/column_linalg.py --run SCRIPT ARGS  # SCRIPT with products' rules using these
 
 With ``--run``, ``core.products.cholesky_elementwise`` and ``triangular_solve_elementwise`` are replaced by the
@@ -112,6 +113,33 @@ def check():
     assert rel < 1e-10, rel
 
 
+def count():
+    """whole_body (vmapped over 8, every rewrite applied) with the entry-by-entry and the column versions: jaxpr
+    equations, StableHLO lines, and the seconds to trace and to lower it (this machine; float32)."""
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    from tdpa_jax.core import products
+    from tdpa_jax.slaves.sam import plant, wbc
+
+    model = plant.load_model()
+    mx, sites = plant.put(model)
+    Q, QD = jnp.tile(jnp.asarray(model.key_qpos[0]), (8, 1)), jnp.zeros((8, model.nv))
+    plain = lambda q, qd: wbc._whole_body(mx, sites, q, qd, None, wbc.MANIPULABILITY_JOINT)  # noqa: E731
+    for name in ("entry by entry", "column by column"):
+        if name == "column by column":
+            _patch(products)
+        f = jax.vmap(products.with_elementwise_linalg(plain))
+        t0 = time.perf_counter()
+        equations = len(jax.make_jaxpr(f)(Q, QD).jaxpr.eqns)
+        t1 = time.perf_counter()
+        lines = jax.jit(f).lower(Q, QD).as_text().count("\n")
+        t2 = time.perf_counter()
+        print(f"{name}: {equations} jaxpr equations, {lines} StableHLO lines; trace {t1 - t0:.1f} s, lower {t2 - t1:.1f} s")
+
+
 def _patch(products):
     products.cholesky_elementwise = cholesky_columns
     products.triangular_solve_elementwise = triangular_solve_columns
@@ -120,6 +148,8 @@ def _patch(products):
 if __name__ == "__main__":
     if sys.argv[1:2] == ["--check"]:
         check()
+    elif sys.argv[1:2] == ["--count"]:
+        count()
     elif sys.argv[1:2] == ["--run"]:
         # the scripts choose x64 from --precision before importing jax; importing products imports it first
         os.environ.setdefault("JAX_ENABLE_X64", "1" if "float64" in sys.argv else "0")

@@ -236,7 +236,7 @@ def sam_models(study, wall: bool = False):
     q0 = initial_q(controller, _gains(hanging[0]))
     try:
         return physics.SamModels(controller, physics.build_model(path, plant_options(study, wall), q0, study.sim.dt),
-                                 unrolled)
+                                 unrolled_factorisations=unrolled)
     except (plant.ModelError, ValueError) as err:
         raise StudyError(f"field '{'sim.cables' if 'cable' in str(err) else 'sim.model'}': {err}") from None
 
