@@ -14,7 +14,6 @@ Each row also reports the memory-traffic floor: the bytes one instance-step must
 """
 import argparse
 import contextlib
-import functools
 import json
 import os
 import time
@@ -31,8 +30,9 @@ parser.add_argument("--rtt-ms", default=None)
 parser.add_argument("--bandwidth-gbs", type=float, default=3350.0, help="H100 SXM HBM3: 3350 GB/s")
 parser.add_argument("--hlo", default=None, help="write the optimised HLO of the last batch's program here")
 parser.add_argument("--profile", default=None, help="trace one run of the last batch into this folder (perfetto json)")
-parser.add_argument("--unroll", type=int, default=1, help="an experiment: every lax.scan unrolled this many steps a "
-                    "loop iteration while the program is lowered (fewer kernel launches a step on a GPU?)")
+parser.add_argument("--unroll", type=int, default=None, help="an experiment: every lax.scan unrolled this many steps "
+                    "a loop iteration while the program is lowered, whatever the library chose (default: the "
+                    "library's, loops.teleop.UNROLL_OFF_CPU on a GPU)")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
@@ -77,10 +77,12 @@ def traffic_floor_bytes(params_one):
 
 @contextlib.contextmanager
 def unrolled_scans(unroll):
-    """jax.lax.scan with ``unroll`` while the rollout is traced (the library's scans call jax.lax.scan)."""
+    """jax.lax.scan with ``unroll`` while the rollout is traced (the library's scans call jax.lax.scan), over
+    the library's own choice (its rollout unrolls ``loops.teleop.UNROLL_OFF_CPU`` off the CPU); None: the
+    library's."""
     plain = jax.lax.scan
-    if unroll > 1:
-        jax.lax.scan = functools.partial(plain, unroll=unroll)
+    if unroll is not None:
+        jax.lax.scan = lambda *a, **k: plain(*a, **{**k, "unroll": unroll})
     try:
         yield
     finally:

@@ -22,7 +22,8 @@
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
-#   run(command="bash bench/gpu_kinds.sh columns29", carry=[".whl"])  # next: the factorisations column by column (O(n) ops): the 1.24x with a short compile?
+#   (columns29, session 30's first call, ran bench/experiments/column_linalg.py at 9068337: now core.products)
+#   run(command="bash bench/gpu_kinds.sh s30", carry=[".whl"])  # session 30: the sweep unrolled off the CPU, the loop, the column factorisations (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s29", carry=[".whl"])  # session 29's first call: plant29, profile29, then linalg28's teleop step (teleop28)
 #   run(command="bash bench/gpu_kinds.sh plant29", carry=[".whl"])  # session 29: the MuJoCo plant step's parts (limits on/off, the tree's share)
 #   run(command="bash bench/gpu_kinds.sh linalg28", carry=[".whl"])  # session 28's candidate: whole_body's factorisations unrolled (~5 min)
@@ -47,23 +48,45 @@ OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr ' ' '_')
 echo "card: $card"
+# the 10^6-scenario 1-DoF sweep through bench/experiments/sweep_unrolled.py N (every scan forced to unroll N; 0:
+# the library's own) into /tmp/mc_uN with compilation cache $2, one JSON line of its timing (wall included) to $3
+sweep_1e6_unrolled() {
+    local unroll=$1 cache=$2 log=$3 run=$4 root=$PWD start wall
+    rm -rf /tmp/mc_u$unroll; start=$(date +%s.%N)
+    (cd /tmp && XDG_CACHE_HOME=$cache python3 "$root/bench/experiments/sweep_unrolled.py" \
+        $unroll sweep mc-1dof-stability --out /tmp/mc_u$unroll --precision float32 --no-progress \
+        --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10 | tail -1)
+    wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
+    python3 -c "import json; d=json.load(open('/tmp/mc_u$unroll/summary.json')); t=d['timing']; t['wall_s']=$wall; \
+        print(json.dumps({'unroll': $unroll, 'run': '$run', **t}))" | tee -a "$log"
+}
 case "$1" in
-columns29)
-    # for the next session with a card (item 2): sim.factorisations = "unrolled" with the factorisations column by
-    # column (bench/experiments/column_linalg.py: O(n) whole-matrix operations instead of O(n^3) scalar ones; same
-    # values, checked by its --check) against session 29's entry-by-entry version (1.24x the teleop step at 10x the
-    # compile, H100) and the main's library calls. If the step keeps ~1.24x with a compile near 20 s, move
-    # the column versions into core.products and make "unrolled" the default.
-    python3 bench/experiments/column_linalg.py --run bench/bench_wbc_parts.py --batch 65536 --parts whole_body \
-        --linalg-elementwise --json "$OUT/${card}_wbc_parts_65536_f32_columns_s29.json" 2>&1 | grep -vi warn | cut -c1-160
-    for variant in columns entries; do
-        python3 $([ $variant = columns ] && echo "bench/experiments/column_linalg.py --run") bench/bench_wbc.py \
-            --loop teleop --plants controller-model --batches 65536 --steps 200 --precision float32 --linalg-elementwise \
-            --json "$OUT/${card}_teleop_cm_f32_${variant}_unrolled_s29.json" 2>&1 | grep -E "^batch|rror" | cut -c1-220 \
+s30)
+    # session 30 (items 1, 2): (1) the 10^6-scenario command as main runs it (its rollout unrolled
+    # loops.teleop.UNROLL_OFF_CPU = 2 steps off the CPU) against every scan forced to unroll 1 and 4
+    # (bench/experiments/sweep_unrolled.py N: 0 = main), each with its own compilation cache, cold then warm, and how
+    # far main's results are from unroll 1's; (2) the 1-DoF loop's batch scaling the same three ways; (3) whole_body
+    # with the factorisations as column steps (core.products since session 30) and the teleop step, against the
+    # library calls. Eight files come back.
+    for unroll in 0 1 4; do
+        cache=$(mktemp -d)
+        for run in cold warm; do sweep_1e6_unrolled $unroll "$cache" "$OUT/${card}_mc_1dof_1e6_s30.jsonl" $run; done
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/mc_u0 /tmp/mc_u1 > "$OUT/${card}_mc_1dof_1e6_compare_s30.txt"
+    grep -E "verdict|[1-9][0-9.]*e?-?[0-9]* *>1e-3 [0-9.]*[1-9]" "$OUT/${card}_mc_1dof_1e6_compare_s30.txt" | head -12 || true
+    for unroll in main 1 4; do
+        python3 bench/bench_1dof.py --batches 131072,1048576 --steps 1000 --precision float32 --max-delay-ms 520 \
+            --jitter-ms 5 --loss 0.1 $([ $unroll = main ] || echo "--unroll $unroll") \
+            --json "$OUT/${card}_1dof_f32_unroll_${unroll}_s30.json" 2>&1 | grep -E "^batch|rror" | cut -c1-100 \
+            | sed "s/^/unroll $unroll: /"
+    done
+    python3 bench/bench_wbc_parts.py --batch 65536 --parts whole_body --linalg-elementwise 2>&1 | grep -vi warn | cut -c1-110
+    for variant in columns library; do
+        python3 bench/bench_wbc.py --loop teleop --plants controller-model --batches 65536 --steps 200 \
+            --precision float32 $([ $variant = columns ] && echo --linalg-elementwise) \
+            --json "$OUT/${card}_teleop_cm_f32_${variant}_s30.json" 2>&1 | grep -E "^batch|rror" | cut -c1-220 \
             | sed "s/^/$variant: /"
     done
-    python3 bench/bench_wbc.py --loop teleop --plants controller-model --batches 65536 --steps 200 --precision float32 \
-        --json "$OUT/${card}_teleop_cm_f32_library_s29.json" 2>&1 | grep -E "^batch|rror" | cut -c1-220 | sed "s/^/library: /"
     ;;
 s29)
     bash "$0" plant29; bash "$0" profile29; bash "$0" teleop28
@@ -114,20 +137,10 @@ sweep28)
     # compilation cache, cold then warm; then how far the results moved (on the CPU, unroll 2 changed float32
     # metrics of ordinary size beyond 1e-3 relative in 0.1-0.6 % of the scenarios, near-zero ones in up to 9 %, and no
     # verdict; bench/experiments/compare_sweeps.py prints it).
-    root=$PWD
+    # (its H200 run in session 30 wrote one JSON file a run, bench/results/NVIDIA_H200_mc_1dof_1e6_unroll*_s28.json)
     for unroll in 1 2; do
         cache=$(mktemp -d)
-        for run in cold warm; do
-            rm -rf /tmp/mc_u$unroll; start=$(date +%s.%N)
-            (cd /tmp && XDG_CACHE_HOME=$cache python3 "$root/bench/experiments/sweep_unrolled.py" \
-                $unroll sweep mc-1dof-stability --out /tmp/mc_u$unroll --precision float32 --no-progress \
-                --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10 | tail -1)
-            wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
-            echo "unroll $unroll $run: wall $wall s"
-            python3 -c "import json,sys; d=json.load(open('/tmp/mc_u$unroll/summary.json')); d['timing']['wall_s']=$wall; \
-                json.dump(d, open('$OUT/${card}_mc_1dof_1e6_unroll${unroll}_${run}_s28.json','w'), indent=1); \
-                print({k: d['timing'][k] for k in ('run_s', 'compile_s', 'trace_cache', 'instance_steps_per_s')})"
-        done
+        for run in cold warm; do sweep_1e6_unrolled $unroll "$cache" "$OUT/${card}_mc_1dof_1e6_s28.jsonl" $run; done
     done
     python3 bench/experiments/compare_sweeps.py /tmp/mc_u1 /tmp/mc_u2 | tee "$OUT/${card}_mc_1dof_1e6_unroll_compare_s28.txt"
     ;;

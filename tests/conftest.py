@@ -69,6 +69,23 @@ def scan_unrolls(jaxpr):
             yield from scan_unrolls(sub)
 
 
+def scan_unrolls_by_platform(jaxpr):
+    """{platforms of a ``lax.platform_dependent`` branch (("cpu",), or None for its default): the unrolls of
+    the scans in that branch}, for every such branch in ``jaxpr`` and the jaxprs nested in it."""
+    from jax.extend.core import jaxprs_in_params
+
+    found = {}
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "cond" and eqn.params.get("branches_platforms"):
+            for platforms, branch in zip(eqn.params["branches_platforms"], eqn.params["branches"]):
+                found.setdefault(platforms, []).extend(scan_unrolls(branch.jaxpr))
+        else:
+            for sub in jaxprs_in_params(eqn.params):
+                for platforms, unrolls in scan_unrolls_by_platform(sub).items():
+                    found.setdefault(platforms, []).extend(unrolls)
+    return found
+
+
 def primitive_count(jaxpr, name: str) -> int:
     """How often primitive ``name`` is bound in ``jaxpr`` and in every jaxpr nested in it (jit calls, solves,
     custom rules, both branches of a cond such as ``lax.platform_dependent``'s)."""

@@ -9,7 +9,7 @@ from tdpa_jax import kinds
 from tdpa_jax.kinds import scenario
 from tdpa_jax.loops import teleop
 
-from conftest import as_float32, scan_unrolls
+from conftest import as_float32, scan_unrolls, scan_unrolls_by_platform
 
 rng = np.random.default_rng(7)
 SEEDED_DRAWS = 2400  # scenario i of test_float32_pcs_act_where_float64_ones_do draws from default_rng(2400 + i)
@@ -221,6 +221,34 @@ def test_each_step_writes_the_rings_in_place_unrolled_or_not(monkeypatch, unroll
     text = traced.lower().compile().as_text()
     for shape in shapes:
         assert _copies_in_loop_bodies(text, shape) == 0, shape
+
+
+def test_a_sweeps_rollout_unrolls_its_scan_off_the_cpu_only(monkeypatch):
+    """Without a trajectory (a sweep's chunk) the rollout's scan is unrolled ``UNROLL_OFF_CPU`` steps in the
+    program's non-CPU branch and not on the CPU; with a trajectory there is one plain scan nest and no platform
+    branch. Both branches give the recorded run's summaries (the GPU's branch run here on the CPU)."""
+    draws = np.random.default_rng(30)
+    study = _study([_random_case(i, 1, draws) for i in range(2)], duration=0.05)
+    params, axes = scenario.study_params(study)
+    assert teleop.UNROLL_OFF_CPU > 1
+    cfg = scenario.loop_config(study)
+    branches = scan_unrolls_by_platform(teleop.batched_rollout.trace(cfg, params, axes).jaxpr.jaxpr)
+    assert set(branches) == {("cpu",), None}  # the rollout's scan first, then the scans inside its step
+    assert (branches[("cpu",)][0], branches[None][0]) == (1, teleop.UNROLL_OFF_CPU)
+    assert branches[("cpu",)][1:] == branches[None][1:]
+    recording = scenario.loop_config(study, record_every=5)
+    assert scan_unrolls_by_platform(teleop.batched_rollout.trace(recording, params, axes).jaxpr.jaxpr) == {}
+    summary, _ = teleop.batched_rollout(cfg, params, axes)
+    recorded, _ = teleop.batched_rollout(recording, params, axes)
+    for got, expected in zip(jax.tree.leaves(summary), jax.tree.leaves(recorded)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(expected))
+    monkeypatch.setattr(jax.lax, "platform_dependent", lambda *args, cpu, default: default(*args))
+    off_cpu = scenario.loop_config(study, steps=cfg.steps + 1)  # its own static config: traced anew, patched
+    unrolled, _ = teleop.batched_rollout(off_cpu, params, axes)
+    plain, _ = teleop.batched_rollout(recording._replace(steps=off_cpu.steps), params, axes)
+    assert scan_unrolls_by_platform(teleop.batched_rollout.trace(off_cpu, params, axes).jaxpr.jaxpr) == {}
+    for got, expected in zip(jax.tree.leaves(unrolled), jax.tree.leaves(plain)):  # an odd count: 1 + 2 x (n/2)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(expected), rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.slow

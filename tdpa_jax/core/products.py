@@ -15,15 +15,16 @@ not from the process's default device).
 calls included; other higher-order primitives, custom derivative rules among them, are bound as they are,
 their dots left as dots); it composes with jit, vmap, jvp and grad like any jax function.
 ``with_elementwise_linalg(f)`` rewrites also the small factorisations and solves (``cholesky``,
-``triangular_solve``) as unrolled elementwise recurrences (``cholesky_elementwise``,
+``triangular_solve``) as unrolled column steps of elementwise work (``cholesky_elementwise``,
 ``triangular_solve_elementwise``): on a GPU they are batched cuSOLVER / cuBLAS kernels that fuse with
 nothing (a quarter of ``wbc.whole_body``'s time on an H100, bench/RESULTS.md session 23); unrolled, they are
-elementwise work over the batch like the products. Measured on an H100 (session 29): the controller-model
-teleop step 1.24x faster, its compile 10x longer, so ``wbc.whole_body`` uses them only when asked
-(``unrolled_factorisations``, the SAM kinds' ``sim.factorisations = "unrolled"``).
+elementwise work over the batch like the products. Measured (session 30): the controller-model teleop step
+1.14x faster on an H200 and 1.07x on an H100, its compile 6-12 s longer, so ``wbc.whole_body`` uses them only
+when asked (``unrolled_factorisations``, the SAM kinds' ``sim.factorisations = "unrolled"``).
 """
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.extend import core as jex_core
 
 
@@ -50,42 +51,46 @@ def dot_as_product(lhs, rhs, dimension_numbers, preferred_element_type=None, **_
 def cholesky_elementwise(a):
     """The lower Cholesky factor L of a symmetric positive definite ``a`` (..., n, n), L L^T = a, as
     ``lax.linalg.cholesky`` computes it (from a's lower triangle; NaN where a is not positive definite), written
-    out entry by entry (the Cholesky-Banachiewicz recurrence, n^3/6 multiply-adds, unrolled for a small static
-    n): under vmap every entry is an elementwise operation over the batch."""
+    out as n right-looking column steps for a small static n: step j takes the pivot sqrt(A_jj), scales the
+    column below it and subtracts that column's outer product from the trailing block. Each step is a few
+    whole-matrix elementwise operations (masked to the trailing block), so under vmap the factorisation is
+    elementwise work over the batch; the subtractions come in the order of the entry-by-entry
+    (Cholesky-Banachiewicz) recurrence, which took ~n^3/6 scalar operations and 10x the compile (session 29)."""
     n = a.shape[-1]
-    L = [[None] * n for _ in range(n)]
-    for i in range(n):
-        for j in range(i + 1):
-            s = a[..., i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k]
-            L[i][j] = jnp.sqrt(s) if i == j else s / L[j][j]
-    zero = jnp.zeros_like(a[..., 0, 0])
-    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)], axis=-1) for i in range(n)], axis=-2)
+    index = np.arange(n)
+    A = a  # step j reads column j on and below the diagonal only: the upper triangle is never read
+    columns = []
+    for j in range(n):
+        pivot = jnp.sqrt(A[..., j, j])
+        below = jnp.where(index > j, A[..., :, j] / pivot[..., None], 0.0)
+        columns.append(jnp.where(index == j, pivot[..., None], below))
+        A = A - below[..., :, None] * below[..., None, :]
+    return jnp.stack(columns, axis=-1)
 
 
 def triangular_solve_elementwise(a, b, left_side=False, lower=False, transpose_a=False, conjugate_a=False,
                                  unit_diagonal=False):
     """``lax.linalg.triangular_solve``'s x (its arguments and conventions: op(a) x = b for ``left_side``,
     x op(a) = b otherwise, op(a) = a^T (conjugated if ``conjugate_a``) for ``transpose_a``; only a's triangle
-    ``lower`` is read), written out as forward or back substitution row by row (unrolled for a small static n):
-    each row of x is an elementwise combination of b's row and the rows solved before it."""
+    ``lower`` is read), written out as column-oriented forward or back substitution for a small static n: step i
+    solves row i and subtracts its multiple (column i of op(a)) from the rows not yet solved, a few whole-matrix
+    elementwise operations a step."""
     if not left_side:  # x op(a) = b  <=>  op(a)^T x^T = b^T
         swap = lambda m: jnp.swapaxes(m, -1, -2)
         return swap(triangular_solve_elementwise(a, swap(b), True, lower, not transpose_a, conjugate_a, unit_diagonal))
     if conjugate_a:
         a = jnp.conj(a)
     n = a.shape[-1]
-    entry = (lambda i, j: a[..., j, i, None]) if transpose_a else (lambda i, j: a[..., i, j, None])
+    index = np.arange(n)
+    op = jnp.swapaxes(a, -1, -2) if transpose_a else a
     forward = lower != transpose_a  # op(a) is lower triangular
-    order = range(n) if forward else range(n - 1, -1, -1)
-    x = [None] * n
-    for i in order:
-        row = b[..., i, :]
-        for j in (range(i) if forward else range(i + 1, n)):
-            row = row - entry(i, j) * x[j]
-        x[i] = row if unit_diagonal else row / entry(i, i)
-    return jnp.stack(x, axis=-2)
+    x = b
+    for i in (range(n) if forward else range(n - 1, -1, -1)):
+        solved = x[..., i, :] if unit_diagonal else x[..., i, :] / op[..., i, i, None]
+        unsolved = (index > i) if forward else (index < i)
+        multiples = jnp.where(unsolved, op[..., :, i], 0.0)
+        x = jnp.where((index == i)[:, None], solved[..., None, :], x - multiples[..., :, None] * solved[..., None, :])
+    return x
 
 
 def _dot_rule(invals, params):

@@ -18,13 +18,17 @@ class Envelope(NamedTuple):
     high: Any
 
 
-def recorded_scan(step, state, steps: int, record_every: int, envelope: bool = False):
+def recorded_scan(step, state, steps: int, record_every: int, envelope: bool = False, unroll_off_cpu: int = 1):
     """Run ``step: state -> (state, output)`` ``steps`` times.
 
     Returns (final state, outputs of steps record_every, 2 record_every, ... stacked on a leading
     axis of steps // record_every), or (state, None) when record_every <= 0. Unrecorded steps keep
     no output, so memory does not grow with the horizon. With ``envelope`` the trajectory is an
     ``Envelope`` (sample, window min, window max): three times the memory, no more steps.
+
+    ``unroll_off_cpu``: without a trajectory, the scan's ``unroll`` where the program is lowered for a GPU (or
+    another non-CPU platform; ``lax.platform_dependent``, so one trace serves both): a small step is bound by
+    its kernel launches there. A CPU keeps 1 (unrolling changes its fusions, so float32 results by rounding).
     """
     # jitted so that its trace is kept: eval_shape and the scans below trace it with the same avals,
     # and the second trace is then a cache hit (an MJX step traced twice doubled the tracing time)
@@ -34,7 +38,11 @@ def recorded_scan(step, state, steps: int, record_every: int, envelope: bool = F
         return step(state)[0], None
 
     if record_every <= 0:
-        return jax.lax.scan(no_record, state, None, length=steps)[0], None
+        if unroll_off_cpu == 1:
+            return jax.lax.scan(no_record, state, None, length=steps)[0], None
+        rolled = lambda s: jax.lax.scan(no_record, s, None, length=steps)[0]  # noqa: E731
+        unrolled = lambda s: jax.lax.scan(no_record, s, None, length=steps, unroll=unroll_off_cpu)[0]  # noqa: E731
+        return jax.lax.platform_dependent(state, cpu=rolled, default=unrolled), None
 
     def block(state, _):
         state = jax.lax.scan(no_record, state, None, length=record_every - 1)[0]

@@ -78,9 +78,9 @@ class WbcSimSpec(_Strict):
     joint_friction: bool = False  # allocate the arm joints' friction rows (on when a case has joint_friction > 0)
     contact: ContactSpec = ContactSpec()
     # off the CPU, whole_body's Cholesky factorisations and triangular solves as cuSOLVER/cuBLAS calls, or unrolled
-    # into elementwise recurrences: 1.24x the teleop step on an H100 but ~10x its compile (~220 s), so for runs
-    # beyond ~1e9 instance-steps; float32 numbers change by rounding; a CPU always uses LAPACK
-    factorisations: Literal["library", "unrolled"] = "library"  # GPU: library calls or unrolled (long runs only)
+    # into column steps of elementwise work: the teleop step 1.14x on an H200, 1.07x on an H100, for 6-12 s more
+    # compile, so for runs beyond ~5e8-1.5e9 instance-steps; float32 numbers change by rounding; a CPU uses LAPACK
+    factorisations: Literal["library", "unrolled"] = "library"  # GPU: library calls or unrolled (long runs)
 
     @property
     def steps(self) -> int:

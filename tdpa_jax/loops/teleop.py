@@ -32,6 +32,10 @@ from ..core import channel, contacts, drift, passivity, schedule, verdicts
 from ..devices import euclidean, human
 from ..core.numerics import safe_norm, safe_sqrt, step_fraction, vdot
 
+# the rollout's scan unrolled 2 steps on a GPU when nothing is recorded (a sweep): on an H100 the 10^6-scenario
+# 1-DoF sweep's run 10.6 -> 8.0 s with every metric and verdict the same (bench/RESULTS.md, session 30); 4 steps
+# gained 3-10 % more for 1.5-2x the loop's compile
+UNROLL_OFF_CPU = 2
 
 class LoopConfig(NamedTuple):
     """Static structure of a rollout: one compilation per distinct LoopConfig."""
@@ -373,7 +377,8 @@ def rollout(config: LoopConfig, params: Params):
     ``scanning.Envelope`` of three such StepOutputs (sample, window min, window max).
     """
     state, trajectory = recorded_scan(lambda state: step(config, state, params), init(config, params),
-                                      config.steps, config.record_every, config.record_envelope)
+                                      config.steps, config.record_every, config.record_envelope,
+                                      unroll_off_cpu=UNROLL_OFF_CPU)
     return state, summarize(state, config.steps), trajectory
 
 
