@@ -24,6 +24,7 @@
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call, ran bench/experiments/column_linalg.py at 9068337: now core.products)
 #   run(command="bash bench/gpu_kinds.sh s30", carry=[".whl"])  # session 30: the sweep unrolled off the CPU, the loop, the column factorisations (~8 min)
+#   run(command="bash bench/gpu_kinds.sh s30b", carry=[".whl"])  # session 30: the MuJoCo-plant step with column factorisations, reverse mode on main
 #   run(command="bash bench/gpu_kinds.sh s29", carry=[".whl"])  # session 29's first call: plant29, profile29, then linalg28's teleop step (teleop28)
 #   run(command="bash bench/gpu_kinds.sh plant29", carry=[".whl"])  # session 29: the MuJoCo plant step's parts (limits on/off, the tree's share)
 #   run(command="bash bench/gpu_kinds.sh linalg28", carry=[".whl"])  # session 28's candidate: whole_body's factorisations unrolled (~5 min)
@@ -48,17 +49,22 @@ OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr ' ' '_')
 echo "card: $card"
-# the 10^6-scenario 1-DoF sweep through bench/experiments/sweep_unrolled.py N (every scan forced to unroll N; 0:
-# the library's own) into /tmp/mc_uN with compilation cache $2, one JSON line of its timing (wall included) to $3
-sweep_1e6_unrolled() {
-    local unroll=$1 cache=$2 log=$3 run=$4 root=$PWD start wall
-    rm -rf /tmp/mc_u$unroll; start=$(date +%s.%N)
+# a sweep through bench/experiments/sweep_unrolled.py N (every scan forced to unroll N; 0: the library's own):
+#   sweep_unrolled N CACHE LOG RUN OUT SWEEP [--set ...]: into OUT with compilation cache CACHE, one JSON line of
+#   its timing (wall included) appended to LOG; sweep_1e6_unrolled N CACHE LOG RUN: the 10^6-scenario 1-DoF one
+sweep_unrolled() {
+    local unroll=$1 cache=$2 log=$3 run=$4 out=$5 name=$6 root=$PWD start wall
+    shift 6
+    rm -rf "$out"; start=$(date +%s.%N)
     (cd /tmp && XDG_CACHE_HOME=$cache python3 "$root/bench/experiments/sweep_unrolled.py" \
-        $unroll sweep mc-1dof-stability --out /tmp/mc_u$unroll --precision float32 --no-progress \
-        --set scenarios=1000000 --set chunk_size=131072 --set sim.duration=10 | tail -1)
+        $unroll sweep $name --out "$out" --precision float32 --no-progress "$@" | tail -1)
     wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
-    python3 -c "import json; d=json.load(open('/tmp/mc_u$unroll/summary.json')); t=d['timing']; t['wall_s']=$wall; \
+    python3 -c "import json; d=json.load(open('$out/summary.json')); t=d['timing']; t['wall_s']=$wall; \
         print(json.dumps({'unroll': $unroll, 'run': '$run', **t}))" | tee -a "$log"
+}
+sweep_1e6_unrolled() {
+    sweep_unrolled "$1" "$2" "$3" "$4" /tmp/mc_u$1 mc-1dof-stability --set scenarios=1000000 --set chunk_size=131072 \
+        --set sim.duration=10
 }
 case "$1" in
 s30)
@@ -87,6 +93,32 @@ s30)
             --json "$OUT/${card}_teleop_cm_f32_${variant}_s30.json" 2>&1 | grep -E "^batch|rror" | cut -c1-220 \
             | sed "s/^/$variant: /"
     done
+    ;;
+s30b)
+    # session 30's second call (items 2, 3): the MuJoCo-plant teleop step with the factorisations as column steps
+    # and as library calls (item 2's >= 0.5x raw), and reverse mode / forward on current main (item 3)
+    for variant in columns library; do
+        python3 bench/bench_wbc.py --loop teleop --plants mujoco --batches 65536 --steps 200 \
+            --precision float32 $([ $variant = columns ] && echo --linalg-elementwise) \
+            --json "$OUT/${card}_teleop_mujoco_f32_${variant}_s30.json" 2>&1 | grep -E "^batch|rror" | cut -c1-220 \
+            | sed "s/^/$variant: /"
+    done
+    JAX_ENABLE_X64=0 python3 bench/bench_tune.py --batch 1024 --seconds 2 --memory-batches "" \
+        --variants no-checkpoints,no-checkpoints-unroll8,forward-mode --json "$OUT/${card}_tune_f32_s30.json" 2>&1 \
+        | grep -E "^batch|rror|nan|finite" | sed "s/^/tune: /"
+    ;;
+hug30)
+    # session 30: would the SE(3) loop (mc-6dof-hug, Cartesian devices) gain from an unrolled scan as the n-DoF
+    # rollout did? 65536 scenarios x 5 s, every scan unrolled 1 / 2 (sweep_unrolled.py), cold then warm, compared
+    for unroll in 1 2; do
+        cache=$(mktemp -d)
+        for run in cold warm; do
+            sweep_unrolled $unroll "$cache" "$OUT/${card}_mc_6dof_hug_s30.jsonl" $run /tmp/hug_u$unroll mc-6dof-hug \
+                --set scenarios=65536 --set chunk_size=65536 --set sim.duration=5
+        done
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/hug_u1 /tmp/hug_u2 > "$OUT/${card}_mc_6dof_hug_compare_s30.txt"
+    grep -c "largest difference 0," "$OUT/${card}_mc_6dof_hug_compare_s30.txt" || true
     ;;
 s29)
     bash "$0" plant29; bash "$0" profile29; bash "$0" teleop28
