@@ -25,6 +25,8 @@
 #   (columns29, session 30's first call, ran bench/experiments/column_linalg.py at 9068337: now core.products)
 #   run(command="bash bench/gpu_kinds.sh s30", carry=[".whl"])  # session 30: the sweep unrolled off the CPU, the loop, the column factorisations (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s30b", carry=[".whl"])  # session 30: the MuJoCo-plant step with column factorisations, reverse mode on main
+#   run(command="bash bench/gpu_kinds.sh hostprof30", carry=[".whl"])  # session 30: the 10^6 sweep's host time, cProfiled warm
+#   run(command="bash bench/gpu_kinds.sh devput30", carry=[".whl", ".old_s30"])  # session 30: chunk parameters converted on the host
 #   run(command="bash bench/gpu_kinds.sh s29", carry=[".whl"])  # session 29's first call: plant29, profile29, then linalg28's teleop step (teleop28)
 #   run(command="bash bench/gpu_kinds.sh plant29", carry=[".whl"])  # session 29: the MuJoCo plant step's parts (limits on/off, the tree's share)
 #   run(command="bash bench/gpu_kinds.sh linalg28", carry=[".whl"])  # session 28's candidate: whole_body's factorisations unrolled (~5 min)
@@ -119,6 +121,38 @@ hug30)
     done
     python3 bench/experiments/compare_sweeps.py /tmp/hug_u1 /tmp/hug_u2 > "$OUT/${card}_mc_6dof_hug_compare_s30.txt"
     grep -c "largest difference 0," "$OUT/${card}_mc_6dof_hug_compare_s30.txt" || true
+    ;;
+hostprof30)
+    # session 30 (item 1): where the 10^6-scenario sweep's warm wall goes besides its rollout: one cold run to fill
+    # the caches, then the same under cProfile (the main thread's cumulative times; the chunks' device time shows
+    # as waits)
+    cache=$(mktemp -d)
+    sweep_1e6_unrolled 0 "$cache" "$OUT/${card}_mc_1dof_1e6_hostprof_s30.jsonl" cold
+    root=$PWD; rm -rf /tmp/mc_prof; start=$(date +%s.%N)
+    (cd /tmp && XDG_CACHE_HOME=$cache python3 -m cProfile -o /tmp/sweep.prof "$root/bench/experiments/sweep_unrolled.py" 0 \
+        sweep mc-1dof-stability --out /tmp/mc_prof --precision float32 --no-progress --set scenarios=1000000 \
+        --set chunk_size=131072 --set sim.duration=10 | tail -1)
+    echo "profiled warm run: wall $(awk "BEGIN{print $(date +%s.%N) - $start}") s"
+    python3 -c "import pstats; pstats.Stats('/tmp/sweep.prof').sort_stats('cumulative').print_stats(70)" \
+        > "$OUT/${card}_mc_1dof_1e6_hostprof_s30.txt"
+    grep -E "cli.py.*main|run_sweep|finalize|sample|to_parquet|_find_and_load\)|submit|collect|write|compile" \
+        "$OUT/${card}_mc_1dof_1e6_hostprof_s30.txt" | head -30 | cut -c1-150
+    ;;
+devput30)
+    # session 30 (item 1): the chunk parameters converted on the host (one device_put a leaf; the working tree had
+    # bench/experiments/host_params_s30.patch applied, not adopted: no gain) against c72b42f's jnp conversion (one
+    # device operation a leaf), the 10^6-scenario sweep cold then warm, then twice more warm, each tree with its
+    # own compilation cache (carry=[".whl", ".old_s30"], .old_s30 = `git archive c72b42f tdpa_jax`)
+    for runs in "cold warm" "warm2 warm3"; do
+        for tree in "$PWD/.old_s30" "$PWD"; do
+            tag=$([ "$tree" = "$PWD" ] && echo after || echo before)
+            mkdir -p /tmp/cache_$tag
+            for run in $runs; do
+                (export PYTHONPATH=/tmp/site:$tree; sweep_1e6_unrolled 0 /tmp/cache_$tag \
+                    "$OUT/${card}_mc_1dof_1e6_devput_s30.jsonl" ${tag}_$run) | cut -c1-190
+            done
+        done
+    done
     ;;
 s29)
     bash "$0" plant29; bash "$0" profile29; bash "$0" teleop28

@@ -6,7 +6,7 @@
   tdpa-jax show NAME            print a built-in study, sweep or tuning config as TOML (to copy and edit)
   tdpa-jax plot DIR [--format png|pdf|svg] [--out DIR2]   redraw the figures of a run, sweep or tuning from its files
   tdpa-jax sweep CONFIG --out DIR [--quick] [--precision ...] [--distributed [--coordinator-address HOST:PORT
-                 --num-processes N --process-id I]] [--no-progress]
+                 --num-processes N --process-id I]] [--no-progress] [--no-figures]
   tdpa-jax check CONFIG --baseline FILE [--update-baseline] [--quick]
   tdpa-jax tune CONFIG --out DIR [--quick] [--precision ...] [--no-progress]   tune gains by gradient (optax); rerun to resume
   tdpa-jax cache [--clear]      where the compilation cache is, what it holds; --clear empties it
@@ -84,6 +84,8 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--quick", action="store_true", help="the config's small [quick] variant")
     sw.add_argument("--precision", choices=["float64", "float32"], default="float64",
                     help="the rollouts' float type (the draws are float64 either way)")
+    sw.add_argument("--no-figures", action="store_true",
+                    help="results, summary and manifest, no maps (draw them later: tdpa-jax plot DIR)")
     sw.add_argument("--distributed", action="store_true",
                     help="one process of a multi-process sweep: jax.distributed.initialize() with the three options "
                          "below, or auto-detected on a managed cluster (SLURM, ...) when none is given")
@@ -443,7 +445,8 @@ def _sweep_or_check(args) -> int:
             jax.distributed.initialize(*options) if options else jax.distributed.initialize()
         from .engines.sweep import run_sweep
 
-        summary = run_sweep(sweep, args.out, progress=not (args.no_progress or args.quiet), precision=args.precision)
+        summary = run_sweep(sweep, args.out, progress=not (args.no_progress or args.quiet), precision=args.precision,
+                            figures=not args.no_figures)
         if jax.process_index() != 0:
             print(f"process {jax.process_index()} of {jax.process_count()}: its chunks are written; process 0 merges them")
         if summary and "fraction_passive" in summary:

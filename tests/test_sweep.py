@@ -239,14 +239,20 @@ def test_reference_outputs(reference_run):
 
 
 @pytest.mark.slow
-def test_four_devices_give_identical_results(reference_run):
+def test_four_devices_give_identical_results_and_no_figures_when_asked(reference_run):
     d, ref = reference_run
-    res = run_cli("sweep", "sweep.toml", "--out", "dev4", "--no-progress", cwd=d,
+    res = run_cli("sweep", "sweep.toml", "--out", "dev4", "--no-progress", "--no-figures", cwd=d,
                env_extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=4"})
     assert res.returncode == 0, res.stderr
     manifest = json.loads((d / "dev4" / "manifest.json").read_text())
     assert len(manifest["devices"]) == 4
     pd.testing.assert_frame_equal(pd.read_parquet(d / "dev4" / "results.parquet"), ref)
+    # --no-figures: the tables and summary as with figures, no map; plot draws the reference's maps from them
+    assert not list((d / "dev4").glob("*.png")) and (d / "dev4" / "summary.json").exists()
+    from tdpa_jax.engines.replot import replot
+
+    assert {p.name: p.read_bytes() for p in replot(d / "dev4", "png", d / "dev4_maps")} == {
+        p.name: p.read_bytes() for p in (d / "ref").glob("*.png")}
 
 
 @pytest.mark.slow

@@ -311,9 +311,10 @@ def chunks_to_run(sweep: SweepSpec, out_dir: Path, chunks: list[int], run_hash: 
 
 
 def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=None, precision: str | None = None,
-              runner: "ChunkRunner | None" = None) -> dict:
+              runner: "ChunkRunner | None" = None, figures: bool = True) -> dict:
     """Run (or resume) the sweep into out_dir; returns summary.json's content (process 0).
-    ``runner``: a ChunkRunner of this sweep and precision, to reuse its compiled program.
+    ``runner``: a ChunkRunner of this sweep and precision, to reuse its compiled program. ``figures``: False
+    writes no maps (``tdpa-jax plot DIR`` draws them later from results.parquet): seconds saved after the last chunk.
 
     Resume integrity: the directory is locked for the run (a second process on it refuses, naming
     the holder); temp files of a killed run are removed; each chunk records the results hash and its
@@ -337,7 +338,7 @@ def run_sweep(sweep: SweepSpec, out_dir: Path, progress: bool = True, devices=No
         raise StudyError("run_sweep: the runner was built for another sweep configuration or precision")
     try:
         with directory_lock(out_dir, f"{LOCK_PREFIX}-process{jax.process_index()}"):
-            return _run_locked(sweep, out_dir, runner, progress, precision)
+            return _run_locked(sweep, out_dir, runner, progress, precision, figures)
     except DirectoryLocked as err:
         raise StudyError(str(err)) from None
 
@@ -364,7 +365,8 @@ def _prepare_shared_out_dir(sweep: SweepSpec, out_dir: Path, precision: str | No
         prepare_out_dir(sweep, out_dir, precision)  # reads and checks process 0's manifest
 
 
-def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress: bool, precision: str | None) -> dict:
+def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress: bool, precision: str | None,
+                figures: bool = True) -> dict:
     import pyarrow.parquet as pq
     from tqdm.auto import tqdm  # a widget in a notebook, text elsewhere
 
@@ -420,7 +422,7 @@ def _run_locked(sweep: SweepSpec, out_dir: Path, runner: "ChunkRunner", progress
         return {"incomplete_chunks": missing}
     return finalize(sweep, out_dir, {"run_s": elapsed, "compile_s": runner.compile_s, "scenarios_run": ran,
                                      "steps": runner.steps, "trace_cache": runner.trace_cache,
-                                     "devices": [str(d) for d in runner.devices]}, tables=written)
+                                     "devices": [str(d) for d in runner.devices]}, tables=written, figures=figures)
 
 
 def read_results(out_dir: Path, sweep: SweepSpec, tables: dict | None = None):
@@ -474,19 +476,22 @@ def passivity_margin_summary(df) -> dict:
     return summary
 
 
-def finalize(sweep: SweepSpec, out_dir: Path, timing: dict, tables: dict | None = None) -> dict:
-    """Merge the chunks into results.parquet, write summary.json and the figures (``tables``: as ``read_results``)."""
+def finalize(sweep: SweepSpec, out_dir: Path, timing: dict, tables: dict | None = None, figures: bool = True) -> dict:
+    """Merge the chunks into results.parquet, write summary.json and (``figures``) the figures (``tables``: as
+    ``read_results``)."""
     from ..io import plots
 
     df = read_results(out_dir, sweep, tables)
 
     def encoded_figures():
-        figures = map_figures(df, sweep.kind, sweep.axes, sweep.params, sweep.sim.model_dump())
-        return {name: plots.encode(fig) for name, fig in figures.items()}
+        if not figures:
+            return {}
+        drawn = map_figures(df, sweep.kind, sweep.axes, sweep.params, sweep.sim.model_dump())
+        return {name: plots.encode(fig) for name, fig in drawn.items()}
 
     # matplotlib (no pyplot: one Figure per thread) draws while Arrow writes results.parquet without the GIL
     with ThreadPoolExecutor(1) as pool:
-        figures = pool.submit(encoded_figures)
+        encoding = pool.submit(encoded_figures)
         atomic_write(out_dir / "results.parquet", writer=lambda tmp: df.to_parquet(tmp, index=False))
         summary = aggregate(df, sweep)
         if timing.get("scenarios_run"):
@@ -494,7 +499,7 @@ def finalize(sweep: SweepSpec, out_dir: Path, timing: dict, tables: dict | None 
             timing["instance_steps_per_s"] = timing["scenarios_per_s"] * timing["steps"]
         summary["timing"] = timing
         atomic_write(out_dir / "summary.json", strict_json(summary))
-        for name, data in figures.result().items():
+        for name, data in encoding.result().items():
             atomic_write(out_dir / name, data)
     return summary
 

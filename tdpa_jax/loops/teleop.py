@@ -37,6 +37,7 @@ from ..core.numerics import safe_norm, safe_sqrt, step_fraction, vdot
 # gained 3-10 % more for 1.5-2x the loop's compile
 UNROLL_OFF_CPU = 2
 
+
 class LoopConfig(NamedTuple):
     """Static structure of a rollout: one compilation per distinct LoopConfig."""
 
