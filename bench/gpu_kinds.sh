@@ -22,7 +22,7 @@
 #   run(command="bash bench/gpu_kinds.sh candidates26", carry=[".whl"])     # session 26: slot-major rings (patched copy) vs main, the 10^6 sweep
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
-#   (columns29, session 30's first call, ran bench/experiments/column_linalg.py at 9068337: now core.products)
+#   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s30", carry=[".whl"])  # session 30: the sweep unrolled off the CPU, the loop, the column factorisations (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s30b", carry=[".whl"])  # session 30: the MuJoCo-plant step with column factorisations, reverse mode on main
 #   run(command="bash bench/gpu_kinds.sh hostprof30", carry=[".whl"])  # session 30: the 10^6 sweep's host time, cProfiled warm

@@ -38,9 +38,9 @@ def recorded_scan(step, state, steps: int, record_every: int, envelope: bool = F
         return step(state)[0], None
 
     if record_every <= 0:
-        if unroll_off_cpu == 1:
-            return jax.lax.scan(no_record, state, None, length=steps)[0], None
         rolled = lambda s: jax.lax.scan(no_record, s, None, length=steps)[0]  # noqa: E731
+        if unroll_off_cpu == 1:
+            return rolled(state), None
         unrolled = lambda s: jax.lax.scan(no_record, s, None, length=steps, unroll=unroll_off_cpu)[0]  # noqa: E731
         return jax.lax.platform_dependent(state, cpu=rolled, default=unrolled), None
 

@@ -34,7 +34,7 @@ from ..core.numerics import safe_norm, safe_sqrt, step_fraction, vdot
 
 # the rollout's scan unrolled 2 steps on a GPU when nothing is recorded (a sweep): on an H100 the 10^6-scenario
 # 1-DoF sweep's run 10.6 -> 8.0 s with every metric and verdict the same (bench/RESULTS.md, session 30); 4 steps
-# gained 3-10 % more for 1.5-2x the loop's compile
+# gained 3-11 % more for 1.6-2.2x the loop's compile
 UNROLL_OFF_CPU = 2
 
 
