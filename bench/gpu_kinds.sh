@@ -23,6 +23,7 @@
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
+#   run(command="bash bench/gpu_kinds.sh s31", carry=[".whl", ".old_s31"])  # session 31: finalize and the SE(3) device loop, before/after (~6 min)
 #   run(command="bash bench/gpu_kinds.sh s30", carry=[".whl"])  # session 30: the sweep unrolled off the CPU, the loop, the column factorisations (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s30b", carry=[".whl"])  # session 30: the MuJoCo-plant step with column factorisations, reverse mode on main
 #   run(command="bash bench/gpu_kinds.sh hostprof30", carry=[".whl"])  # session 30: the 10^6 sweep's host time, cProfiled warm
@@ -66,9 +67,44 @@ sweep_unrolled() {
 }
 sweep_1e6_unrolled() {
     sweep_unrolled "$1" "$2" "$3" "$4" /tmp/mc_u$1 mc-1dof-stability --set scenarios=1000000 --set chunk_size=131072 \
-        --set sim.duration=10
+        --set sim.duration=10 "${@:5}"
 }
 case "$1" in
+s31)
+    # session 31 (item 1): the 10^6-scenario command before (.old_s31 = `git archive 3bb1c3f tdpa_jax`) and after
+    # the finalize changes (worst scenarios by one column's sort, results.parquet from the merged Arrow table), each
+    # tree with its own compilation cache, cold then warm twice, the warm runs interleaved; then both warm with
+    # --no-figures; then mc-6dof-hug (65536 x 5 s) before/after the device slave's rollout unrolled 2 off the CPU,
+    # the results compared scenario by scenario. carry=[".whl", ".old_s31"].
+    log=$OUT/${card}_mc_1dof_1e6_s31.jsonl
+    for run in cold warm warm2; do
+        for tag in before after; do
+            tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s31"); mkdir -p /tmp/cache_$tag
+            (export PYTHONPATH=/tmp/site:$tree; sweep_1e6_unrolled 0 /tmp/cache_$tag "$log" ${tag}_$run) | cut -c1-200
+            cp /tmp/mc_u0/summary.json /tmp/summary_$tag.json
+        done
+    done
+    for run in nofig nofig2; do
+        for tag in before after; do
+            tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s31")
+            (export PYTHONPATH=/tmp/site:$tree; sweep_1e6_unrolled 0 /tmp/cache_$tag "$log" ${tag}_$run --no-figures) \
+                | cut -c1-200
+        done
+    done
+    python3 -c "import json; a, b = (json.load(open(f'/tmp/summary_{t}.json')) for t in ('before', 'after')); \
+        [d.pop('timing') for d in (a, b)]; print('summaries equal but timing:', a == b)"
+    for run in cold warm warm2; do
+        for tag in before after; do
+            tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s31"); mkdir -p /tmp/cache_hug_$tag
+            (export PYTHONPATH=/tmp/site:$tree; sweep_unrolled 0 /tmp/cache_hug_$tag "$OUT/${card}_mc_6dof_hug_s31.jsonl" \
+                ${tag}_$run /tmp/hug_$tag mc-6dof-hug --set scenarios=65536 --set chunk_size=65536 --set sim.duration=5) \
+                | cut -c1-200
+        done
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/hug_before /tmp/hug_after > "$OUT/${card}_mc_6dof_hug_compare_s31.txt"
+    grep -c "largest difference 0," "$OUT/${card}_mc_6dof_hug_compare_s31.txt" || true
+    grep verdict "$OUT/${card}_mc_6dof_hug_compare_s31.txt" || true
+    ;;
 s30)
     # session 30 (items 1, 2): (1) the 10^6-scenario command as main runs it (its rollout unrolled
     # loops.teleop.UNROLL_OFF_CPU = 2 steps off the CPU) against every scan forced to unroll 1 and 4

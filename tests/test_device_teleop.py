@@ -277,3 +277,34 @@ def test_a_float32_zero_delay_run_is_exactly_transparent(tmp_path):
         assert r["pc_fraction_master"] == 0.0 and r["pc_fraction_slave"] == 0.0, r
         assert r["energy_pc_master"] == 0.0 and r["energy_pc_slave"] == 0.0, r
         assert r["min_passivity_margin"] >= -1e-9, r
+
+
+def test_a_device_slaves_rollout_unrolls_off_the_cpu_and_the_sams_does_not(monkeypatch):
+    """Without a trajectory the device slave's rollout scan is unrolled ``unroll_off_cpu`` steps in the program's
+    non-CPU branch (the CPU's keeps 1), and that branch (run here on the CPU) gives the recorded run's summaries;
+    the SAM slave (an MJX step a step) declares no unroll, so its rollout stays one plain scan."""
+    import jax
+    from conftest import scan_unrolls_by_platform
+    from tdpa_jax.loops import se3_teleop
+    from tdpa_jax.slaves.sam.teleop import SamSlave
+
+    assert se3_teleop.DeviceSlave.unroll_off_cpu > 1 and getattr(SamSlave, "unroll_off_cpu", 1) == 1
+    raw = copy.deepcopy(RAW)
+    raw["sim"]["duration"] = 0.05
+    raw["cases"] = raw["cases"][1:3]  # coupled, without and with the compensator: one group
+    (_, params, in_axes, cfg), = device_study.build(kinds.parse_any_study(raw)).values()
+    sweep_cfg, recording = cfg._replace(steps=cfg.steps + 1, record_every=0), cfg._replace(steps=cfg.steps + 1, record_every=1)
+    run = lambda c: se3_teleop.batched_rollout(se3_teleop.make_device_slave, c, in_axes)  # noqa: E731
+    def branches_with_scans(c):  # (a library cond for Mosaic GPU kernels holds no scan)
+        return {p: u for p, u in scan_unrolls_by_platform(run(c).trace(params).jaxpr.jaxpr).items() if u}
+
+    branches = branches_with_scans(sweep_cfg)
+    assert set(branches) == {("cpu",), None}
+    assert (branches[("cpu",)][0], branches[None][0]) == (1, se3_teleop.DeviceSlave.unroll_off_cpu)
+    assert branches[("cpu",)][1:] == branches[None][1:]
+    assert branches_with_scans(recording) == {}
+    expected, _ = run(recording)(params)
+    monkeypatch.setattr(jax.lax, "platform_dependent", lambda *args, cpu, default: default(*args))
+    unrolled, _ = run(sweep_cfg)(params)  # an odd step count: 1 + 2 x (n / 2)
+    for got, want in zip(jax.tree.leaves(unrolled), jax.tree.leaves(expected)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-12, atol=1e-15)

@@ -14,6 +14,7 @@ from conftest import run_cli
 from tdpa_jax.io import config
 from tdpa_jax.engines import sampling
 from tdpa_jax.engines.sweep import ChunkRunner
+from tdpa_jax.kinds import get_kind
 
 SWEEP = """
 name = "tiny-sweep"
@@ -223,6 +224,11 @@ def test_reference_outputs(reference_run):
     assert len(df) == 192 and list(df["scenario"]) == list(range(192))
     summary = json.loads((d / "ref" / "summary.json").read_text())
     assert summary["fraction_passive"] == 1.0 and len(summary["worst"]["drift_rms"]) == 5
+    by_id = df.set_index("scenario")
+    for col, ascending in get_kind("teleop").sweep.report.worst:  # the 5 extreme values, each its scenario's
+        rows = summary["worst"][col]
+        assert [r[col] for r in rows] == sorted(df[col].dropna(), reverse=not ascending)[:5]
+        assert [by_id[col][r["scenario"]] for r in rows] == [r[col] for r in rows]
     worst_margin = df["min_passivity_margin"].idxmin()  # the tolerance beside the margin is that scenario's
     assert summary["min_passivity_margin"] == df["min_passivity_margin"][worst_margin]
     assert summary["passivity_tolerance_at_min_margin"] == df["passivity_tolerance"][worst_margin]

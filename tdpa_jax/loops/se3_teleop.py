@@ -13,7 +13,9 @@ and the slave's Lambda^-1, or concatenated (3.13)-(3.16), one per DoF of [omega;
 The slave is a model object: the SAM under its whole-body controller (``sam.teleop.SamSlave``) or a
 Cartesian device (``DeviceSlave``, the HUG-like slave of section 3.6.3), with ``init(params)``,
 ``sense(params, state) -> SlaveSense``, ``limit(params, F_s) -> (applied F_s, saturated)`` (a device's
-force and torque limits; the SAM's are its actuators') and ``advance(...) -> (state, SlaveReport)``.
+force and torque limits; the SAM's are its actuators') and ``advance(...) -> (state, SlaveReport)``;
+a slave whose step is cheap sets ``unroll_off_cpu`` (``scanning.recorded_scan``: the rollout's scan unrolled
+that many steps on a GPU when it records nothing; absent: 1, as the SAM's MJX step needs).
 The master device's limits (``cartesian.saturate``) clip the wrench it is commanded: the port's, or
 with the master filter the coupling's; where the port's is clipped, the PO counts what the applied
 wrench dissipated, as in ``teleop``.
@@ -62,6 +64,7 @@ from ..devices import cartesian
 from ..core import channel, drift, geometric_pd, lie, passivity, schedule, verdicts
 from ..core.numerics import safe_norm, safe_sqrt, step_fraction
 from ..core.scanning import batched_from_start, recorded_scan
+from .teleop import UNROLL_OFF_CPU
 
 
 class SE3TeleopConfig(NamedTuple):
@@ -136,6 +139,9 @@ class DeviceSlave(NamedTuple):
     """A Cartesian device as slave (``cartesian``): params are DeviceSlaveParams; built by ``make_device_slave``."""
 
     inertia_inv: jnp.ndarray  # Lambda^-1 of the (constant) device inertia, computed once per rollout
+    # a few 6x6 products a step, bound by kernel launches on a GPU: mc-6dof-hug (65536 x 5 s, H200) ran
+    # 4.71 -> 4.22 s unrolled 2, every result the same (bench/RESULTS.md, session 30)
+    unroll_off_cpu = UNROLL_OFF_CPU
 
     def init(self, params):
         return cartesian.CartesianState(params.pose0, jnp.zeros(6, params.pose0.p.dtype))
@@ -504,7 +510,8 @@ def rollout(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: Stat
     from ``state`` (default: ``init``)."""
     body = functools.partial(step, slave, config, params)
     state = init(slave, config, params) if state is None else state
-    state, records = recorded_scan(body, state, config.steps, config.record_every, config.record_envelope)
+    state, records = recorded_scan(body, state, config.steps, config.record_every, config.record_envelope,
+                                   unroll_off_cpu=getattr(slave, "unroll_off_cpu", 1))
     return state, summarize(state, config), records
 
 
