@@ -288,7 +288,7 @@ def test_a_device_slaves_rollout_unrolls_off_the_cpu_and_the_sams_does_not(monke
     from tdpa_jax.loops import se3_teleop
     from tdpa_jax.slaves.sam.teleop import SamSlave
 
-    assert se3_teleop.DeviceSlave.unroll_off_cpu > 1 and getattr(SamSlave, "unroll_off_cpu", 1) == 1
+    assert se3_teleop.slave_unroll(se3_teleop.DeviceSlave) > 1 and se3_teleop.slave_unroll(SamSlave) == 1
     raw = copy.deepcopy(RAW)
     raw["sim"]["duration"] = 0.05
     raw["cases"] = raw["cases"][1:3]  # coupled, without and with the compensator: one group
@@ -300,7 +300,7 @@ def test_a_device_slaves_rollout_unrolls_off_the_cpu_and_the_sams_does_not(monke
 
     branches = branches_with_scans(sweep_cfg)
     assert set(branches) == {("cpu",), None}
-    assert (branches[("cpu",)][0], branches[None][0]) == (1, se3_teleop.DeviceSlave.unroll_off_cpu)
+    assert (branches[("cpu",)][0], branches[None][0]) == (1, se3_teleop.slave_unroll(se3_teleop.DeviceSlave))
     assert branches[("cpu",)][1:] == branches[None][1:]
     assert branches_with_scans(recording) == {}
     expected, _ = run(recording)(params)

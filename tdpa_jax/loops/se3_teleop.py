@@ -511,8 +511,14 @@ def rollout(slave, config: SE3TeleopConfig, params: SE3TeleopParams, state: Stat
     body = functools.partial(step, slave, config, params)
     state = init(slave, config, params) if state is None else state
     state, records = recorded_scan(body, state, config.steps, config.record_every, config.record_envelope,
-                                   unroll_off_cpu=getattr(slave, "unroll_off_cpu", 1))
+                                   unroll_off_cpu=slave_unroll(slave))
     return state, summarize(state, config), records
+
+
+def slave_unroll(slave) -> int:
+    """How many steps the rollout's scan of this slave (or slave class) unrolls off the CPU: its
+    ``unroll_off_cpu``, else 1 (a costly step such as the SAM's MJX step stays rolled)."""
+    return getattr(slave, "unroll_off_cpu", 1)
 
 
 def batched_rollout(make_slave, config: SE3TeleopConfig, in_axes: SE3TeleopParams):
