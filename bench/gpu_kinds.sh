@@ -72,7 +72,7 @@ sweep_1e6_unrolled() {
 case "$1" in
 s31)
     # session 31 (item 1): the 10^6-scenario command before (.old_s31 = `git archive 3bb1c3f tdpa_jax`) and after
-    # the finalize changes (worst scenarios by one column's sort, results.parquet from the merged Arrow table), each
+    # the finalize change (worst scenarios by one column's sort; the Arrow-table write of results.parquet was not in it), each
     # tree with its own compilation cache, cold then warm twice, the warm runs interleaved; then both warm with
     # --no-figures; then mc-6dof-hug (65536 x 5 s) before/after the device slave's rollout unrolled 2 off the CPU,
     # the results compared scenario by scenario. carry=[".whl", ".old_s31"].

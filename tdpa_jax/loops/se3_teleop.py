@@ -140,7 +140,7 @@ class DeviceSlave(NamedTuple):
 
     inertia_inv: jnp.ndarray  # Lambda^-1 of the (constant) device inertia, computed once per rollout
     # a few 6x6 products a step, bound by kernel launches on a GPU: mc-6dof-hug (65536 x 5 s, H200) ran
-    # 4.71 -> 4.22 s unrolled 2, every result the same (bench/RESULTS.md, session 30)
+    # 4.5 -> 4.0 s unrolled 2, every verdict the same, float32 metrics moved by rounding (bench/RESULTS.md, session 31)
     unroll_off_cpu = UNROLL_OFF_CPU
 
     def init(self, params):
