@@ -295,6 +295,7 @@ def test_a_device_slaves_rollout_unrolls_off_the_cpu_and_the_sams_does_not(monke
     (_, params, in_axes, cfg), = device_study.build(kinds.parse_any_study(raw)).values()
     sweep_cfg, recording = cfg._replace(steps=cfg.steps + 1, record_every=0), cfg._replace(steps=cfg.steps + 1, record_every=1)
     run = lambda c: se3_teleop.batched_rollout(se3_teleop.make_device_slave, c, in_axes)  # noqa: E731
+
     def branches_with_scans(c):  # (a library cond for Mosaic GPU kernels holds no scan)
         return {p: u for p, u in scan_unrolls_by_platform(run(c).trace(params).jaxpr.jaxpr).items() if u}
 

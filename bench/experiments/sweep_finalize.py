@@ -1,6 +1,7 @@
 """A chunked sweep's host remainder (issue 22 item 1): the 10^6-scenario mc-1dof-stability sweep with its loop
 shortened to 2 steps, run through ``run_sweep`` in a fresh process per tree, interleaved; what is not compile
-and not the chunk loop is ``finalize`` (merging, results.parquet, summary.json, figures) and the directory's setup.
+and not the chunk loop is ``finalize`` (merging, results.parquet, summary.json, figures) and the directory's setup;
+``aggregate_s`` times summary.json's statistics (``sweep.aggregate``) alone on the merged table afterwards.
 
     python3 bench/experiments/sweep_finalize.py --trees OLD,. [--repeats 3] [--scenarios 1000000] [--json OUT]
 
@@ -25,8 +26,12 @@ t0 = time.perf_counter()
 summary = sweep.run_sweep(spec, sys.argv[1], progress=False)
 total = time.perf_counter() - t0
 t = summary["timing"]
+df = sweep.read_results(sys.argv[1], spec)
+t1 = time.perf_counter()
+sweep.aggregate(df, spec)  # summary.json's statistics alone, on the merged table
 print(json.dumps({"total_s": total, "compile_s": t["compile_s"], "run_s": t["run_s"],
-                  "finalize_s": total - t["compile_s"] - t["run_s"], "tdpa_jax": sweep.__file__}))
+                  "finalize_s": total - t["compile_s"] - t["run_s"], "aggregate_s": time.perf_counter() - t1,
+                  "tdpa_jax": sweep.__file__}))
 """
 
 parser = argparse.ArgumentParser()

@@ -445,7 +445,7 @@ def aggregate(df, sweep: SweepSpec) -> dict:
     report = support.report
     qs = [0.0, 0.05, 0.25, 0.5, 0.75, 0.95, 1.0]
     quant = lambda col: {f"q{int(q * 100):02d}": float(v) for q, v in zip(qs, df[col].quantile(qs))}  # one pass a column
-    def worst(col, ascending):  # the column sorted alone, ordered as the frame's sort_values (NaN last): 5x faster at 10^6 rows
+    def worst(col, ascending):  # the column sorted alone (as the frame's sort_values orders it, NaN last), not every column
         rows = df[col].sort_values(ascending=ascending).head(5)
         return [{"scenario": int(s), col: float(v)} for s, v in zip(df.loc[rows.index, "scenario"], rows)]
 
