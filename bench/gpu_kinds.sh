@@ -23,6 +23,8 @@
 #   run(command="bash bench/gpu_kinds.sh candidates26wbc", carry=[".whl"])  # session 26: contraction-major products vs main
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
+#   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s32b", carry=[".whl", ".old_s32"])  # session 32: the 10^6 command, first chunk compiled for its shapes (~3 min)
 #   run(command="bash bench/gpu_kinds.sh s31", carry=[".whl", ".old_s31"])  # session 31: finalize and the SE(3) device loop, before/after (~6 min)
 #   run(command="bash bench/gpu_kinds.sh s30", carry=[".whl"])  # session 30: the sweep unrolled off the CPU, the loop, the column factorisations (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s30b", carry=[".whl"])  # session 30: the MuJoCo-plant step with column factorisations, reverse mode on main
@@ -70,6 +72,43 @@ sweep_1e6_unrolled() {
         --set sim.duration=10 "${@:5}"
 }
 case "$1" in
+s32)
+    # session 32: mc-6dof-hug (65536 x 5 s, one chunk) before (.old_s32 = `git archive 2b276e6 tdpa_jax`) and after
+    # the devices' implicit step solved by an elementwise Cholesky (no LAPACK / cuSOLVER call a step), each tree with
+    # its own compilation cache, cold then warm twice, interleaved, the results compared scenario by scenario; then
+    # where a warm sweep's cache load goes (bench/experiments/cache_load_s32.py, the 1-DoF chunk program at 131072,
+    # run three times: the first fills the cache). carry=[".whl", ".old_s32"].
+    for run in cold warm warm2; do
+        for tag in before after; do
+            tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s32"); mkdir -p /tmp/cache_hug_$tag
+            (export PYTHONPATH=/tmp/site:$tree; sweep_unrolled 0 /tmp/cache_hug_$tag "$OUT/${card}_mc_6dof_hug_s32.jsonl" \
+                ${tag}_$run /tmp/hug_$tag mc-6dof-hug --set scenarios=65536 --set chunk_size=65536 --set sim.duration=5) \
+                | cut -c1-200
+        done
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/hug_before /tmp/hug_after > "$OUT/${card}_mc_6dof_hug_compare_s32.txt"
+    grep verdict "$OUT/${card}_mc_6dof_hug_compare_s32.txt" || true
+    mkdir -p /tmp/cache_load; root=$PWD
+    for run in 1 2 3; do
+        (cd /tmp && PYTHONPATH=/tmp/site:$root python3 $root/bench/experiments/cache_load_s32.py /tmp/cache_load \
+            mc-1dof-stability 131072) | tee -a "$OUT/${card}_cache_load_s32.jsonl"
+    done
+    ;;
+s32b)
+    # session 32 (item 1): the 10^6-scenario command before (.old_s32 = `git archive 2b276e6 tdpa_jax`) and after the
+    # first chunk's program compiled for its shapes (ChunkRunner._signature) instead of a drawn and placed typical
+    # chunk, each tree with its own cache, cold then warm twice, interleaved. carry=[".whl", ".old_s32"].
+    log=$OUT/${card}_mc_1dof_1e6_s32.jsonl
+    for run in cold warm warm2; do
+        for tag in before after; do
+            tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s32"); mkdir -p /tmp/cache1e6_$tag
+            (export PYTHONPATH=/tmp/site:$tree; sweep_1e6_unrolled 0 /tmp/cache1e6_$tag "$log" ${tag}_$run) | cut -c1-200
+            cp /tmp/mc_u0/summary.json /tmp/summary_$tag.json
+        done
+    done
+    python3 -c "import json; a, b = (json.load(open(f'/tmp/summary_{t}.json')) for t in ('before', 'after')); \
+        [d.pop('timing') for d in (a, b)]; print('summaries equal but timing:', a == b)"
+    ;;
 s31)
     # session 31 (item 1): the 10^6-scenario command before (.old_s31 = `git archive 3bb1c3f tdpa_jax`) and after
     # the finalize change (worst scenarios by one column's sort; the Arrow-table write of results.parquet was not in it), each

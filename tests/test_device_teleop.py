@@ -289,10 +289,7 @@ def test_a_device_slaves_rollout_unrolls_off_the_cpu_and_the_sams_does_not(monke
     from tdpa_jax.slaves.sam.teleop import SamSlave
 
     assert se3_teleop.slave_unroll(se3_teleop.DeviceSlave) > 1 and se3_teleop.slave_unroll(SamSlave) == 1
-    raw = copy.deepcopy(RAW)
-    raw["sim"]["duration"] = 0.05
-    raw["cases"] = raw["cases"][1:3]  # coupled, without and with the compensator: one group
-    (_, params, in_axes, cfg), = device_study.build(kinds.parse_any_study(raw)).values()
+    params, in_axes, cfg = short_coupled_group()
     sweep_cfg, recording = cfg._replace(steps=cfg.steps + 1, record_every=0), cfg._replace(steps=cfg.steps + 1, record_every=1)
     run = lambda c: se3_teleop.batched_rollout(se3_teleop.make_device_slave, c, in_axes)  # noqa: E731
 

@@ -100,6 +100,24 @@ def test_elementwise_triangular_solve_is_lax_triangular_solve(left_side, lower, 
     np.testing.assert_allclose(got, expected, rtol=1e-11, atol=1e-12)
 
 
+@pytest.mark.parametrize("rhs_shape", [(6,), (6, 3)])
+def test_elementwise_spd_solve_is_a_solve_with_its_gradient_and_no_factorisation_call(rhs_shape):
+    rng = np.random.default_rng(13)
+    _, A = spd_with_garbage_above(rng, (4, 6, 6))
+    A, b = jnp.asarray(A), jnp.asarray(rng.normal(size=(4, *rhs_shape)))
+    reference = jax.vmap(jnp.linalg.solve)  # one system an instance, b a vector or a matrix
+    np.testing.assert_allclose(products.spd_solve_elementwise(A, b), reference(A, b), rtol=1e-12, atol=1e-13)
+    assert not {"lu", "cholesky", "triangular_solve"} & names(jax.make_jaxpr(products.spd_solve_elementwise)(A, b).jaxpr)
+    dA = rng.normal(size=A.shape)
+    dA, db = jnp.asarray(dA + np.swapaxes(dA, -1, -2)), jnp.asarray(rng.normal(size=b.shape))  # A stays symmetric
+    _, got = jax.jvp(products.spd_solve_elementwise, (A, b), (dA, db))
+    _, expected = jax.jvp(reference, (A, b), (dA, db))
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-12)
+    loss = lambda solve: lambda b: jnp.sum(jnp.sin(solve(A, b)))
+    np.testing.assert_allclose(jax.grad(loss(products.spd_solve_elementwise))(b), jax.grad(loss(reference))(b),
+                               rtol=1e-10, atol=1e-12)
+
+
 def test_linalg_rewrite_leaves_no_factorisation_and_keeps_values_and_gradients():
     rng = np.random.default_rng(5)
     A, x = jnp.asarray(rng.normal(size=(4, 5, 5))), jnp.asarray(rng.normal(size=(4, 5, 2)))

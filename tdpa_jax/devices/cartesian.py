@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core import geometric_pd, lie, trajectory
+from ..core.products import spd_solve_elementwise
 from ..core.numerics import safe_norm
 
 
@@ -47,9 +48,11 @@ class CartesianState(NamedTuple):
 
 
 def cartesian_step(state: CartesianState, wrench, params: CartesianDeviceParams, dt) -> CartesianState:
-    """One step of Lambda V-dot + D V = F (implicit damping), then the pose on SE(3)."""
+    """One step of Lambda V-dot + D V = F (implicit damping), then the pose on SE(3). Lambda + dT D is
+    symmetric positive definite: solved by Cholesky as elementwise work (``spd_solve_elementwise``: no LAPACK
+    call, which could stall a CPU batch)."""
     lhs = params.inertia + dt * params.damping
-    twist = jnp.linalg.solve(lhs, params.inertia @ state.twist + dt * wrench)
+    twist = spd_solve_elementwise(lhs, params.inertia @ state.twist + dt * wrench)
     return CartesianState(lie.integrate_body(state.pose, twist, dt), twist)
 
 

@@ -218,11 +218,20 @@ class ChunkRunner:
         host, values = self.params(ids, typical)
         return jax.device_put(self._device_params(host), self.sharding), values
 
+    def _signature(self, ids):
+        """The chunk's parameters as shapes, dtypes and shardings (``jax.ShapeDtypeStruct``), from the ``typical``
+        parameters of one scenario (every leaf is batched along its first axis): what the program is compiled
+        for. Drawing and placing a whole typical chunk only for this cost a warm 10^6-scenario sweep ~1.3 s before
+        its first chunk (131072 scenarios, H100, bench/RESULTS.md session 32)."""
+        one = self._device_params(self.params(ids[:1], typical=True)[0])
+        return jax.tree_util.tree_map(
+            lambda x: jax.ShapeDtypeStruct((len(ids),) + x.shape[1:], x.dtype, sharding=self.sharding), one)
+
     def _compile_while_drawing(self, ids):
         """(compiled program, trace cache status, parameters on the devices, values) of the first chunk: the
-        program is compiled in a thread from ``typical`` parameters (the same shapes and types) while the
-        scenarios are drawn here (the draws' own first compile, ~1 s on a CPU, no longer adds to the program's)."""
-        typical, _ = self._placed(ids, typical=True)
+        program is compiled in a thread for the chunk's ``_signature`` while the scenarios are drawn here (the
+        draws' own first compile, ~1 s on a CPU, no longer adds to the program's)."""
+        typical = self._signature(ids)
         with ThreadPoolExecutor(1) as pool:
             compiling = pool.submit(self._compile, typical)
             params, values = self._placed(ids)

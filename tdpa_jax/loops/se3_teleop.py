@@ -63,6 +63,7 @@ import jax.numpy as jnp
 from ..devices import cartesian
 from ..core import channel, drift, geometric_pd, lie, passivity, schedule, verdicts
 from ..core.numerics import safe_norm, safe_sqrt, step_fraction
+from ..core.products import spd_solve_elementwise
 from ..core.scanning import batched_from_start, recorded_scan
 from .teleop import UNROLL_OFF_CPU
 
@@ -164,7 +165,8 @@ class DeviceSlaveParams(NamedTuple):
 
 def make_device_slave(params: SE3TeleopParams) -> DeviceSlave:
     """The device slave of one case (its inverse inertia outside the scan)."""
-    return DeviceSlave(jnp.linalg.inv(params.slave.device.inertia))
+    inertia = params.slave.device.inertia
+    return DeviceSlave(spd_solve_elementwise(inertia, jnp.eye(6, dtype=inertia.dtype)))  # as cartesian_step solves
 
 
 class Metrics(NamedTuple):
