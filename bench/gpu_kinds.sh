@@ -71,6 +71,38 @@ sweep_1e6_unrolled() {
     sweep_unrolled "$1" "$2" "$3" "$4" /tmp/mc_u$1 mc-1dof-stability --set scenarios=1000000 --set chunk_size=131072 \
         --set sim.duration=10 "${@:5}"
 }
+# interleaved_1e6 BEFORE_TREE LOG: the 10^6-scenario command from BEFORE_TREE (a `git archive ... tdpa_jax` copy)
+#   and from this tree, each with its own cache (/tmp/cache_before, /tmp/cache_after), cold then warm twice,
+#   interleaved; the last summaries kept as /tmp/summary_{before,after}.json for summaries_equal
+interleaved_1e6() {
+    local before=$1 log=$2 run tag tree
+    for run in cold warm warm2; do
+        for tag in before after; do
+            tree=$([ $tag = after ] && echo "$PWD" || echo "$before"); mkdir -p /tmp/cache_$tag
+            (export PYTHONPATH=/tmp/site:$tree; sweep_1e6_unrolled 0 /tmp/cache_$tag "$log" ${tag}_$run) | cut -c1-200
+            cp /tmp/mc_u0/summary.json /tmp/summary_$tag.json
+        done
+    done
+}
+# interleaved_hug BEFORE_TREE SESSION: mc-6dof-hug (65536 x 5 s, one chunk) from BEFORE_TREE and this tree, each with
+#   its own cache, cold then warm twice, interleaved, into /tmp/hug_{before,after}; compared scenario by scenario
+#   into $OUT/<card>_mc_6dof_hug_compare_SESSION.txt
+interleaved_hug() {
+    local before=$1 session=$2 run tag tree
+    for run in cold warm warm2; do
+        for tag in before after; do
+            tree=$([ $tag = after ] && echo "$PWD" || echo "$before"); mkdir -p /tmp/cache_hug_$tag
+            (export PYTHONPATH=/tmp/site:$tree; sweep_unrolled 0 /tmp/cache_hug_$tag "$OUT/${card}_mc_6dof_hug_$session.jsonl" \
+                ${tag}_$run /tmp/hug_$tag mc-6dof-hug --set scenarios=65536 --set chunk_size=65536 --set sim.duration=5) \
+                | cut -c1-200
+        done
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/hug_before /tmp/hug_after > "$OUT/${card}_mc_6dof_hug_compare_$session.txt"
+}
+summaries_equal() {
+    python3 -c "import json; a, b = (json.load(open(f'/tmp/summary_{t}.json')) for t in ('before', 'after')); \
+        [d.pop('timing') for d in (a, b)]; print('summaries equal but timing:', a == b)"
+}
 case "$1" in
 s32)
     # session 32: mc-6dof-hug (65536 x 5 s, one chunk) before (.old_s32 = `git archive 2b276e6 tdpa_jax`) and after
@@ -78,15 +110,7 @@ s32)
     # its own compilation cache, cold then warm twice, interleaved, the results compared scenario by scenario; then
     # where a warm sweep's cache load goes (bench/experiments/cache_load_s32.py, the 1-DoF chunk program at 131072,
     # run three times: the first fills the cache). carry=[".whl", ".old_s32"].
-    for run in cold warm warm2; do
-        for tag in before after; do
-            tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s32"); mkdir -p /tmp/cache_hug_$tag
-            (export PYTHONPATH=/tmp/site:$tree; sweep_unrolled 0 /tmp/cache_hug_$tag "$OUT/${card}_mc_6dof_hug_s32.jsonl" \
-                ${tag}_$run /tmp/hug_$tag mc-6dof-hug --set scenarios=65536 --set chunk_size=65536 --set sim.duration=5) \
-                | cut -c1-200
-        done
-    done
-    python3 bench/experiments/compare_sweeps.py /tmp/hug_before /tmp/hug_after > "$OUT/${card}_mc_6dof_hug_compare_s32.txt"
+    interleaved_hug "$PWD/.old_s32" s32
     grep verdict "$OUT/${card}_mc_6dof_hug_compare_s32.txt" || true
     mkdir -p /tmp/cache_load; root=$PWD
     for run in 1 2 3; do
@@ -98,16 +122,8 @@ s32b)
     # session 32 (item 1): the 10^6-scenario command before (.old_s32 = `git archive 2b276e6 tdpa_jax`) and after the
     # first chunk's program compiled for its shapes (ChunkRunner._signature) instead of a drawn and placed typical
     # chunk, each tree with its own cache, cold then warm twice, interleaved. carry=[".whl", ".old_s32"].
-    log=$OUT/${card}_mc_1dof_1e6_s32.jsonl
-    for run in cold warm warm2; do
-        for tag in before after; do
-            tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s32"); mkdir -p /tmp/cache1e6_$tag
-            (export PYTHONPATH=/tmp/site:$tree; sweep_1e6_unrolled 0 /tmp/cache1e6_$tag "$log" ${tag}_$run) | cut -c1-200
-            cp /tmp/mc_u0/summary.json /tmp/summary_$tag.json
-        done
-    done
-    python3 -c "import json; a, b = (json.load(open(f'/tmp/summary_{t}.json')) for t in ('before', 'after')); \
-        [d.pop('timing') for d in (a, b)]; print('summaries equal but timing:', a == b)"
+    interleaved_1e6 "$PWD/.old_s32" "$OUT/${card}_mc_1dof_1e6_s32.jsonl"
+    summaries_equal
     ;;
 s31)
     # session 31 (item 1): the 10^6-scenario command before (.old_s31 = `git archive 3bb1c3f tdpa_jax`) and after
@@ -116,13 +132,7 @@ s31)
     # --no-figures; then mc-6dof-hug (65536 x 5 s) before/after the device slave's rollout unrolled 2 off the CPU,
     # the results compared scenario by scenario. carry=[".whl", ".old_s31"].
     log=$OUT/${card}_mc_1dof_1e6_s31.jsonl
-    for run in cold warm warm2; do
-        for tag in before after; do
-            tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s31"); mkdir -p /tmp/cache_$tag
-            (export PYTHONPATH=/tmp/site:$tree; sweep_1e6_unrolled 0 /tmp/cache_$tag "$log" ${tag}_$run) | cut -c1-200
-            cp /tmp/mc_u0/summary.json /tmp/summary_$tag.json
-        done
-    done
+    interleaved_1e6 "$PWD/.old_s31" "$log"
     for run in nofig nofig2; do
         for tag in before after; do
             tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s31")
@@ -130,17 +140,8 @@ s31)
                 | cut -c1-200
         done
     done
-    python3 -c "import json; a, b = (json.load(open(f'/tmp/summary_{t}.json')) for t in ('before', 'after')); \
-        [d.pop('timing') for d in (a, b)]; print('summaries equal but timing:', a == b)"
-    for run in cold warm warm2; do
-        for tag in before after; do
-            tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s31"); mkdir -p /tmp/cache_hug_$tag
-            (export PYTHONPATH=/tmp/site:$tree; sweep_unrolled 0 /tmp/cache_hug_$tag "$OUT/${card}_mc_6dof_hug_s31.jsonl" \
-                ${tag}_$run /tmp/hug_$tag mc-6dof-hug --set scenarios=65536 --set chunk_size=65536 --set sim.duration=5) \
-                | cut -c1-200
-        done
-    done
-    python3 bench/experiments/compare_sweeps.py /tmp/hug_before /tmp/hug_after > "$OUT/${card}_mc_6dof_hug_compare_s31.txt"
+    summaries_equal
+    interleaved_hug "$PWD/.old_s31" s31
     grep -c "largest difference 0," "$OUT/${card}_mc_6dof_hug_compare_s31.txt" || true
     grep verdict "$OUT/${card}_mc_6dof_hug_compare_s31.txt" || true
     ;;

@@ -1,4 +1,4 @@
-"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ...", "products: ...", "wbc: ...", "scanning: ..." and "tune: reverse ..." of session 23, "float32 E_in: ..." and "PCs: ..." of session 24, "SE(3) drift: ..." of session 25, "products: ..." of session 26, contraction-major since session 27, "tune: the SE(3) tuner ..." and "rings: ..." of session 27, "linalg: ..." of sessions 28 and 30, "scanning: ...", "teleop: the sweep's ..." and "sweep: --no-figures ..." / "sweep: the figures flag ..." of session 30, "sweep: worst scenarios ..." and "SE(3): ..." of session 31, "spd solve: ..." of session 32, "summary: ..." and "factorisations: ..." of session 29): apply plausible one-line mutations of the numerics and the hard
+"""The mutation sample of issues 17, 18 (rows "kinds: ...", "layers: ..."), 19 ("physics: ...") and 21 ("package: ...", "cli: ...", "plot: ...", "tune: ...", "sweep: ...") and 22 ("sweep: float32 ...", "teleop: ...", "products: ...", "wbc: ...", "scanning: ..." and "tune: reverse ..." of session 23, "float32 E_in: ..." and "PCs: ..." of session 24, "SE(3) drift: ..." of session 25, "products: ..." of session 26, contraction-major since session 27, "tune: the SE(3) tuner ..." and "rings: ..." of session 27, "linalg: ..." of sessions 28 and 30, "scanning: ...", "teleop: the sweep's ..." and "sweep: --no-figures ..." / "sweep: the figures flag ..." of session 30, "sweep: worst scenarios ..." and "SE(3): ..." of session 31, "spd solve: ..." and "CPU calls: ..." of session 32, "summary: ..." and "factorisations: ..." of session 29): apply plausible one-line mutations of the numerics and the hard
 edges to the library, one at a time, run the tests meant to catch each, and report caught/survived
 (the file is restored after each). ``python3 dev/mutations.py [NAME-SUBSTRING ...]``; about 15 min
 on a 2-core CPU for all of them. Add a row when you add a guard: (label, file, old line, new line,
@@ -184,6 +184,10 @@ MUTATIONS = [
     ("spd solve: device step back on LAPACK", "tdpa_jax/devices/cartesian.py", "    twist = spd_solve_elementwise(lhs, params.inertia @ state.twist + dt * wrench)", "    twist = jnp.linalg.solve(lhs, params.inertia @ state.twist + dt * wrench)", ["tests/test_device_teleop.py::test_the_device_loop_calls_no_lapack_factorisation"]),
     ("spd solve: device step without the damping", "tdpa_jax/devices/cartesian.py", "    lhs = params.inertia + dt * params.damping", "    lhs = params.inertia", ["tests/test_device_teleop.py::test_the_device_loop_calls_no_lapack_factorisation"]),
     ("spd solve: slave inverse inertia back on LAPACK", "tdpa_jax/loops/se3_teleop.py", "    return DeviceSlave(spd_solve_elementwise(inertia, jnp.eye(6, dtype=inertia.dtype)))  # as cartesian_step solves", "    return DeviceSlave(jnp.linalg.inv(inertia))", ["tests/test_device_teleop.py::test_the_device_loop_calls_no_lapack_factorisation"]),
+    ("CPU calls: the kind's call size ignored", "tdpa_jax/engines/sweep.py", "            call_limit = sweep.study_kind().cpu_lapack_call", "            call_limit = None", ["tests/test_kinds.py::test_a_sam_sweeps_cpu_calls_stay_below_lapacks_fan_out"]),
+    ("CPU calls: the SAM's call size at the fan-out", "tdpa_jax/kinds/base.py", "SAM_CPU_LAPACK_CALL = 128", "SAM_CPU_LAPACK_CALL = 170", ["tests/test_kinds.py::test_a_sam_sweeps_cpu_calls_stay_below_lapacks_fan_out"]),
+    ("CPU calls: a triangular solve's estimate on the wrong side", "tdpa_jax/engines/sweep.py", '            return m * m * (b[-1] if eqn.params["left_side"] else b[-2])', '            return m * m * (b[-2] if eqn.params["left_side"] else b[-1])', ["tests/test_sweep.py::test_lapack_fanout_batch_follows_jaxlibs_flop_estimate"]),
+    ("CPU calls: the last call dropped", "tdpa_jax/engines/sweep.py", "                for start in range(0, self.padded, self.call_size)]", "                for start in range(0, self.padded - self.call_size, self.call_size)]", ["tests/test_sweep.py::test_a_chunk_run_in_several_calls_gives_the_one_calls_table"]),
     ("sweep: --no-figures ignored", "tdpa_jax/cli.py", "figures=not args.no_figures)", "figures=True)", ["tests/test_sweep.py::test_four_devices_give_identical_results_and_no_figures_when_asked"]),
     ("sweep: the figures flag not passed to finalize", "tdpa_jax/engines/sweep.py", "tables=written, figures=figures)", "tables=written)", ["tests/test_sweep.py::test_four_devices_give_identical_results_and_no_figures_when_asked"]),
     ("linalg: the switch's linalg option ignored", "tdpa_jax/core/products.py", "default=_rewritten(closed, tree, LINALG if linalg else DOTS))", "default=_rewritten(closed, tree, DOTS))", ["tests/test_products.py"]),
@@ -215,10 +219,26 @@ def stale_rows(mutations=MUTATIONS):
             if (ROOT / path).read_text().count(old) != 1]
 
 
+def missing_tests(mutations=MUTATIONS):
+    """(row, test) of the rows whose tests name a file or a test function that does not exist: pytest would
+    collect nothing and exit non-zero, which must not count as a catch (session 32 met one)."""
+    missing = []
+    for name, _, _, _, tests in mutations:
+        for test in tests:
+            path, _, node = test.partition("::")
+            text = (ROOT / path).read_text() if (ROOT / path).is_file() else None
+            function = node.split("[")[0]
+            if text is None or (function and f"def {function}(" not in text):
+                missing.append((name, test))
+    return missing
+
+
 def main(only):
     stale = stale_rows()
     if stale:
         sys.exit(f"stale rows (old text found n times, not once): {stale}")
+    if missing_tests():
+        sys.exit(f"rows naming tests that do not exist: {missing_tests()}")
     results = []
     for name, path, old, new, tests in MUTATIONS:
         if only and not any(o in name for o in only):
@@ -230,7 +250,7 @@ def main(only):
         try:
             r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests], cwd=ROOT,
                                capture_output=True, text=True, timeout=900)
-            caught = r.returncode != 0
+            caught = r.returncode not in (0, 4, 5)  # 4, 5: pytest found no such test / collected none
             last = [l for l in r.stdout.splitlines() if l.startswith("FAILED")][:1]
         finally:
             p.write_text(src)

@@ -279,6 +279,43 @@ def test_a_float32_zero_delay_run_is_exactly_transparent(tmp_path):
         assert r["min_passivity_margin"] >= -1e-9, r
 
 
+def short_coupled_group():
+    """(params, in_axes, loop config) of the coupled cases without and with the compensator (one group), 50 ms."""
+    raw = copy.deepcopy(RAW)
+    raw["sim"]["duration"] = 0.05
+    raw["cases"] = raw["cases"][1:3]
+    (_, params, in_axes, cfg), = device_study.build(kinds.parse_any_study(raw)).values()
+    return params, in_axes, cfg
+
+
+def test_the_device_loop_calls_no_lapack_factorisation():
+    """The devices' implicit step solves Lambda + dT D by an elementwise Cholesky: no LAPACK call in the rollout
+    (jaxlib 0.10's batched LAPACK kernels can stall a CPU batch of ~1024+ when two run at once, bench/RESULTS.md
+    session 32), and its solve is jnp.linalg.solve's to rounding."""
+    import jax
+    import jax.numpy as jnp
+    from conftest import primitive_count
+    from tdpa_jax.core import lie
+    from tdpa_jax.devices import cartesian
+    from tdpa_jax.loops import se3_teleop
+
+    params, in_axes, cfg = short_coupled_group()
+    jaxpr = se3_teleop.batched_rollout(se3_teleop.make_device_slave, cfg._replace(record_every=0), in_axes).trace(
+        params).jaxpr.jaxpr
+    assert primitive_count(jaxpr, "scan") + primitive_count(jaxpr, "while") > 0  # the walk reaches the loop
+    for name in ("lu", "cholesky", "triangular_solve", "qr", "eigh", "svd"):
+        assert primitive_count(jaxpr, name) == 0, name
+    rng = np.random.default_rng(3)
+    G, D = rng.normal(size=(6, 6)), rng.normal(size=(6, 6))
+    device = cartesian.CartesianDeviceParams(jnp.asarray(G @ G.T + 6 * np.eye(6)), jnp.asarray(D @ D.T))
+    state = cartesian.CartesianState(lie.SE3(jnp.eye(3), jnp.zeros(3)), jnp.asarray(rng.normal(size=6)))
+    wrench, dt = jnp.asarray(rng.normal(size=6)), 1e-3
+    twist = cartesian.cartesian_step(state, wrench, device, dt).twist
+    expected = jnp.linalg.solve(device.inertia + dt * device.damping, device.inertia @ state.twist + dt * wrench)
+    np.testing.assert_allclose(twist, expected, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.slow
 def test_a_device_slaves_rollout_unrolls_off_the_cpu_and_the_sams_does_not(monkeypatch):
     """Without a trajectory the device slave's rollout scan is unrolled ``unroll_off_cpu`` steps in the program's
     non-CPU branch (the CPU's keeps 1), and that branch (run here on the CPU) gives the recorded run's summaries;

@@ -198,6 +198,21 @@ def sam_runner():
     return _runner(SAM_CHECK)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("runner", ["sam_runner", "wbc_runner"])
+def test_a_sam_sweeps_cpu_calls_stay_below_lapacks_fan_out(runner, request):
+    """The SAM rollouts factorise with LAPACK on a CPU: the kind's CPU call size must stay below the batch at which
+    jaxlib 0.10 fans one of those kernels out over its pool (two at once stalled a 512- and a 2048-scenario chunk of
+    mc-sam-teleop for ever, bench/RESULTS.md session 32)."""
+    runner = request.getfixturevalue(runner)
+    call = runner.sweep.study_kind().cpu_lapack_call
+    fanout = sweep.lapack_fanout_batch(runner.jaxpr(np.arange(2)).jaxpr)
+    assert fanout is not None and call < fanout
+    large = sweep.ChunkRunner(runner.sweep.model_copy(update={"scenarios": 300, "chunk_size": 300}))
+    expected = call if sweep.fanning_lapack(large.devices) else 300  # a CPU with jaxlib 0.10: calls of `call`
+    assert (large.call_size, large.padded) == (expected, -(-300 // expected) * expected)
+
+
 class _Killed(Exception):
     pass
 

@@ -4,6 +4,7 @@ sampled parameters land in the table as used; ``check`` catches a planted regres
 import json
 import signal
 import time
+from types import SimpleNamespace
 
 import jax
 import numpy as np
@@ -178,7 +179,7 @@ def test_a_float32_chunk_is_float32_and_keeps_the_float64_verdicts():
     sweep = _parse(_sweep_text(scenarios=16, chunk=16, duration=0.5))
     ids = np.arange(16)
     r32 = ChunkRunner(sweep, precision="float32")
-    _, _, summary = pending = r32.submit(ids)
+    _, _, (summary,) = pending = r32.submit(ids)  # one call
     floats = {str(x.dtype) for x in summary if np.issubdtype(x.dtype, np.floating)}
     assert floats == {"float32"}, floats
     t32, t64 = r32.collect(pending), ChunkRunner(sweep, precision="float64").run(ids)
@@ -188,6 +189,44 @@ def test_a_float32_chunk_is_float32_and_keeps_the_float64_verdicts():
     # the PCs' on/off switching amplifies rounding (up to ~15 % on single scenarios, as in test_studies)
     relative = np.abs(t32["drift_rms"] - t64["drift_rms"]) / t64["drift_rms"]
     assert np.median(relative) < 0.05 and relative.max() < 0.3
+
+
+def test_a_chunk_run_in_several_calls_gives_the_one_calls_table():
+    """A chunk split into calls (as a CPU's LAPACK-bound kinds run, ``CPU_LAPACK_CALL``), a last call padded: the
+    table of one call, row for row; and the SAM kinds (LAPACK factorisations in their rollouts) declare a CPU call
+    size, the others none (test_kinds holds it below the fan-out of their rollouts)."""
+    from tdpa_jax.engines import sweep as sweep_engine
+    from tdpa_jax.kinds import registry
+
+    sweep = _parse(_sweep_text(scenarios=10, chunk=10, duration=0.2))
+    ids = np.arange(10)
+    whole, split = ChunkRunner(sweep), ChunkRunner(sweep, call_limit=4)
+    assert (whole.call_size, whole.padded) == (10, 10) and (split.call_size, split.padded) == (4, 12)
+    assert len(split.submit(ids)[2]) == 3
+    one, three = whole.run(ids), split.run(ids)
+    assert one.keys() == three.keys()
+    for name in one:
+        np.testing.assert_array_equal(three[name], one[name], err_msg=name)
+    assert {name for name, kind in registry.KINDS.items() if kind.cpu_lapack_call} == {"sam-teleop", "sam-wbc"}
+    assert not sweep_engine.fanning_lapack([SimpleNamespace(platform="gpu")])  # a card's chunk stays one call
+
+
+def test_lapack_fanout_batch_follows_jaxlibs_flop_estimate():
+    """The batch at which jaxlib 0.10 splits a LAPACK kernel over its pool: 200000 FLOP over its estimate a matrix
+    (6x6 LU 216: 926, at which the SE(3) devices' two solves stalled from 1024 and not at 512; 13x13 Cholesky 732;
+    a 13x13 triangular solve of 7 right-hand sides 1183), the largest kernel deciding; None without LAPACK."""
+    import jax.numpy as jnp
+    from tdpa_jax.engines.sweep import lapack_fanout_batch
+
+    a6, b6, a13, b13 = jnp.eye(6), jnp.ones(6), jnp.eye(13), jnp.ones((13, 7))
+    fanout = lambda f, *args: lapack_fanout_batch(jax.make_jaxpr(f)(*args).jaxpr)  # noqa: E731
+    assert fanout(jnp.linalg.solve, a6, b6) == 926
+    assert fanout(jax.lax.linalg.cholesky, a13) == 274
+    solve13 = lambda a, b: jax.lax.linalg.triangular_solve(a, b, left_side=True, lower=True)  # noqa: E731
+    assert fanout(solve13, a13, b13) == 170
+    assert fanout(lambda a, b: jax.lax.linalg.triangular_solve(a, b.T, lower=True), a13, b13) == 170  # right side
+    assert fanout(lambda a, b, c: (jnp.linalg.solve(a, b), jax.lax.linalg.cholesky(c)), a6, b6, a13) == 274
+    assert fanout(lambda a: a @ a, a13) is None
 
 
 def test_the_summary_gives_each_margin_the_tolerance_its_verdict_applied():

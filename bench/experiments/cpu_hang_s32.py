@@ -34,7 +34,7 @@ elif mode == "verdicts-first":
     host = jax.sharding.SingleDeviceSharding(sampling.host_device())
     runner.verdicts_compiled = runner.verdicts.lower(jax.tree_util.tree_map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=host), summary_shape)).compile()
-    pending = (ids, values, runner.compiled(params))
+    pending = (ids, values, [runner.compiled(params)])
 else:
     raise SystemExit(f"unknown mode {mode}")
 t1 = time.perf_counter()

@@ -55,7 +55,7 @@ for _ in range(2):
     t.append(time.perf_counter())
     params = jax.block_until_ready(jax.device_put(runner._device_params(host), runner.sharding))
     t.append(time.perf_counter())
-    pending = (ids, values, jax.block_until_ready(runner.compiled(params)))
+    pending = (ids, values, [jax.block_until_ready(runner.compiled(params))])
     t.append(time.perf_counter())
     table = runner.collect(pending)
     t.append(time.perf_counter())

@@ -118,10 +118,61 @@ def prepare_out_dir(sweep: SweepSpec, out_dir: Path, precision: str | None = Non
     return manifest
 
 
-class ChunkRunner:
-    """One compiled rollout for fixed-size chunks of scenario ids, sharded over local devices."""
+# jaxlib 0.10's batched LAPACK kernels on a CPU split a batch into tasks on XLA's intra-op thread pool when the batch
+# times a FLOP estimate per matrix reaches LAPACK_TASK_FLOP, and wait for the tasks on a thread of that pool, so two
+# such kernels at once can wait for each other for ever (gdb: the pool's workers in ParallelBatchMap; seen at 1024
+# instances of the SE(3) devices' 6x6 LU and at 512 and 2048 of the SAM's factorisations on a 2-core machine;
+# jaxlib 0.11 runs them inline; bench/RESULTS.md, session 32). A kind whose rollout factorises with LAPACK declares
+# the batch below which none fans out (``StudyKind.cpu_lapack_call``), and a sweep runs its chunks on such a CPU in
+# calls of that size: the same programs, chunk files and results (each scenario is computed on its own).
+LAPACK_TASK_FLOP = 200_000  # jaxlib's kMinWorkPerTask (jaxlib/cpu/lapack_kernels.cc)
 
-    def __init__(self, sweep: SweepSpec, chunk_size: int | None = None, devices=None, precision: str | None = None):
+
+def fanning_lapack(devices) -> bool:
+    """Whether a batched LAPACK kernel on ``devices`` may fan out and wait (CPU devices, jaxlib < 0.11)."""
+    import jaxlib
+
+    version = tuple(int(part) for part in jaxlib.__version__.split(".")[:2])
+    return version < (0, 11) and any(d.platform == "cpu" for d in devices)
+
+
+def lapack_fanout_batch(jaxpr) -> int | None:
+    """The smallest batch at which one of ``jaxpr``'s LAPACK factorisations (in it or nested, every branch) fans
+    out on a CPU with jaxlib 0.10: LAPACK_TASK_FLOP over jaxlib's FLOP estimate per matrix (LU m n min(m, n),
+    Cholesky n^3 / 3, triangular solve m^2 k for a (m, m) matrix and k right-hand sides); None without one."""
+    from jax.extend.core import jaxprs_in_params
+
+    def cost(eqn):
+        shapes = [v.aval.shape for v in eqn.invars]
+        name = eqn.primitive.name
+        if name == "lu":
+            m, n = shapes[0][-2:]
+            return m * n * min(m, n)
+        if name == "cholesky":
+            return shapes[0][-1] ** 3 // 3
+        if name == "triangular_solve":
+            m, b = shapes[0][-1], shapes[1]
+            return m * m * (b[-1] if eqn.params["left_side"] else b[-2])
+        return None
+
+    def costs(jaxpr):
+        for eqn in jaxpr.eqns:
+            yield cost(eqn)
+            for inner in jaxprs_in_params(eqn.params):
+                yield from costs(inner)
+
+    largest = max((c for c in costs(jaxpr) if c), default=None)
+    return None if largest is None else -(-LAPACK_TASK_FLOP // largest)
+
+
+class ChunkRunner:
+    """One compiled rollout for fixed-size chunks of scenario ids, sharded over local devices; a chunk runs as
+    one call, or as several of ``call_size`` scenarios where a CPU's LAPACK kernels could stall (``fanning_lapack``)."""
+
+    def __init__(self, sweep: SweepSpec, chunk_size: int | None = None, devices=None, precision: str | None = None,
+                 call_limit: int | None = None):
+        """``call_limit``: the most scenarios a device takes in one call (default: the kind's ``cpu_lapack_call``
+        on ``fanning_lapack`` devices, else the whole chunk)."""
         self.sweep = sweep
         self.dtype = np.dtype(precision) if precision else None  # default: jax's default float
         self.study = sweep_study(sweep)  # the base study with the sweep's [sim] and defaults
@@ -130,8 +181,13 @@ class ChunkRunner:
         self.steps = self.program.steps
         self.devices = list(devices if devices is not None else jax.local_devices())
         size = min(chunk_size or sweep.chunk_size, sweep.scenarios)  # never pad beyond the scenarios there are
-        self.padded = -(-size // len(self.devices)) * len(self.devices)  # a multiple of the device count
-        self.program.check_size(self.padded // len(self.devices), self.dtype.itemsize if self.dtype is not None else None)
+        n = len(self.devices)
+        if call_limit is None and fanning_lapack(self.devices):
+            call_limit = sweep.study_kind().cpu_lapack_call
+        call = min(size, call_limit * n) if call_limit else size
+        self.call_size = -(-call // n) * n  # scenarios a call: a multiple of the device count
+        self.padded = -(-size // self.call_size) * self.call_size  # a chunk: whole calls
+        self.program.check_size(self.call_size // n, self.dtype.itemsize if self.dtype is not None else None)
         self.metrics = metric_names(sweep)
         self.verdicts = jax.jit(sweep.study_kind().sweep.verdicts()[0])  # one program: eager, its ~30 ops compiled one by one (0.6 s)
         self.verdicts_compiled = None  # compiled for the chunk's summary on the host while the first chunk runs
@@ -206,12 +262,20 @@ class ChunkRunner:
             self.compile_s = time.perf_counter() - t0  # draws and rollout, excluded from throughput
         else:
             params, values = self._placed(padded_ids)
-        summary = self.compiled(params)  # dispatched: the device runs it while the host goes on
-        if self.verdicts_compiled is None:
+        summaries = [self.compiled(part) for part in self._calls(params)]  # dispatched: the device runs them
+        if self.verdicts_compiled is None:  # while the host goes on
             host = jax.sharding.SingleDeviceSharding(host_device())
             self.verdicts_compiled = self.verdicts.lower(jax.tree_util.tree_map(
-                lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=host), summary)).compile()
-        return ids, values, summary
+                lambda x: jax.ShapeDtypeStruct((self.padded,) + x.shape[1:], x.dtype, sharding=host), summaries[0])).compile()
+        return ids, values, summaries
+
+    def _calls(self, params) -> list:
+        """A chunk's parameters as the parameters of its calls (``call_size`` scenarios each, sharded as the program
+        takes them)."""
+        if self.call_size == self.padded:
+            return [params]
+        return [jax.device_put(jax.tree_util.tree_map(lambda x: x[start:start + self.call_size], params), self.sharding)
+                for start in range(0, self.padded, self.call_size)]
 
     def _placed(self, ids, typical: bool = False):
         """(the chunk's parameters on the devices, the sampled values)."""
@@ -231,22 +295,25 @@ class ChunkRunner:
         """(compiled program, trace cache status, parameters on the devices, values) of the first chunk: the
         program is compiled in a thread for the chunk's ``_signature`` while the scenarios are drawn here (the
         draws' own first compile, ~1 s on a CPU, no longer adds to the program's)."""
-        typical = self._signature(ids)
+        typical = self._signature(ids[:self.call_size])
         with ThreadPoolExecutor(1) as pool:
             compiling = pool.submit(self._compile, typical)
             params, values = self._placed(ids)
             compiled, status = compiling.result()
         signature = lambda tree: (jax.tree_util.tree_structure(tree),
                                   [(x.shape, x.dtype) for x in jax.tree_util.tree_leaves(tree)])
-        if signature(params) != signature(typical):  # a kind whose shapes follow the values: compile again
-            compiled, status = self._compile(params)
+        first_call = self._calls(params)[0]
+        if signature(first_call) != signature(typical):  # a kind whose shapes follow the values: compile again
+            compiled, status = self._compile(first_call)
         return compiled, status, params, values
 
     def collect(self, pending) -> dict[str, np.ndarray]:
         """Wait for a submitted chunk; its table of ids, sampled parameters and metrics."""
-        ids, values, summary = pending
+        ids, values, summaries = pending
         real = len(ids)
-        summary = on_host(jax.device_get(summary))  # the verdicts below run on the host (sampling.host_device)
+        summaries = jax.device_get(summaries)
+        summary = on_host(summaries[0] if len(summaries) == 1 else  # the verdicts below run on the host
+                          jax.tree_util.tree_map(lambda *parts: np.concatenate(parts), *summaries))  # (sampling.host_device)
         table = {"scenario": ids.astype(np.int64)}
         for name, vals in values.items():
             table[name] = vals[:real]

@@ -9,7 +9,10 @@ A kind is one module in ``tdpa_jax/kinds/`` that builds a ``StudyKind`` and is l
   fields are the case model's dotted leaves (``case_fields``);
 - ``sweep``: a ``SweepSupport`` (how a chunk of sampled scenarios becomes one compiled, batched
   rollout and its table), or None where the kind has no sweeps;
-- ``mjx``: the kind compiles MJX programs (the CLI switches XLA fusion off on CPU-only machines).
+- ``mjx``: the kind compiles MJX programs (the CLI switches XLA fusion off on CPU-only machines);
+- ``cpu_lapack_call``: where its rollout calls batched LAPACK factorisations on a CPU, the most scenarios a call
+  may take without jaxlib 0.10 fanning any of them out over its thread pool, which can stall (a sweep runs its
+  CPU chunks in calls of this size; a test holds it below ``engines.sweep.lapack_fanout_batch`` of the rollout).
 
 Nothing here imports jax: the CLI reads a study's kind and sets its flags before jax is imported.
 """
@@ -20,6 +23,11 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, NamedTuple
 
 from ..io.config import StudyError
+
+
+# The SAM kinds' rollouts factorise with LAPACK on a CPU; the largest of their kernels (a 13x13 triangular solve of
+# 7 right-hand sides, 1183 FLOP a matrix by jaxlib's estimate) fans out from a batch of 170 (``cpu_lapack_call``)
+SAM_CPU_LAPACK_CALL = 128
 
 
 def compiling_line(mjx: bool, what: str = "") -> str:
@@ -136,6 +144,7 @@ class StudyKind:
     sweep: SweepSupport | None = None
     tune: TuneSupport | None = None
     mjx: bool = False
+    cpu_lapack_call: int | None = None  # the rollout's LAPACK calls fan out on a CPU beyond this batch (engines.sweep.lapack_fanout_batch)
     figures: Callable | None = None  # (study, summary rows, trajectories) -> {file name: Figure}: `tdpa-jax plot`
 
     def case_fields(self) -> list[str]:

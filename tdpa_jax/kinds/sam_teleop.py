@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from . import sam_teleop_study
 from . import se3_common, se3_study
-from .base import StudyKind, SweepReport
+from .base import SAM_CPU_LAPACK_CALL, StudyKind, SweepReport
 
 REPORT = SweepReport(
     quantiles=se3_common.REPORT.quantiles + ("slave_feasible_fraction",),
@@ -41,7 +41,7 @@ KIND = StudyKind(
     name="sam-teleop",
     summary="SE(3) teleoperation of the SAM (MJX) under its whole-body controller (chapter 5)",
     parse=sam_teleop_study.parse_teleop_study, run=_run, case_model=sam_teleop_study.TeleopCaseSpec,
-    sim_model=sam_teleop_study.TeleopSimSpec, mjx=True, figures=se3_study.figures_of_study,
+    sim_model=sam_teleop_study.TeleopSimSpec, mjx=True, cpu_lapack_call=SAM_CPU_LAPACK_CALL, figures=se3_study.figures_of_study,
     sweep=se3_common.sweep_support(sam_teleop_study.case_builder, sam_teleop_study.make_slave, slave_leaf_fields, report=REPORT,
                                   per_case_fields=PER_CASE_FIELDS),
     tune=se3_common.tune_support({**se3_common.LEAF_FIELDS, **SLAVE_LEAF_FIELDS},

@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 from . import sam_wbc_study
-from .base import ChunkProgram, Loop, StudyKind, SweepReport, SweepSupport
+from .base import SAM_CPU_LAPACK_CALL, ChunkProgram, Loop, StudyKind, SweepReport, SweepSupport
 
 
 class WbcSweepSummary(NamedTuple):
@@ -121,6 +121,6 @@ def _run(study, out_dir, figures=True, progress=print):
 KIND = StudyKind(
     name="sam-wbc",
     summary="whole-body control of the SAM (MJX) on a scripted tool-pose reference (section 4.5)",
-    parse=sam_wbc_study.parse_wbc_study, run=_run, case_model=sam_wbc_study.WbcCaseSpec, sim_model=sam_wbc_study.WbcSimSpec, mjx=True,
+    parse=sam_wbc_study.parse_wbc_study, run=_run, case_model=sam_wbc_study.WbcCaseSpec, sim_model=sam_wbc_study.WbcSimSpec, mjx=True, cpu_lapack_call=SAM_CPU_LAPACK_CALL,
     sweep=SWEEP, figures=sam_wbc_study.figures_of_study,
 )
