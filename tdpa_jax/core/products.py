@@ -93,7 +93,6 @@ def triangular_solve_elementwise(a, b, left_side=False, lower=False, transpose_a
     return x
 
 
-
 def spd_solve_elementwise(a, b):
     """x with a x = b for a symmetric positive definite ``a`` (..., n, n) and ``b`` (..., n) or (..., n, k): its
     Cholesky factor and both substitutions as elementwise work (``cholesky_elementwise``,
@@ -103,13 +102,14 @@ def spd_solve_elementwise(a, b):
     intra-op thread pool and wait for the parts on a thread of that same pool; two such solves running at once
     (a master and a slave device, stepped in the same loop) then wait for each other for ever, from a batch of
     about 1024 on a 2-core machine (bench/RESULTS.md, session 32). On a GPU it is a batched kernel that fuses
-    with nothing; here the factorisation of a loop-invariant ``a`` is elementwise work XLA can hoist."""
+    with nothing; here it is elementwise work over the batch (the SE(3) device loop 1.26x on an H100)."""
     vector = b.ndim == a.ndim - 1
     rhs = b[..., None] if vector else b
     L = cholesky_elementwise(a)
     y = triangular_solve_elementwise(L, rhs, left_side=True, lower=True)
     x = triangular_solve_elementwise(L, y, left_side=True, lower=True, transpose_a=True)
     return x[..., 0] if vector else x
+
 
 def _dot_rule(invals, params):
     return [dot_as_product(*invals, **params)]

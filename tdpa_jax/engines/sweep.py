@@ -285,8 +285,9 @@ class ChunkRunner:
     def _signature(self, ids):
         """The chunk's parameters as shapes, dtypes and shardings (``jax.ShapeDtypeStruct``), from the ``typical``
         parameters of one scenario (every leaf is batched along its first axis): what the program is compiled
-        for. Drawing and placing a whole typical chunk only for this cost a warm 10^6-scenario sweep ~1.3 s before
-        its first chunk (131072 scenarios, H100, bench/RESULTS.md session 32)."""
+        for, without drawing and placing a whole typical chunk (1.3 s at 131072 scenarios in a fresh process on
+        an H100 host, mostly the draws' first compile, which the real chunk pays now: no warm gain beyond the
+        spread, bench/RESULTS.md session 32)."""
         one = self._device_params(self.params(ids[:1], typical=True)[0])
         return jax.tree_util.tree_map(
             lambda x: jax.ShapeDtypeStruct((len(ids),) + x.shape[1:], x.dtype, sharding=self.sharding), one)
@@ -312,8 +313,9 @@ class ChunkRunner:
         ids, values, summaries = pending
         real = len(ids)
         summaries = jax.device_get(summaries)
-        summary = on_host(summaries[0] if len(summaries) == 1 else  # the verdicts below run on the host
-                          jax.tree_util.tree_map(lambda *parts: np.concatenate(parts), *summaries))  # (sampling.host_device)
+        # the calls' summaries as one, on the host: the verdicts below run there (sampling.host_device)
+        summary = on_host(summaries[0] if len(summaries) == 1 else
+                          jax.tree_util.tree_map(lambda *parts: np.concatenate(parts), *summaries))
         table = {"scenario": ids.astype(np.int64)}
         for name, vals in values.items():
             table[name] = vals[:real]
