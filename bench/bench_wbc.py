@@ -22,6 +22,9 @@ parser.add_argument("--precision", choices=["float32", "float64"], default="floa
 parser.add_argument("--linalg-elementwise", action="store_true",
                     help="sim.factorisations = 'unrolled': whole_body's Cholesky factorisations and triangular solves "
                          "unrolled off the CPU too (session 28's candidate, an option since session 29)")
+parser.add_argument("--plant-ls-iterations", type=int, default=None,
+                    help="sim.ls_iterations of the MuJoCo plant (default: the MJCF's); raw mjx.step keeps the MJCF's "
+                         "solver options, and is also timed with the plant's when they differ (session 33)")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1" if args.precision == "float64" else "0")
@@ -39,11 +42,19 @@ from tdpa_jax.kinds import sam_teleop_study, sam_wbc_study  # noqa: E402
 FACTORISATIONS = "unrolled" if args.linalg_elementwise else "library"  # sim.factorisations of the SAM kinds
 
 
+def sim_update(plant_kind) -> dict:
+    """The study's sim fields for one plant (sim.ls_iterations only where the plant runs MuJoCo's solver)."""
+    update = {"plant": plant_kind, "factorisations": FACTORISATIONS}
+    if plant_kind == "mujoco" and args.plant_ls_iterations is not None:
+        update["ls_iterations"] = args.plant_ls_iterations
+    return update
+
+
 def program(plant_kind):
     """(jitted params -> (summary, _), params, with_q0, models) of the loop on one plant, q0 batched."""
     if args.loop == "wbc":
         study = kinds.resolve_study("ch4-wbc")
-        study = study.model_copy(update={"cases": study.cases[2:], "sim": study.sim.model_copy(update={"plant": plant_kind, "factorisations": FACTORISATIONS})})
+        study = study.model_copy(update={"cases": study.cases[2:], "sim": study.sim.model_copy(update=sim_update(plant_kind))})
         models, _, params, in_axes, _ = sam_wbc_study.build(study)
         cfg = simulate.TrackingConfig(steps=args.steps, dt=study.sim.dt, record_every=0)
         params = jax.tree.map(lambda x, a: np.asarray(x)[0] if a == 0 else x, params, in_axes)  # the one case
@@ -52,7 +63,7 @@ def program(plant_kind):
         return fn, lambda q0: params._replace(q0=q0), models
     study = kinds.resolve_study("ch5-sam-teleop")
     study = study.model_copy(update={"cases": [c for c in study.cases if c.name == "tdpa-se3-compensator"],
-                                     "sim": study.sim.model_copy(update={"plant": plant_kind, "factorisations": FACTORISATIONS})})
+                                     "sim": study.sim.model_copy(update=sim_update(plant_kind))})
     batches, models = sam_teleop_study.build(study)
     _, params, in_axes, cfg = next(iter(batches.values()))
     cfg = cfg._replace(steps=args.steps, record_every=0)
@@ -66,16 +77,25 @@ def program(plant_kind):
 plants = args.plants.split(",")
 programs = {kind: program(kind) for kind in plants}
 plant_model = (programs.get("mujoco") or program("mujoco"))[2].physics
-mx_plant = mjx.put_model(plant_model)
+mjcf_model = plant_model.__copy__()  # raw mjx.step: the plant model with the MJCF's solver options, as before
+mjcf_model.opt.ls_iterations = (programs.get("mujoco") or program("mujoco"))[2].controller.opt.ls_iterations
 
 
-@jax.jit
-def raw_fn(qpos):
-    def one(q):
-        d = mjx.make_data(mx_plant).replace(qpos=q)
-        d = jax.lax.scan(lambda d, _: (mjx.step(mx_plant, d), None), d, None, length=args.steps)[0]
-        return d.qpos
-    return jax.vmap(one)(qpos)
+def raw_step(model):
+    mx = mjx.put_model(model)
+
+    @jax.jit
+    def raw_fn(qpos):
+        def one(q):
+            d = mjx.make_data(mx).replace(qpos=q)
+            d = jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=args.steps)[0]
+            return d.qpos
+        return jax.vmap(one)(qpos)
+    return raw_fn
+
+
+raw_fn = raw_step(mjcf_model)
+raw_plant_fn = raw_step(plant_model) if plant_model.opt.ls_iterations != mjcf_model.opt.ls_iterations else None
 
 
 def timed(fn, arg):
@@ -99,6 +119,12 @@ for batch in [int(b) for b in args.batches.split(",")]:
     row = {"batch": batch, "steps": args.steps, "raw_compile_s": raw_compile, "raw_run_s": raw_run,
            "raw_instance_steps_per_s": batch * args.steps / raw_run}
     line = f"batch {batch:6d}  raw mjx.step {row['raw_instance_steps_per_s']:10.3e}/s (compile {raw_compile:5.1f} s)"
+    if raw_plant_fn is not None:  # the same with the plant's solver options
+        _, plant_raw_run, _ = timed(raw_plant_fn, q0)
+        row.update({"raw_plant_options_run_s": plant_raw_run, "plant_ls_iterations": plant_model.opt.ls_iterations,
+                    "raw_plant_options_instance_steps_per_s": batch * args.steps / plant_raw_run})
+        line += f"  raw at the plant's ls_iterations {plant_model.opt.ls_iterations}: " \
+                f"{row['raw_plant_options_instance_steps_per_s']:10.3e}/s"
     for kind, (fn, with_q0, _) in programs.items():
         compile_s, run_s, (summary, _) = timed(fn, with_q0(q0))
         key = kind.replace("-", "_")

@@ -24,6 +24,7 @@
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s33", carry=[".whl"])  # session 33: the MuJoCo plant's line-search iterations (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s32b", carry=[".whl", ".old_s32"])  # session 32: the 10^6 command, first chunk compiled for its shapes (~3 min)
 #   run(command="bash bench/gpu_kinds.sh s31", carry=[".whl", ".old_s31"])  # session 31: finalize and the SE(3) device loop, before/after (~6 min)
 #   run(command="bash bench/gpu_kinds.sh s30", carry=[".whl"])  # session 30: the sweep unrolled off the CPU, the loop, the column factorisations (~8 min)
@@ -116,6 +117,22 @@ s32)
     for run in 1 2 3; do
         (cd /tmp && PYTHONPATH=/tmp/site:$root python3 $root/bench/experiments/cache_load_s32.py /tmp/cache_load \
             mc-1dof-stability 131072) | tee -a "$OUT/${card}_cache_load_s32.jsonl"
+    done
+    ;;
+s33)
+    # session 33 (item 2, the MuJoCo plant): MJX's line search runs every one of its ls_iterations on a batch (a scan
+    # whose early exit is a lax.cond, a select under vmap). The plant's mjx.step for a few solver option sets, without
+    # and with a wall in contact (plant_solver_options.py), then the MuJoCo-plant teleop step at the MJCF's
+    # ls_iterations (50) and at 8 and 4 (sim.ls_iterations), raw mjx.step kept at the MJCF's options and also timed
+    # at the plant's; the controller-model step beside the first for the record. carry=[".whl"].
+    python3 bench/experiments/plant_solver_options.py --batch 65536 --check 0 \
+        --variants newton-100-50,newton-100-16,newton-100-8,newton-100-4,newton-100-2 \
+        --json "$OUT/${card}_plant_solver_options_65536_f32_s33.json" 2>&1 | grep -vi warn | cut -c1-160
+    python3 bench/bench_wbc.py --loop teleop --plants mujoco,controller-model --batches 65536 --steps 200 \
+        --json "$OUT/${card}_teleop_mujoco_ls50_65536_f32_s33.json" 2>&1 | grep -vi warn | cut -c1-300
+    for ls in 4 8; do
+        python3 bench/bench_wbc.py --loop teleop --plants mujoco --batches 65536 --steps 200 --plant-ls-iterations $ls \
+            --json "$OUT/${card}_teleop_mujoco_ls${ls}_65536_f32_s33.json" 2>&1 | grep -vi warn | cut -c1-300
     done
     ;;
 s32b)

@@ -58,15 +58,20 @@ def as_float32(tree):
     return jax.tree_util.tree_map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, tree)
 
 
-def scan_unrolls(jaxpr):
-    """The ``unroll`` of every scan in a jaxpr, nested ones included."""
+def scans(jaxpr):
+    """Every scan equation in a jaxpr, nested ones included."""
     from jax.extend.core import jaxprs_in_params
 
     for eqn in jaxpr.eqns:
         if eqn.primitive.name == "scan":
-            yield eqn.params["unroll"]
+            yield eqn
         for sub in jaxprs_in_params(eqn.params):
-            yield from scan_unrolls(sub)
+            yield from scans(sub)
+
+
+def scan_unrolls(jaxpr):
+    """The ``unroll`` of every scan in a jaxpr, nested ones included."""
+    return (eqn.params["unroll"] for eqn in scans(jaxpr))
 
 
 def scan_unrolls_by_platform(jaxpr):

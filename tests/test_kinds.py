@@ -206,7 +206,7 @@ def test_a_sam_sweeps_cpu_calls_stay_below_lapacks_fan_out(runner, request):
     mc-sam-teleop for ever, bench/RESULTS.md session 32)."""
     runner = request.getfixturevalue(runner)
     call = runner.sweep.study_kind().cpu_lapack_call
-    fanout = sweep.lapack_fanout_batch(runner.jaxpr(np.arange(2)).jaxpr)
+    fanout = sweep.lapack_fanout_batch(runner.jaxpr(np.arange(2)).jaxpr, traced_batch=2)
     assert fanout is not None and call < fanout
     large = sweep.ChunkRunner(runner.sweep.model_copy(update={"scenarios": 300, "chunk_size": 300}))
     expected = call if sweep.fanning_lapack(large.devices) else 300  # a CPU with jaxlib 0.10: calls of `call`

@@ -9,6 +9,7 @@ import tomllib
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
@@ -24,9 +25,9 @@ RAW = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "ch4-wbc.toml").read_text()
 STEPS = 100
 
 
-def wbc_study(plant_kind: str, cases: list[dict]):
+def wbc_study(plant_kind: str, cases: list[dict], **sim):
     raw = copy.deepcopy(RAW)
-    raw["sim"].update(duration=STEPS * 0.001, record_every=1, plant=plant_kind)
+    raw["sim"].update(duration=STEPS * 0.001, record_every=1, plant=plant_kind, **sim)
     controller_3 = {k: v for k, v in raw["cases"][2].items() if k != "name"}
     raw["cases"] = [{**controller_3, **case} for case in cases]
     return sam_wbc_study.parse_wbc_study(raw, file_names=False)
@@ -112,6 +113,11 @@ def test_plant_errors_need_the_mujoco_plant():
         wbc_study("controller-model", [{"name": "x", "suspension": "cables"}])
     with pytest.raises(StudyError, match="payload_com"):
         wbc_study("mujoco", [{"name": "x", "payload_com": [0.0, 0.0]}])
+    with pytest.raises(StudyError, match="ls_iterations.*mujoco"):
+        wbc_study("controller-model", [{"name": "x"}], ls_iterations=4)
+    with pytest.raises(StudyError, match="ls_iterations.*greater than or equal to 1"):
+        wbc_study("mujoco", [{"name": "x"}], ls_iterations=0)
+    assert sam_wbc_study.plant_options(wbc_study("mujoco", [{"name": "x"}], ls_iterations=4)).ls_iterations == 4
 
 
 def test_cable_rest_lengths_balance_the_weight():
@@ -189,6 +195,48 @@ def test_static_press_contact_force_matches_mujoco_c():
     expected = np.concatenate([R.T @ torque_world, R.T @ force_world])
     assert np.dot(force_world, normal) > 1.0  # the wall pushes the tool out
     np.testing.assert_allclose(wrench, expected, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_a_shorter_line_search_steps_as_mujoco_c_does():
+    """``sim.ls_iterations`` caps MJX's line search, which runs every one of its iterations on a batch: the Newton
+    solver still converges, so mjx.step at 4 line-search iterations gives MuJoCo C's mj_step at the MJCF's 50, in
+    states where the arm's joint limits are active and (most of them) the wall and its friction too (float64)."""
+    controller = plant.load_model()
+    q0 = controller.key_qpos[0]
+    tool = plant.c_api_tool_pose(controller, q0)[1]
+    normal = np.array([0.3, 0.0, 0.95]) / np.linalg.norm([0.3, 0.0, 0.95])
+    wall = (tool - (physics.ContactOptions().tool_radius - 0.005) * normal, normal)
+    reference = physics.build_model(plant.DEFAULT_MODEL, physics.PlantOptions(wall=True), q0, 0.001, wall_pose=wall)
+    short = physics.build_model(plant.DEFAULT_MODEL, physics.PlantOptions(wall=True, ls_iterations=4), q0, 0.001,
+                                wall_pose=wall)
+    assert (short.opt.ls_iterations, reference.opt.ls_iterations) == (4, controller.opt.ls_iterations)
+    rng = np.random.default_rng(5)
+    n = 6
+    q = np.tile(q0, (n, 1)) + 0.002 * rng.standard_normal((n, reference.nq))
+    qd = 0.05 * rng.standard_normal((n, reference.nv))
+    ctrl = rng.uniform(*reference.actuator_ctrlrange.T, size=(n, reference.nu))
+    for i, joint in enumerate(rng.choice(np.arange(6, reference.njnt), n, replace=False)):  # one arm joint past an end
+        low, high = reference.jnt_range[joint]
+        q[i, joint] = high + 0.03 if i % 2 else low - 0.03
+    expected, rows = [], []
+    data = mujoco.MjData(reference)
+    for qi, qdi, ci in zip(q, qd, ctrl):
+        mujoco.mj_resetData(reference, data)
+        data.qpos[:], data.qvel[:], data.ctrl[:] = qi, qdi, ci
+        mujoco.mj_step(reference, data)
+        expected.append(np.concatenate([data.qpos, data.qvel]))
+        rows.append((data.ncon, int(np.sum(data.efc_type == mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT))))
+    assert all(limits >= 1 for _, limits in rows) and sum(contacts for contacts, _ in rows) >= n - 2  # most touch
+    mx = mjx.put_model(short)
+
+    def step(qi, qdi, ci):
+        d = mjx.step(mx, mjx.make_data(mx).replace(qpos=qi, qvel=qdi, ctrl=ci))
+        return jnp.concatenate([d.qpos, d.qvel])
+
+    got = np.asarray(jax.jit(jax.vmap(step))(q, qd, ctrl))
+    np.testing.assert_allclose(got, np.array(expected), rtol=0, atol=1e-10)
+    assert np.abs(got[:, reference.nq:] - qd).max() > 1e-3  # the constraints changed the velocities
 
 
 def test_a_model_without_the_arms_torque_limits_is_refused(tmp_path):

@@ -227,6 +227,10 @@ def test_lapack_fanout_batch_follows_jaxlibs_flop_estimate():
     assert fanout(lambda a, b: jax.lax.linalg.triangular_solve(a, b.T, lower=True), a13, b13) == 170  # right side
     assert fanout(lambda a, b, c: (jnp.linalg.solve(a, b), jax.lax.linalg.cholesky(c)), a6, b6, a13) == 274
     assert fanout(lambda a: a @ a, a13) is None
+    # a kernel's batch counts: traced for 4 scenarios, the per-scenario share is the unbatched one; 4 matrices a
+    # scenario (a gradient's tangents) fan out from a quarter of the scenarios
+    chol4 = jax.make_jaxpr(jax.vmap(jax.lax.linalg.cholesky))(jnp.stack([a13] * 4)).jaxpr
+    assert (lapack_fanout_batch(chol4, traced_batch=4), lapack_fanout_batch(chol4)) == (274, 69)
 
 
 def test_the_summary_gives_each_margin_the_tolerance_its_verdict_applied():

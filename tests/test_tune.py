@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from conftest import run_cli, scan_unrolls
+from conftest import run_cli, scan_unrolls, scans
 from tdpa_jax.io import config
 from tdpa_jax.engines import tune
 
@@ -64,6 +64,29 @@ def test_forward_and_reverse_mode_give_the_same_gradient(problem):
     assert float(J_fwd) == pytest.approx(float(J_rev), rel=1e-12)
     assert abs(float(g_rev["K"])) > 0
     np.testing.assert_allclose(float(g_fwd["K"]), float(g_rev["K"]), rtol=1e-8)
+
+
+@pytest.mark.slow
+def test_a_tuning_in_groups_gives_the_one_batchs_values_and_gradient(problem):
+    """Where a CPU's LAPACK kernels could stall (jaxlib 0.10, a kind with ``cpu_lapack_call``: the SAM's), a tuning
+    maps its scenarios in groups below their fan-out (``tune.in_groups``, lax.map): per scenario, on average and in
+    the gradient the one batch's numbers (8 scenarios in groups of 3: two groups and a remainder of 2)."""
+    spec, train, holdout, prob = problem
+    assert prob.groups == (None, None)  # the 1-DoF rollout calls no LAPACK: one batch
+    grouped = tune.Problem(spec, train, holdout, group=3)
+    assert grouped.groups == (3, 3)
+    theta = tune.to_unconstrained({"K": 0.0025})
+    for one, groups in [(prob.value_and_grad(theta), grouped.value_and_grad(theta)),
+                        (prob.evaluate_holdout(theta), grouped.evaluate_holdout(theta))]:
+        leaves, grouped_leaves = jax.tree.leaves(one), jax.tree.leaves(groups)
+        assert len(leaves) == len(grouped_leaves) and any(np.size(x) == 8 for x in leaves)
+        for a, b in zip(leaves, grouped_leaves):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-300)
+    def mapped(p):  # the (groups, scenarios a group) of the scans over scenario groups in p's gradient program
+        jaxpr = jax.make_jaxpr(p._value_and_grad)(tune._strongly_typed(theta), p.train_params).jaxpr
+        return {eqn.invars[eqn.params["num_consts"] + eqn.params["num_carry"]].aval.shape[:2] for eqn in scans(jaxpr)
+                if len(eqn.invars) > eqn.params["num_consts"] + eqn.params["num_carry"]}
+    assert (2, 3) in mapped(grouped) and (2, 3) not in mapped(prob)  # two whole groups of 3 by a scan
 
 
 @pytest.mark.slow

@@ -19,7 +19,6 @@ solved by MJX's Newton solver every step. This times, jitted and vmapped over on
 import argparse
 import json
 import os
-import time
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--batch", type=int, default=4096)
@@ -35,6 +34,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
+from call_timing import calls_per_s  # noqa: E402
 from tdpa_jax.slaves.sam import physics, plant, rigid_tree  # noqa: E402
 
 nominal = plant.load_model()
@@ -85,15 +85,8 @@ parts = {"plant mjx.step (arm joint limits on)": mjx_step(pmx),
          "tree share of a plant step (no limits)": tree_step}
 rows, base = [], None
 for name, fn in parts.items():
-    compiled = jax.jit(jax.vmap(fn)).lower(q, qd, ctrl).compile()
-    out = jax.block_until_ready(compiled(q, qd, ctrl))
+    rate, out = calls_per_s(jax.jit(jax.vmap(fn)), (q, qd, ctrl), args.batch, args.repeats)
     assert bool(jnp.all(jnp.isfinite(out))), name
-    times = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(q, qd, ctrl))
-        times.append(time.perf_counter() - t0)
-    rate = args.batch / float(np.median(times))
     base = base or rate
     rows.append({"part": name, "instance_calls_per_s": rate, "ratio_to_plant_mjx_step": rate / base})
     print(f"{name:42s} {rate:10.3e}/s  x{rate / base:6.2f} of the plant's mjx.step", flush=True)

@@ -136,10 +136,13 @@ def fanning_lapack(devices) -> bool:
     return version < (0, 11) and any(d.platform == "cpu" for d in devices)
 
 
-def lapack_fanout_batch(jaxpr) -> int | None:
+def lapack_fanout_batch(jaxpr, traced_batch: int = 1) -> int | None:
     """The smallest batch at which one of ``jaxpr``'s LAPACK factorisations (in it or nested, every branch) fans
-    out on a CPU with jaxlib 0.10: LAPACK_TASK_FLOP over jaxlib's FLOP estimate per matrix (LU m n min(m, n),
-    Cholesky n^3 / 3, triangular solve m^2 k for a (m, m) matrix and k right-hand sides); None without one."""
+    out on a CPU with jaxlib 0.10, for a jaxpr traced for ``traced_batch`` scenarios: LAPACK_TASK_FLOP over a
+    scenario's share of a kernel's work, jaxlib's FLOP estimate per matrix (LU m n min(m, n), Cholesky n^3 / 3,
+    triangular solve m^2 k for a (m, m) matrix and k right-hand sides) times the kernel's batch (its leading
+    dimensions: those of the scenarios and any a scenario has itself, e.g. a gradient's tangents) over
+    ``traced_batch``; None without one."""
     from jax.extend.core import jaxprs_in_params
 
     def cost(eqn):
@@ -147,13 +150,16 @@ def lapack_fanout_batch(jaxpr) -> int | None:
         name = eqn.primitive.name
         if name == "lu":
             m, n = shapes[0][-2:]
-            return m * n * min(m, n)
-        if name == "cholesky":
-            return shapes[0][-1] ** 3 // 3
-        if name == "triangular_solve":
+            work = m * n * min(m, n)
+        elif name == "cholesky":
+            work = shapes[0][-1] ** 3 // 3
+        elif name == "triangular_solve":
             m, b = shapes[0][-1], shapes[1]
-            return m * m * (b[-1] if eqn.params["left_side"] else b[-2])
-        return None
+            work = m * m * (b[-1] if eqn.params["left_side"] else b[-2])
+        else:
+            return None
+        batch = max(int(np.prod(shape[:-2])) for shape in shapes)
+        return work * batch / traced_batch
 
     def costs(jaxpr):
         for eqn in jaxpr.eqns:
@@ -162,7 +168,7 @@ def lapack_fanout_batch(jaxpr) -> int | None:
                 yield from costs(inner)
 
     largest = max((c for c in costs(jaxpr) if c), default=None)
-    return None if largest is None else -(-LAPACK_TASK_FLOP // largest)
+    return None if largest is None else int(np.ceil(LAPACK_TASK_FLOP / largest))
 
 
 class ChunkRunner:

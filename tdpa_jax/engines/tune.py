@@ -337,6 +337,17 @@ def gradient_fn(fn, mode: str, n_gains: int):
     return value_and_grad
 
 
+def in_groups(fn, group: int | None, batch: int):
+    """``fn(theta, params)`` vmapped over the ``batch`` scenarios (params' leading axis), or with ``group`` below
+    ``batch`` mapped over groups of at most that many (``lax.map``; the same per-scenario results): on a CPU whose
+    batched LAPACK kernels fan out over a larger batch and can wait for each other for ever (``sweep.fanning_lapack``)."""
+    import jax
+
+    if group is None or group >= batch:
+        return jax.vmap(fn, in_axes=(None, 0))
+    return lambda theta, params: jax.lax.map(lambda one: fn(theta, one), params, batch_size=group)
+
+
 class Problem:
     """The compiled pieces of one tuning config, for any kind with ``TuneSupport``: the training loss and
     gradient, and exact-law evaluations on the training and held-out scenarios.
@@ -346,7 +357,9 @@ class Problem:
     made strongly typed before each call, so a Python float start and the optimiser's arrays share one
     compilation (a weakly typed scalar is another program to jit)."""
 
-    def __init__(self, spec: TuneSpec, train, holdout):
+    def __init__(self, spec: TuneSpec, train, holdout, group: int | None = None):
+        """``group``: the most scenarios a batched call takes (default: below a CPU's LAPACK fan-out,
+        ``lapack_groups``; elsewhere all of them)."""
         import jax
         import jax.numpy as jnp
 
@@ -374,9 +387,12 @@ class Problem:
         def one_on(loop, segment=0, unroll=1):
             return lambda theta, prm: support.objective(loop, prm, constrain(theta), weights, segment, unroll)
 
-        def batch_loss(theta, params, loop):
+        gradient = gradient_fn(one_on(training, training_segment, training_unroll), self.gradient_mode, n_parameters)
+        self.groups = (group, group) if group else self.lapack_groups(gradient)  # (evaluations, gradient)
+
+        def batch_loss(theta, params, loop, batch):
             """Mean objective, and every term per scenario with the scenario's objective beside them."""
-            J, terms = jax.vmap(one_on(loop), in_axes=(None, 0))(theta, params)
+            J, terms = in_groups(one_on(loop), self.groups[0], batch)(theta, params)
             return jnp.mean(J), {**terms, "objective": J}
 
         robust = spec.optimizer.robust_clip
@@ -384,17 +400,32 @@ class Problem:
         def value_and_grad(theta, params):
             """Mean objective and its gradient from per-scenario gradients; with ``robust_clip`` r, each
             scenario's gradient is clipped per parameter to r x the median |gradient| over the batch first."""
-            gradient = gradient_fn(one_on(training, training_segment, training_unroll), self.gradient_mode,
-                                   n_parameters)
-            (J, terms), grads = jax.vmap(gradient, in_axes=(None, 0))(theta, params)
+            (J, terms), grads = in_groups(gradient, self.groups[1], train.scenarios)(theta, params)
             if robust:  # per parameter: the median over the scenarios (axis 0; a schedule has many parameters)
                 bounds = {k: robust * jnp.median(jnp.abs(g), axis=0) for k, g in grads.items()}
                 grads = {k: jnp.clip(g, -bounds[k], bounds[k]) for k, g in grads.items()}
             return (jnp.mean(J), terms), {k: jnp.mean(g, axis=0) for k, g in grads.items()}
 
         self._value_and_grad = jax.jit(value_and_grad)
-        self._evaluate_train = jax.jit(lambda th, prm: batch_loss(th, prm, exact))
-        self._evaluate_holdout = jax.jit(lambda th, prm: batch_loss(th, prm, held_out))
+        self._evaluate_train = jax.jit(lambda th, prm: batch_loss(th, prm, exact, train.scenarios))
+        self._evaluate_holdout = jax.jit(lambda th, prm: batch_loss(th, prm, held_out, holdout.scenarios))
+
+    def lapack_groups(self, gradient) -> tuple[int | None, int | None]:
+        """(evaluations, gradient): the most scenarios a batched call takes where the kind's LAPACK kernels could
+        stall this CPU (``sweep.fanning_lapack``, a kind with ``cpu_lapack_call``): that size for the evaluations
+        (the kind's rollout), and below the fan-out of the gradient's own program, traced for one scenario (forward
+        mode batches the kernels over the tangents: a SAM tuning of two gains fans out from ~46 scenarios, not
+        170); (None, None) elsewhere."""
+        import jax
+
+        from .sweep import fanning_lapack, lapack_fanout_batch
+
+        if self.kind.cpu_lapack_call is None or not fanning_lapack(jax.local_devices()):
+            return None, None
+        one = jax.tree.map(lambda x: x[0], self.train_params)
+        theta = _strongly_typed(to_unconstrained(self.spec.tune))
+        fanout = lapack_fanout_batch(jax.make_jaxpr(gradient)(theta, one).jaxpr)
+        return self.kind.cpu_lapack_call, None if fanout is None else max(1, fanout - 1)
 
     def value_and_grad(self, theta):
         """((mean training objective, per-scenario terms), gradient) at theta (the training law)."""

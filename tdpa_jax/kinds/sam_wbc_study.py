@@ -77,6 +77,8 @@ class WbcSimSpec(_Strict):
     rotor_time_constant: NonNeg = 0.0  # s: first-order rotor lag; 0: none
     joint_friction: bool = False  # allocate the arm joints' friction rows (on when a case has joint_friction > 0)
     contact: ContactSpec = ContactSpec()
+    # the MuJoCo plant's constraint solver (Newton): MuJoCo's line-search iteration cap; default the MJCF's
+    ls_iterations: Annotated[int, Field(ge=1, le=1000)] | None = None
     # off the CPU, whole_body's Cholesky factorisations and triangular solves as cuSOLVER/cuBLAS calls, or unrolled
     # into column steps of elementwise work: the teleop step 1.14x on an H200, 1.07x on an H100, for 6-12 s more
     # compile, so for runs beyond ~5e8-1.5e9 instance-steps; float32 numbers change by rounding; a CPU uses LAPACK
@@ -173,6 +175,8 @@ def check_plant_sim(sim: WbcSimSpec):
     if sim.plant == "controller-model":
         if sim.rotor_time_constant > 0.0:
             raise StudyError("field 'sim.rotor_time_constant': the rotor lag needs sim.plant = \"mujoco\"")
+        if sim.ls_iterations is not None:
+            raise StudyError("field 'sim.ls_iterations': the constraint solver's setting needs sim.plant = \"mujoco\"")
     if not sim.contact.solref[0] >= 2 * sim.dt:
         raise StudyError(f"field 'sim.contact.solref': time constant {sim.contact.solref[0]} s must be >= 2 sim.dt "
                          f"= {2 * sim.dt} s (MuJoCo's soft contact is unstable below)")
@@ -213,7 +217,7 @@ def plant_options(study, wall: bool = False):
         suspension="cables" if cables else "free", cables=physics.CableGeometry(**sim.cables.model_dump()), wall=wall,
         contact=physics.ContactOptions(tuple(sim.contact.solref), tuple(sim.contact.solimp), sim.contact.friction,
                                        sim.contact.tool_radius),
-        joint_friction=friction)
+        joint_friction=friction, ls_iterations=sim.ls_iterations)
 
 
 def _gains(case) -> WbcGainsSpec:

@@ -30,9 +30,11 @@ map the controller-model plant (``plant.semi_implicit_euler``) integrates, so wi
 plants agree to rounding (tests); the armature (1.0 / 0.6 kg m^2) keeps the arm's fastest closed-loop
 mode well inside the explicit bound at 1 kHz (models/sam.xml); contact and joint friction are soft
 constraints solved implicitly by MuJoCo's solver (Newton), stable for ``solref`` time constants of at
-least 2 dt; the cables' stiffness and damping act explicitly, stable while dt sqrt(N k / m) << 2 (the
-nominal values give 0.07). ``implicitfast`` would also treat the tendon damping implicitly, but gives
-up the exact correspondence with the controller-model plant.
+least 2 dt (``PlantOptions.ls_iterations`` caps the solver's line search: MJX runs every one of those
+iterations on a batch, its early exit being a ``lax.cond``, a select under ``vmap``); the cables'
+stiffness and damping act explicitly, stable while dt sqrt(N k / m) << 2 (the nominal values give 0.07).
+``implicitfast`` would also treat the tendon damping implicitly, but gives up the exact correspondence with
+the controller-model plant.
 
 Differentiability: without constraint rows (no contact, no joint friction) ``mjx.step`` is a plain
 JAX function of the state and the parameters: forward and reverse mode work. With contact or friction
@@ -95,6 +97,7 @@ class PlantOptions(NamedTuple):
     wall: bool = False  # a contact plane (placed by PhysicsParams.wall_point / wall_normal)
     contact: ContactOptions = ContactOptions()
     joint_friction: bool = False  # frictionloss rows on the arm joints (values per scenario)
+    ls_iterations: int | None = None  # the constraint solver's line-search iteration cap; None: the MJCF's
 
 
 def _quat_z_to(axis) -> np.ndarray:
@@ -147,6 +150,8 @@ def build_model(model_path, options: PlantOptions, q0, dt: float, wall_pose=None
     spec = mujoco.MjSpec.from_file(str(model_path))
     spec.option.timestep = dt
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_EULER
+    if options.ls_iterations is not None:  # MJX runs every one of them on a batch (module docstring)
+        spec.option.ls_iterations = options.ls_iterations
     # the platform is driven by its rotors only: drop the base's generalized-force motors
     base_joints = {mujoco.mj_id2name(nominal, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(N_BASE)}
     for actuator in list(spec.actuators):
