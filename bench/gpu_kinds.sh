@@ -24,6 +24,7 @@
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s33b", carry=[".whl"])  # session 33: mc-sam-teleop at the MJCF's ls_iterations and at 4 (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s33", carry=[".whl"])  # session 33: the MuJoCo plant's line-search iterations (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s32b", carry=[".whl", ".old_s32"])  # session 32: the 10^6 command, first chunk compiled for its shapes (~3 min)
 #   run(command="bash bench/gpu_kinds.sh s31", carry=[".whl", ".old_s31"])  # session 31: finalize and the SE(3) device loop, before/after (~6 min)
@@ -134,6 +135,24 @@ s33)
         python3 bench/bench_wbc.py --loop teleop --plants mujoco --batches 65536 --steps 200 --plant-ls-iterations $ls \
             --json "$OUT/${card}_teleop_mujoco_ls${ls}_65536_f32_s33.json" 2>&1 | grep -vi warn | cut -c1-300
     done
+    ;;
+s33b)
+    # session 33: mc-sam-teleop (MuJoCo plant) 16384 x 2 s in one chunk, the MJCF's ls_iterations against
+    # sim.ls_iterations = 4, each warm after a cold run, compared scenario by scenario. carry=[".whl"].
+    for ls in 50 4; do
+        extra=(); [ $ls = 4 ] && extra=(--set sim.ls_iterations=4)
+        for run in cold warm; do
+            rm -rf /tmp/sam_ls$ls; start=$(date +%s.%N)
+            (cd /tmp && XDG_CACHE_HOME=/tmp/cache_sam python3 -m tdpa_jax sweep mc-sam-teleop --out /tmp/sam_ls$ls \
+                --precision float32 --no-progress --no-figures --set scenarios=16384 --set chunk_size=16384 \
+                --set sim.duration=2 "${extra[@]}" | tail -1 | cut -c1-200)
+            wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
+            python3 -c "import json; t=json.load(open('/tmp/sam_ls$ls/summary.json'))['timing']; t['wall_s']=$wall; \
+                print(json.dumps({'ls_iterations': $ls, 'run': '$run', **t}))" | tee -a "$OUT/${card}_mc_sam_teleop_ls_s33.jsonl"
+        done
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/sam_ls50 /tmp/sam_ls4 > "$OUT/${card}_mc_sam_teleop_ls_compare_s33.txt"
+    head -40 "$OUT/${card}_mc_sam_teleop_ls_compare_s33.txt"
     ;;
 s32b)
     # session 32 (item 1): the 10^6-scenario command before (.old_s32 = `git archive 2b276e6 tdpa_jax`) and after the
