@@ -24,6 +24,7 @@
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s33c", carry=[".whl"])  # session 33: sam-robustness and mc-sam-wbc at ls 50 / 4 (~6 min)
 #   run(command="bash bench/gpu_kinds.sh s33b", carry=[".whl"])  # session 33: mc-sam-teleop at the MJCF's ls_iterations and at 4 (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s33", carry=[".whl"])  # session 33: the MuJoCo plant's line-search iterations (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s32b", carry=[".whl", ".old_s32"])  # session 32: the 10^6 command, first chunk compiled for its shapes (~3 min)
@@ -153,6 +154,40 @@ s33b)
     done
     python3 bench/experiments/compare_sweeps.py /tmp/sam_ls50 /tmp/sam_ls4 > "$OUT/${card}_mc_sam_teleop_ls_compare_s33.txt"
     head -40 "$OUT/${card}_mc_sam_teleop_ls_compare_s33.txt"
+    ;;
+s33c)
+    # session 33: the other MuJoCo-plant programs at the MJCF's ls_iterations and at 4: sam-robustness (48 cases x
+    # 10 s, joint friction rows active in half, cables in half) and mc-sam-wbc (16384 x 2 s, one chunk), each
+    # compared column by column. carry=[".whl"].
+    for ls in 50 4; do
+        extra=(); [ $ls = 4 ] && extra=(--set sim.ls_iterations=4)
+        rm -rf /tmp/rob_ls$ls
+        (cd /tmp && XDG_CACHE_HOME=/tmp/cache_rob python3 -m tdpa_jax run sam-robustness --out /tmp/rob_ls$ls \
+            --precision float32 --no-figures "${extra[@]}" 2>&1 | grep -i "compiled\|passive" | cut -c1-200)
+    done
+    python3 - <<'PY' | tee "$OUT/${card}_sam_robustness_ls_compare_s33.txt"
+import numpy as np, pandas as pd
+a, b = (pd.read_csv(f"/tmp/rob_ls{ls}/metrics.csv") for ls in (50, 4))
+for c in a.columns:
+    if pd.api.types.is_numeric_dtype(a[c]):
+        x, y = a[c].to_numpy(float), b[c].to_numpy(float)
+        rel = np.abs(x - y) / (np.abs(x) + 1e-12)
+        print(f"{c:28s} cases differing >1e-6 {int(np.sum(rel > 1e-6)):3d}  >1e-3 {int(np.sum(rel > 1e-3)):3d}  largest {np.nanmax(np.abs(x - y)):.3g}")
+    elif not a[c].equals(b[c]):
+        print(f"{c:28s} differs in {int((a[c] != b[c]).sum())} cases")
+PY
+    for ls in 50 4; do
+        extra=(); [ $ls = 4 ] && extra=(--set sim.ls_iterations=4)
+        rm -rf /tmp/wbc_ls$ls; start=$(date +%s.%N)
+        (cd /tmp && XDG_CACHE_HOME=/tmp/cache_wbc python3 -m tdpa_jax sweep mc-sam-wbc --out /tmp/wbc_ls$ls \
+            --precision float32 --no-progress --no-figures --set scenarios=16384 --set chunk_size=16384 \
+            --set sim.duration=2 "${extra[@]}" | tail -1 | cut -c1-200)
+        wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
+        python3 -c "import json; t=json.load(open('/tmp/wbc_ls$ls/summary.json'))['timing']; t['wall_s']=$wall; \
+            print(json.dumps({'ls_iterations': $ls, 'run': 'cold', **t}))" | tee -a "$OUT/${card}_mc_sam_wbc_ls_s33.jsonl"
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/wbc_ls50 /tmp/wbc_ls4 > "$OUT/${card}_mc_sam_wbc_ls_compare_s33.txt"
+    grep -v "largest difference 0," "$OUT/${card}_mc_sam_wbc_ls_compare_s33.txt" | head -30
     ;;
 s32b)
     # session 32 (item 1): the 10^6-scenario command before (.old_s32 = `git archive 2b276e6 tdpa_jax`) and after the

@@ -3,13 +3,15 @@
 
 The plant model keeps the MJCF's solver (Newton, ``iterations = 100``, ``ls_iterations = 50``). MJX runs its line
 search as a scan of ``ls_iterations`` steps whose early exit is a ``lax.cond``: under ``vmap`` the predicate is
-batched, so the cond becomes a select and every step runs (MJX's documentation advises fewer line-search iterations
-for speed). This times ``mjx.step`` vmapped over one batch of distinct states for a few option sets, on the plant
-without a wall (the arm's joint limits are its only constraint rows) and with the wall and every state in contact,
-and measures each option set's next (qpos, qvel) against MuJoCo's C ``mj_step`` with the MJCF's options, state by
-state, in float64 on a subset (C is the reference; MJX with the default options is the first row).
+batched, so the cond becomes a select and every step runs. This times ``mjx.step`` vmapped over one batch of
+distinct states for a few option sets, on the plant without a wall (the arm's joint limits are its only constraint
+rows), with the wall (most states touch it) and with the arm joints' dry friction (``--friction``: frictionloss
+rows active in every state), and measures each option set's next (qpos, qvel) against MuJoCo's C ``mj_step``
+with the MJCF's options, state by state, in float64 on a subset (C is the reference; MJX with the default options
+is the first row).
 
-    python bench/experiments/plant_solver_options.py [--batch 4096] [--precision float32] [--check 32] [--json OUT]
+    python bench/experiments/plant_solver_options.py [--batch 4096] [--precision float32] [--check 32] [--friction 0.5]
+        [--variants newton-100-50,newton-100-4,...] [--json OUT]
 """
 import argparse
 import json
@@ -21,6 +23,7 @@ parser.add_argument("--precision", choices=["float32", "float64"], default="floa
 parser.add_argument("--repeats", type=int, default=5)
 parser.add_argument("--check", type=int, default=32, help="states compared with MuJoCo's C mj_step (float64; 0: none)")
 parser.add_argument("--variants", default="newton-100-50,newton-100-8,newton-100-4,newton-100-2,newton-8-4,cg-100-50,cg-100-8")
+parser.add_argument("--friction", type=float, default=0.5, help="N m: the arm joints' dry friction of the third set")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")  # the C comparison runs in float64; the timing in --precision
@@ -83,8 +86,8 @@ def mjx_step(mx):
 
 
 rows = []
-for wall in (False, True):
-    options = physics.PlantOptions(wall=wall)
+for wall, friction in ((False, 0.0), (True, 0.0), (False, args.friction)):
+    options = physics.PlantOptions(wall=wall, joint_friction=friction > 0)
     wall_pose = None
     if wall:  # one plane for all states, through the home tool point, 5 mm into the tool tip's sphere (compiled
         # there: MuJoCo's C API keeps a world geom where it was compiled)
@@ -94,6 +97,8 @@ for wall in (False, True):
         normal = -d.site_xmat[tool].reshape(3, 3)[:, 2]
         wall_pose = (d.site_xpos[tool] - normal * (options.contact.tool_radius - 0.005), normal)
     base = physics.build_model(plant.DEFAULT_MODEL, options, home, dt, wall_pose=wall_pose)
+    if friction:  # dry friction on the arm joints: frictionloss rows active in every state
+        base.dof_frictionloss[physics.N_BASE:] = friction
     rng = np.random.default_rng(0)
     q, qd, ctrl = states(base, args.batch, rng, wall)
     n = args.check
@@ -118,10 +123,10 @@ for wall in (False, True):
             states_t = tuple(jnp.asarray(x, dtype) for x in (q, qd, ctrl))
             rate, out = calls_per_s(mjx_step(mjx.put_model(m)), states_t, args.batch, args.repeats)
             finite = bool(jnp.all(jnp.isfinite(out)))
-        row = {"wall": wall, "variant": name, "instance_calls_per_s": rate, "finite": finite,
+        row = {"wall": wall, "joint_friction": friction, "variant": name, "instance_calls_per_s": rate, "finite": finite,
                "max_abs_qpos_vs_c_f64": err_qpos, "max_abs_qvel_vs_c_f64": err_qvel}
         rows.append(row)
-        print(f"wall={wall!s:5s} {name:14s} {rate:10.3e}/s  |qpos - C| {err_qpos:.2e}  |qvel - C| {err_qvel:.2e}"
+        print(f"wall={wall!s:5s} friction={friction:3.1f} {name:14s} {rate:10.3e}/s  |qpos - C| {err_qpos:.2e}  |qvel - C| {err_qvel:.2e}"
               f"  finite {finite}", flush=True)
 if args.json:
     with open(args.json, "w") as f:
