@@ -74,6 +74,20 @@ sweep_1e6_unrolled() {
     sweep_unrolled "$1" "$2" "$3" "$4" /tmp/mc_u$1 mc-1dof-stability --set scenarios=1000000 --set chunk_size=131072 \
         --set sim.duration=10 "${@:5}"
 }
+# sweep_at_ls SWEEP LS RUN: SWEEP (16384 x 2 s in one chunk, float32, no figures) with sim.ls_iterations LS (50: the
+#   MJCF's, left unset) into /tmp/ls_SWEEP_LS with cache /tmp/cache_SWEEP; one JSON line of its timing (wall
+#   included) appended to $OUT/<card>_<SWEEP>_ls_s33.jsonl
+sweep_at_ls() {
+    local name=$1 ls=$2 run=$3 out=/tmp/ls_$1_$2 start wall extra=()
+    [ "$ls" != 50 ] && extra=(--set sim.ls_iterations=$ls)
+    rm -rf "$out"; start=$(date +%s.%N)
+    (cd /tmp && XDG_CACHE_HOME=/tmp/cache_$name python3 -m tdpa_jax sweep "$name" --out "$out" --precision float32 \
+        --no-progress --no-figures --set scenarios=16384 --set chunk_size=16384 --set sim.duration=2 "${extra[@]}" \
+        | tail -1 | cut -c1-200)
+    wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
+    python3 -c "import json; t=json.load(open('$out/summary.json'))['timing']; t['wall_s']=$wall; \
+        print(json.dumps({'ls_iterations': $ls, 'run': '$run', **t}))" | tee -a "$OUT/${card}_${name//-/_}_ls_s33.jsonl"
+}
 # interleaved_1e6 BEFORE_TREE LOG: the 10^6-scenario command from BEFORE_TREE (a `git archive ... tdpa_jax` copy)
 #   and from this tree, each with its own cache (/tmp/cache_before, /tmp/cache_after), cold then warm twice,
 #   interleaved; the last summaries kept as /tmp/summary_{before,after}.json for summaries_equal
@@ -140,19 +154,9 @@ s33)
 s33b)
     # session 33: mc-sam-teleop (MuJoCo plant) 16384 x 2 s in one chunk, the MJCF's ls_iterations against
     # sim.ls_iterations = 4, each warm after a cold run, compared scenario by scenario. carry=[".whl"].
-    for ls in 50 4; do
-        extra=(); [ $ls = 4 ] && extra=(--set sim.ls_iterations=4)
-        for run in cold warm; do
-            rm -rf /tmp/sam_ls$ls; start=$(date +%s.%N)
-            (cd /tmp && XDG_CACHE_HOME=/tmp/cache_sam python3 -m tdpa_jax sweep mc-sam-teleop --out /tmp/sam_ls$ls \
-                --precision float32 --no-progress --no-figures --set scenarios=16384 --set chunk_size=16384 \
-                --set sim.duration=2 "${extra[@]}" | tail -1 | cut -c1-200)
-            wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
-            python3 -c "import json; t=json.load(open('/tmp/sam_ls$ls/summary.json'))['timing']; t['wall_s']=$wall; \
-                print(json.dumps({'ls_iterations': $ls, 'run': '$run', **t}))" | tee -a "$OUT/${card}_mc_sam_teleop_ls_s33.jsonl"
-        done
-    done
-    python3 bench/experiments/compare_sweeps.py /tmp/sam_ls50 /tmp/sam_ls4 > "$OUT/${card}_mc_sam_teleop_ls_compare_s33.txt"
+    for ls in 50 4; do for run in cold warm; do sweep_at_ls mc-sam-teleop $ls $run; done; done
+    python3 bench/experiments/compare_sweeps.py /tmp/ls_mc-sam-teleop_50 /tmp/ls_mc-sam-teleop_4 \
+        > "$OUT/${card}_mc_sam_teleop_ls_compare_s33.txt"
     head -40 "$OUT/${card}_mc_sam_teleop_ls_compare_s33.txt"
     ;;
 s33c)
@@ -176,17 +180,9 @@ for c in a.columns:
     elif not a[c].equals(b[c]):
         print(f"{c:28s} differs in {int((a[c] != b[c]).sum())} cases")
 PY
-    for ls in 50 4; do
-        extra=(); [ $ls = 4 ] && extra=(--set sim.ls_iterations=4)
-        rm -rf /tmp/wbc_ls$ls; start=$(date +%s.%N)
-        (cd /tmp && XDG_CACHE_HOME=/tmp/cache_wbc python3 -m tdpa_jax sweep mc-sam-wbc --out /tmp/wbc_ls$ls \
-            --precision float32 --no-progress --no-figures --set scenarios=16384 --set chunk_size=16384 \
-            --set sim.duration=2 "${extra[@]}" | tail -1 | cut -c1-200)
-        wall=$(awk "BEGIN{print $(date +%s.%N) - $start}")
-        python3 -c "import json; t=json.load(open('/tmp/wbc_ls$ls/summary.json'))['timing']; t['wall_s']=$wall; \
-            print(json.dumps({'ls_iterations': $ls, 'run': 'cold', **t}))" | tee -a "$OUT/${card}_mc_sam_wbc_ls_s33.jsonl"
-    done
-    python3 bench/experiments/compare_sweeps.py /tmp/wbc_ls50 /tmp/wbc_ls4 > "$OUT/${card}_mc_sam_wbc_ls_compare_s33.txt"
+    for ls in 50 4; do sweep_at_ls mc-sam-wbc $ls cold; done
+    python3 bench/experiments/compare_sweeps.py /tmp/ls_mc-sam-wbc_50 /tmp/ls_mc-sam-wbc_4 \
+        > "$OUT/${card}_mc_sam_wbc_ls_compare_s33.txt"
     grep -v "largest difference 0," "$OUT/${card}_mc_sam_wbc_ls_compare_s33.txt" | head -30
     ;;
 s32b)
