@@ -76,9 +76,10 @@ def program(plant_kind):
 
 plants = args.plants.split(",")
 programs = {kind: program(kind) for kind in plants}
-plant_model = (programs.get("mujoco") or program("mujoco"))[2].physics
+sam_models = (programs.get("mujoco") or program("mujoco"))[2]
+plant_model = sam_models.physics
 mjcf_model = plant_model.__copy__()  # raw mjx.step: the plant model with the MJCF's solver options, as before
-mjcf_model.opt.ls_iterations = (programs.get("mujoco") or program("mujoco"))[2].controller.opt.ls_iterations
+mjcf_model.opt.ls_iterations = sam_models.controller.opt.ls_iterations
 
 
 def raw_step(model):

@@ -169,17 +169,7 @@ s33c)
         (cd /tmp && XDG_CACHE_HOME=/tmp/cache_rob python3 -m tdpa_jax run sam-robustness --out /tmp/rob_ls$ls \
             --precision float32 --no-figures "${extra[@]}" 2>&1 | grep -i "compiled\|passive" | cut -c1-200)
     done
-    python3 - <<'PY' | tee "$OUT/${card}_sam_robustness_ls_compare_s33.txt"
-import numpy as np, pandas as pd
-a, b = (pd.read_csv(f"/tmp/rob_ls{ls}/metrics.csv") for ls in (50, 4))
-for c in a.columns:
-    if pd.api.types.is_numeric_dtype(a[c]):
-        x, y = a[c].to_numpy(float), b[c].to_numpy(float)
-        rel = np.abs(x - y) / (np.abs(x) + 1e-12)
-        print(f"{c:28s} cases differing >1e-6 {int(np.sum(rel > 1e-6)):3d}  >1e-3 {int(np.sum(rel > 1e-3)):3d}  largest {np.nanmax(np.abs(x - y)):.3g}")
-    elif not a[c].equals(b[c]):
-        print(f"{c:28s} differs in {int((a[c] != b[c]).sum())} cases")
-PY
+    python3 bench/experiments/compare_sweeps.py /tmp/rob_ls50 /tmp/rob_ls4 | tee "$OUT/${card}_sam_robustness_ls_compare_s33.txt"
     for ls in 50 4; do sweep_at_ls mc-sam-wbc $ls cold; done
     python3 bench/experiments/compare_sweeps.py /tmp/ls_mc-sam-wbc_50 /tmp/ls_mc-sam-wbc_4 \
         > "$OUT/${card}_mc_sam_wbc_ls_compare_s33.txt"

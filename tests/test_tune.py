@@ -82,6 +82,7 @@ def test_a_tuning_in_groups_gives_the_one_batchs_values_and_gradient(problem):
         assert len(leaves) == len(grouped_leaves) and any(np.size(x) == 8 for x in leaves)
         for a, b in zip(leaves, grouped_leaves):
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-300)
+
     def mapped(p):  # the (groups, scenarios a group) of the scans over scenario groups in p's gradient program
         jaxpr = jax.make_jaxpr(p._value_and_grad)(tune._strongly_typed(theta), p.train_params).jaxpr
         return {eqn.invars[eqn.params["num_consts"] + eqn.params["num_carry"]].aval.shape[:2] for eqn in scans(jaxpr)
