@@ -24,6 +24,7 @@
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s34", carry=[".whl"])  # session 34: sam-robustness in float64 / float32 at ls 50 / 4 (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s33c", carry=[".whl"])  # session 33: sam-robustness and mc-sam-wbc at ls 50 / 4 (~6 min)
 #   run(command="bash bench/gpu_kinds.sh s33b", carry=[".whl"])  # session 33: mc-sam-teleop at the MJCF's ls_iterations and at 4 (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s33", carry=[".whl"])  # session 33: the MuJoCo plant's line-search iterations (~8 min)
@@ -158,6 +159,26 @@ s33b)
     python3 bench/experiments/compare_sweeps.py /tmp/ls_mc-sam-teleop_50 /tmp/ls_mc-sam-teleop_4 \
         > "$OUT/${card}_mc_sam_teleop_ls_compare_s33.txt"
     head -40 "$OUT/${card}_mc_sam_teleop_ls_compare_s33.txt"
+    ;;
+s34)
+    # session 34: with joint friction, is the MuJoCo plant at ls_iterations 4 as near the physics as at 50?
+    # sam-robustness (48 cases x 10 s, frictionloss rows in half) in float64 at ls 50 and 4 (the reference and
+    # whether the shorter search moves it at all), then float32 at 50 and 4 (what a GPU run computes), each float32
+    # run compared with float64 at 50. carry=[".whl"].
+    for precision in float64 float32; do
+        for ls in 50 4; do
+            extra=(); [ $ls = 4 ] && extra=(--set sim.ls_iterations=4)
+            rm -rf /tmp/rob_${precision}_ls$ls
+            (cd /tmp && XDG_CACHE_HOME=/tmp/cache_rob python3 -m tdpa_jax run sam-robustness --out /tmp/rob_${precision}_ls$ls \
+                --precision $precision --no-figures "${extra[@]}" 2>&1 | grep -i "compiled\|passive" | cut -c1-200)
+        done
+    done
+    for pair in float64_ls50:float64_ls4 float64_ls50:float32_ls50 float64_ls50:float32_ls4 float32_ls50:float32_ls4; do
+        echo "== ${pair/:/ against }"
+        python3 bench/experiments/compare_sweeps.py /tmp/rob_${pair%:*} /tmp/rob_${pair#*:}
+    done > "$OUT/${card}_sam_robustness_precision_ls_s34.txt"
+    grep -E "^==|verdict|pos_drift_final|peak_force_master|pc_fraction_master|energy_pc_slave" \
+        "$OUT/${card}_sam_robustness_precision_ls_s34.txt"
     ;;
 s33c)
     # session 33: the other MuJoCo-plant programs at the MJCF's ls_iterations and at 4: sam-robustness (48 cases x

@@ -174,11 +174,15 @@ def test_static_press_contact_force_matches_mujoco_c():
     qd = np.zeros(model.nv)
     qd[8] = 0.05  # sliding a little: the friction rows take part
 
-    # MJX: the model with the wall far away, placed by the scenario's parameters
+    # MJX: the model with the wall far away, placed by the scenario's parameters (one program: run op by op, the
+    # forward pass compiled each of its operations apart, ~2 min on CI)
+    @jax.jit
+    def mjx_wrench(p, q, qd):
+        mx = physics.apply_physics(mjx.put_model(model), h, p)
+        d = mjx.forward(mx, mjx.make_data(mx).replace(qpos=q, qvel=qd))
+        return physics.tool_contact_wrench(mx, d, h)
 
-    mx = physics.apply_physics(mjx.put_model(model), h, p)
-    d = mjx.forward(mx, mjx.make_data(mx).replace(qpos=q0, qvel=qd))
-    wrench = np.asarray(physics.tool_contact_wrench(mx, d, h))
+    wrench = np.asarray(mjx_wrench(p, q0, qd))
 
     model = physics.build_model(plant.DEFAULT_MODEL, physics.PlantOptions(wall=True), q0, 0.001,
                                 wall_pose=(p.wall_point, normal))  # the C API keeps a world geom where compiled

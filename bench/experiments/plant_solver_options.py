@@ -8,10 +8,10 @@ distinct states for a few option sets, on the plant without a wall (the arm's jo
 rows), with the wall (most states touch it) and with the arm joints' dry friction (``--friction``: frictionloss
 rows active in every state), and measures each option set's next (qpos, qvel) against MuJoCo's C ``mj_step``
 with the MJCF's options, state by state, in float64 on a subset (C is the reference; MJX with the default options
-is the first row).
+is the first row), and the timed precision's own next qvel against C on the same subset (float32 on a card).
 
     python bench/experiments/plant_solver_options.py [--batch 4096] [--precision float32] [--check 32] [--friction 0.5]
-        [--variants newton-100-50,newton-100-4,...] [--json OUT]
+        [--variants newton-100-50,newton-100-4,...] [--sets free,wall,friction] [--json OUT]
 """
 import argparse
 import json
@@ -24,6 +24,7 @@ parser.add_argument("--repeats", type=int, default=5)
 parser.add_argument("--check", type=int, default=32, help="states compared with MuJoCo's C mj_step (float64; 0: none)")
 parser.add_argument("--variants", default="newton-100-50,newton-100-8,newton-100-4,newton-100-2,newton-8-4,cg-100-50,cg-100-8")
 parser.add_argument("--friction", type=float, default=0.5, help="N m: the arm joints' dry friction of the third set")
+parser.add_argument("--sets", default="free,wall,friction", help="which plants: free (limits only), wall, friction")
 parser.add_argument("--json", default=None)
 args = parser.parse_args()
 os.environ.setdefault("JAX_ENABLE_X64", "1")  # the C comparison runs in float64; the timing in --precision
@@ -86,7 +87,8 @@ def mjx_step(mx):
 
 
 rows = []
-for wall, friction in ((False, 0.0), (True, 0.0), (False, args.friction)):
+SETS = {"free": (False, 0.0), "wall": (True, 0.0), "friction": (False, args.friction)}
+for wall, friction in (SETS[name] for name in args.sets.split(",")):
     options = physics.PlantOptions(wall=wall, joint_friction=friction > 0)
     wall_pose = None
     if wall:  # one plane for all states, through the home tool point, 5 mm into the tool tip's sphere (compiled
@@ -123,11 +125,14 @@ for wall, friction in ((False, 0.0), (True, 0.0), (False, args.friction)):
             states_t = tuple(jnp.asarray(x, dtype) for x in (q, qd, ctrl))
             rate, out = calls_per_s(mjx_step(mjx.put_model(m)), states_t, args.batch, args.repeats)
             finite = bool(jnp.all(jnp.isfinite(out)))
+        # the timed precision's own distance from C (float32 on a card: what a GPU run steps with)
+        err_timed = np.abs(np.asarray(out[:n], np.float64) - ref).max(axis=0) if n else np.full(base.nq + base.nv, np.nan)
         row = {"wall": wall, "joint_friction": friction, "variant": name, "instance_calls_per_s": rate, "finite": finite,
-               "max_abs_qpos_vs_c_f64": err_qpos, "max_abs_qvel_vs_c_f64": err_qvel}
+               "max_abs_qpos_vs_c_f64": err_qpos, "max_abs_qvel_vs_c_f64": err_qvel,
+               f"max_abs_qvel_vs_c_{args.precision}": float(err_timed[base.nq:].max())}
         rows.append(row)
         print(f"wall={wall!s:5s} friction={friction:3.1f} {name:14s} {rate:10.3e}/s  |qpos - C| {err_qpos:.2e}  |qvel - C| {err_qvel:.2e}"
-              f"  finite {finite}", flush=True)
+              f"  ({args.precision}: |qvel - C| {err_timed[base.nq:].max():.2e})  finite {finite}", flush=True)
 if args.json:
     with open(args.json, "w") as f:
         json.dump({"device": str(jax.devices()[0]), "jax": jax.__version__, "mujoco": mujoco.__version__,
