@@ -25,6 +25,7 @@
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s34", carry=[".whl"])  # session 34: sam-robustness in float64 / float32 at ls 50 / 4 (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s34b", carry=[".whl"])  # session 34: sam-robustness's metrics in float64 and float32 (~3 min)
 #   run(command="bash bench/gpu_kinds.sh s33c", carry=[".whl"])  # session 33: sam-robustness and mc-sam-wbc at ls 50 / 4 (~6 min)
 #   run(command="bash bench/gpu_kinds.sh s33b", carry=[".whl"])  # session 33: mc-sam-teleop at the MJCF's ls_iterations and at 4 (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s33", carry=[".whl"])  # session 33: the MuJoCo plant's line-search iterations (~8 min)
@@ -179,6 +180,16 @@ s34)
     done > "$OUT/${card}_sam_robustness_precision_ls_s34.txt"
     grep -E "^==|verdict|pos_drift_final|peak_force_master|pc_fraction_master|energy_pc_slave" \
         "$OUT/${card}_sam_robustness_precision_ls_s34.txt"
+    ;;
+s34b)
+    # session 34: which sam-robustness cases move in float32 (float64 and float32 at the MJCF's ls, metrics.csv of
+    # both kept for a case-by-case look). carry=[".whl"].
+    for precision in float64 float32; do
+        rm -rf /tmp/rob_$precision
+        (cd /tmp && XDG_CACHE_HOME=/tmp/cache_rob python3 -m tdpa_jax run sam-robustness --out /tmp/rob_$precision \
+            --precision $precision --no-figures 2>&1 | grep -i "compiled\|passive" | cut -c1-200)
+        cp /tmp/rob_$precision/metrics.csv "$OUT/${card}_sam_robustness_metrics_${precision}_s34.csv"
+    done
     ;;
 s33c)
     # session 33: the other MuJoCo-plant programs at the MJCF's ls_iterations and at 4: sam-robustness (48 cases x

@@ -176,9 +176,11 @@ def test_static_press_contact_force_matches_mujoco_c():
 
     # MJX: the model with the wall far away, placed by the scenario's parameters (one program: run op by op, the
     # forward pass compiled each of its operations apart, ~2 min on CI)
+    far_wall = mjx.put_model(model)
+
     @jax.jit
     def mjx_wrench(p, q, qd):
-        mx = physics.apply_physics(mjx.put_model(model), h, p)
+        mx = physics.apply_physics(far_wall, h, p)
         d = mjx.forward(mx, mjx.make_data(mx).replace(qpos=q, qvel=qd))
         return physics.tool_contact_wrench(mx, d, h)
 
