@@ -25,6 +25,7 @@
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s34", carry=[".whl"])  # session 34: sam-robustness in float64 / float32 at ls 50 / 4 (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s34c", carry=[".whl"])  # session 34: the line search as a while loop (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s34b", carry=[".whl"])  # session 34: sam-robustness's metrics in float64 and float32 (~3 min)
 #   run(command="bash bench/gpu_kinds.sh s33c", carry=[".whl"])  # session 33: sam-robustness and mc-sam-wbc at ls 50 / 4 (~6 min)
 #   run(command="bash bench/gpu_kinds.sh s33b", carry=[".whl"])  # session 33: mc-sam-teleop at the MJCF's ls_iterations and at 4 (~5 min)
@@ -180,6 +181,13 @@ s34)
     done > "$OUT/${card}_sam_robustness_precision_ls_s34.txt"
     grep -E "^==|verdict|pos_drift_final|peak_force_master|pc_fraction_master|energy_pc_slave" \
         "$OUT/${card}_sam_robustness_precision_ls_s34.txt"
+    ;;
+s34c)
+    # session 34: MJX's line search as a bounded while loop (what an upstream fix of the select under vmap gives)
+    # against MJX's scan at the MJCF's 50 and at 4, one call of mjx.step at 65536 states, float32, with the wall and
+    # with joint friction; the while variant checked equal to the scan at 50. carry=[".whl"].
+    python3 bench/experiments/plant_solver_options.py --batch 65536 --check 16 --sets wall,friction \
+        --variants newton-100-50,newton-100-4,while-100-50 --json "$OUT/${card}_plant_line_search_while_s34.json"
     ;;
 s34b)
     # session 34: which sam-robustness cases move in float32 (float64 and float32 at the MJCF's ls, metrics.csv of

@@ -11,9 +11,13 @@ with the MJCF's options, state by state, in float64 on a subset (C is the refere
 is the first row), and the timed precision's own next qvel against C on the same subset (float32 on a card).
 
     python bench/experiments/plant_solver_options.py [--batch 4096] [--precision float32] [--check 32] [--friction 0.5]
-        [--variants newton-100-50,newton-100-4,...] [--sets free,wall,friction] [--json OUT]
+        [--variants newton-100-50,newton-100-4,while-100-50,...] [--sets free,wall,friction] [--json OUT]
+
+``while-ITERATIONS-LS``: Newton with MJX's line search patched into a bounded ``lax.while_loop`` (``_bounded_while``):
+what the upstream fix of the select-under-vmap would give (session 34), checked equal to ``newton-...`` at that ls.
 """
 import argparse
+import contextlib
 import json
 import os
 
@@ -34,11 +38,12 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
+from mujoco.mjx._src import solver as solver_module  # noqa: E402
 
 from call_timing import calls_per_s  # noqa: E402
 from tdpa_jax.slaves.sam import physics, plant  # noqa: E402
 
-SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "while": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 nominal = plant.load_model()
 home = np.asarray(nominal.key_qpos[0])
 dt = float(nominal.opt.timestep)
@@ -61,10 +66,39 @@ def states(model, n, rng, wall: bool):
 
 
 def variant_model(base, name):
+    """``SOLVER-ITERATIONS-LS`` (newton, cg; ``while``: Newton with the line search as a while loop, below)."""
     solver, iterations, ls = name.split("-")
     m = base.__copy__()
     m.opt.solver, m.opt.iterations, m.opt.ls_iterations = SOLVERS[solver], int(iterations), int(ls)
     return m
+
+
+def _bounded_while(cond_fun, body_fun, init_val, max_iter):
+    """MJX's ``solver._while_loop_scan`` as a ``lax.while_loop`` of at most ``max_iter`` steps: the same steps and
+    values (a lane that is done stays as it is), but under ``vmap`` it stops when every lane is done instead of
+    running all ``max_iter`` as selects (not reverse-differentiable: what MJX's scan is for)."""
+    def cond(state):
+        _, i, go = state
+        return go & (i < max_iter)
+
+    def body(state):
+        val, i, _ = state
+        val = body_fun(val)
+        return val, i + 1, cond_fun(val)
+
+    return jax.lax.while_loop(cond, body, (init_val, 0, cond_fun(init_val)))[0]
+
+
+@contextlib.contextmanager
+def line_search(name):
+    """Trace inside: the ``while`` variants' line search patched into MJX's solver, the others as they are."""
+    original = solver_module._while_loop_scan
+    if name.startswith("while-"):
+        solver_module._while_loop_scan = _bounded_while
+    try:
+        yield
+    finally:
+        solver_module._while_loop_scan = original
 
 
 def c_step(model, q, qd, ctrl):
@@ -113,18 +147,26 @@ for wall, friction in (SETS[name] for name in args.sets.split(",")):
         limited += int(np.any(dc.efc_type == mujoco.mjtConstraint.mjCNSTR_LIMIT_JOINT))
     print(f"wall={wall}: of the first {len(q[:256])} states {touching} touch the wall, {limited} have a limit row",
           flush=True)
+    outputs = {}
     for name in args.variants.split(","):
         m = variant_model(base, name)
         err_qpos = err_qvel = float("nan")
         if n:  # MJX in float64 against C
-            out64 = np.asarray(mjx_step(mjx.put_model(m))(jnp.asarray(q[:n]), jnp.asarray(qd[:n]), jnp.asarray(ctrl[:n])))
+            with line_search(name):
+                out64 = np.asarray(mjx_step(mjx.put_model(m))(jnp.asarray(q[:n]), jnp.asarray(qd[:n]), jnp.asarray(ctrl[:n])))
             err = np.abs(out64 - ref).max(axis=0)
             err_qpos, err_qvel = float(err[:base.nq].max()), float(err[base.nq:].max())
         dtype = jnp.float32 if args.precision == "float32" else jnp.float64
-        with jax.enable_x64(args.precision == "float64"):
+        with jax.enable_x64(args.precision == "float64"), line_search(name):
             states_t = tuple(jnp.asarray(x, dtype) for x in (q, qd, ctrl))
             rate, out = calls_per_s(mjx_step(mjx.put_model(m)), states_t, args.batch, args.repeats)
             finite = bool(jnp.all(jnp.isfinite(out)))
+        if name.startswith("while-"):  # the same steps as Newton at that ls (MJX's scan): equal outputs
+            same = "newton" + name[len("while"):]
+            if same in outputs:
+                print(f"  {name} against {same} in {args.precision}: largest difference "
+                      f"{float(jnp.max(jnp.abs(out - outputs[same]))):.3g}", flush=True)
+        outputs[name] = out
         # the timed precision's own distance from C (float32 on a card: what a GPU run steps with)
         err_timed = np.abs(np.asarray(out[:n], np.float64) - ref).max(axis=0) if n else np.full(base.nq + base.nv, np.nan)
         row = {"wall": wall, "joint_friction": friction, "variant": name, "instance_calls_per_s": rate, "finite": finite,
