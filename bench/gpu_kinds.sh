@@ -91,6 +91,15 @@ sweep_at_ls() {
     python3 -c "import json; t=json.load(open('$out/summary.json'))['timing']; t['wall_s']=$wall; \
         print(json.dumps({'ls_iterations': $ls, 'run': '$run', **t}))" | tee -a "$OUT/${card}_${name//-/_}_ls_s33.jsonl"
 }
+# robustness_at PRECISION LS OUT: `tdpa-jax run sam-robustness` (48 cases x 10 s, no figures) at PRECISION with
+#   sim.ls_iterations LS (50: the MJCF's, left unset) into OUT, with cache /tmp/cache_rob; prints its summary lines
+robustness_at() {
+    local precision=$1 ls=$2 out=$3 extra=()
+    [ "$ls" != 50 ] && extra=(--set sim.ls_iterations=$ls)
+    rm -rf "$out"
+    (cd /tmp && XDG_CACHE_HOME=/tmp/cache_rob python3 -m tdpa_jax run sam-robustness --out "$out" \
+        --precision "$precision" --no-figures "${extra[@]}" 2>&1 | grep -i "compiled\|passive" | cut -c1-200)
+}
 # interleaved_1e6 BEFORE_TREE LOG: the 10^6-scenario command from BEFORE_TREE (a `git archive ... tdpa_jax` copy)
 #   and from this tree, each with its own cache (/tmp/cache_before, /tmp/cache_after), cold then warm twice,
 #   interleaved; the last summaries kept as /tmp/summary_{before,after}.json for summaries_equal
@@ -168,12 +177,7 @@ s34)
     # whether the shorter search moves it at all), then float32 at 50 and 4 (what a GPU run computes), each float32
     # run compared with float64 at 50. carry=[".whl"].
     for precision in float64 float32; do
-        for ls in 50 4; do
-            extra=(); [ $ls = 4 ] && extra=(--set sim.ls_iterations=4)
-            rm -rf /tmp/rob_${precision}_ls$ls
-            (cd /tmp && XDG_CACHE_HOME=/tmp/cache_rob python3 -m tdpa_jax run sam-robustness --out /tmp/rob_${precision}_ls$ls \
-                --precision $precision --no-figures "${extra[@]}" 2>&1 | grep -i "compiled\|passive" | cut -c1-200)
-        done
+        for ls in 50 4; do robustness_at $precision $ls /tmp/rob_${precision}_ls$ls; done
     done
     for pair in float64_ls50:float64_ls4 float64_ls50:float32_ls50 float64_ls50:float32_ls4 float32_ls50:float32_ls4; do
         echo "== ${pair/:/ against }"
@@ -193,9 +197,7 @@ s34b)
     # session 34: which sam-robustness cases move in float32 (float64 and float32 at the MJCF's ls, metrics.csv of
     # both kept for a case-by-case look). carry=[".whl"].
     for precision in float64 float32; do
-        rm -rf /tmp/rob_$precision
-        (cd /tmp && XDG_CACHE_HOME=/tmp/cache_rob python3 -m tdpa_jax run sam-robustness --out /tmp/rob_$precision \
-            --precision $precision --no-figures 2>&1 | grep -i "compiled\|passive" | cut -c1-200)
+        robustness_at $precision 50 /tmp/rob_$precision
         cp /tmp/rob_$precision/metrics.csv "$OUT/${card}_sam_robustness_metrics_${precision}_s34.csv"
     done
     ;;
@@ -203,12 +205,7 @@ s33c)
     # session 33: the other MuJoCo-plant programs at the MJCF's ls_iterations and at 4: sam-robustness (48 cases x
     # 10 s, joint friction rows active in half, cables in half) and mc-sam-wbc (16384 x 2 s, one chunk), each
     # compared column by column. carry=[".whl"].
-    for ls in 50 4; do
-        extra=(); [ $ls = 4 ] && extra=(--set sim.ls_iterations=4)
-        rm -rf /tmp/rob_ls$ls
-        (cd /tmp && XDG_CACHE_HOME=/tmp/cache_rob python3 -m tdpa_jax run sam-robustness --out /tmp/rob_ls$ls \
-            --precision float32 --no-figures "${extra[@]}" 2>&1 | grep -i "compiled\|passive" | cut -c1-200)
-    done
+    for ls in 50 4; do robustness_at float32 $ls /tmp/rob_ls$ls; done
     python3 bench/experiments/compare_sweeps.py /tmp/rob_ls50 /tmp/rob_ls4 | tee "$OUT/${card}_sam_robustness_ls_compare_s33.txt"
     for ls in 50 4; do sweep_at_ls mc-sam-wbc $ls cold; done
     python3 bench/experiments/compare_sweeps.py /tmp/ls_mc-sam-wbc_50 /tmp/ls_mc-sam-wbc_4 \

@@ -23,6 +23,15 @@ import jax  # noqa: E402
 # Tests run in float64 (DESIGN section 4); the library itself never touches jax.config.
 jax.config.update("jax_enable_x64", True)
 
+if os.environ.get("TDPA_JAX_TEST_COMPILE_LOG"):  # where the suite's compile time goes: dev/compile_log.py
+    import logging  # noqa: E402
+
+    _compile_log = logging.FileHandler(os.environ["TDPA_JAX_TEST_COMPILE_LOG"])
+    _compile_log.setFormatter(logging.Formatter("%(created).2f %(process)d %(name)s %(message)s"))
+    for _logger in ("jax._src.compiler", "jax._src.interpreters.pxla", "jax._src.dispatch"):
+        logging.getLogger(_logger).setLevel(logging.DEBUG)
+        logging.getLogger(_logger).addHandler(_compile_log)
+
 import pytest  # noqa: E402
 
 # The quick tier (`pytest -m "not slow"`, README) leaves out every test that takes more than ~5 s on the
