@@ -24,6 +24,9 @@
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s35", carry=[".whl", ".old_s35"])  # session 35: the MuJoCo-plant teleop step before/after the idle-solver skip (~8 min)
+#   run(command="bash bench/gpu_kinds.sh s35b", carry=[".whl", ".old_s35"])  # session 35: physics.mjx_step against mjx.step, sam-robustness before/after (~8 min)
+#   run(command="bash bench/gpu_kinds.sh s35c", carry=[".whl", ".old_s35"])  # session 35: mc-sam-wbc before/after the idle-solver skip (~3 min)
 #   run(command="bash bench/gpu_kinds.sh s34", carry=[".whl"])  # session 34: sam-robustness in float64 / float32 at ls 50 / 4 (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s34c", carry=[".whl"])  # session 34: the line search as a while loop (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s34b", carry=[".whl"])  # session 34: sam-robustness's metrics in float64 and float32 (~3 min)
@@ -132,7 +135,59 @@ summaries_equal() {
     python3 -c "import json; a, b = (json.load(open(f'/tmp/summary_{t}.json')) for t in ('before', 'after')); \
         [d.pop('timing') for d in (a, b)]; print('summaries equal but timing:', a == b)"
 }
+# teleop_step_at TREE TAG [ARGS]: bench_wbc.py's MuJoCo-plant teleop step (65536, 200 steps, float32) with TREE's
+#   tdpa_jax (run from /tmp, so that the checkout's ./tdpa_jax is not imported), into $OUT/<card>_teleop_mujoco_TAG.json
+teleop_step_at() {
+    local tree=$1 tag=$2 root=$PWD
+    shift 2
+    (cd /tmp && PYTHONPATH=/tmp/site:$tree python3 "$root/bench/bench_wbc.py" --loop teleop --plants mujoco \
+        --batches 65536 --steps 200 --precision float32 "$@" --json "$OUT/${card}_teleop_mujoco_$tag.json" | tail -1)
+}
 case "$1" in
+s35)
+    # session 35 (item 2): the MuJoCo-plant teleop step before (.old_s35 = `git archive b130782 tdpa_jax`) and after
+    # physics.mjx_step (MuJoCo's solver skipped for a batch with no active constraint row), with the library
+    # factorisations at the MJCF's line search and with session 33's best options, interleaved. carry=[".whl", ".old_s35"].
+    for options in default ls4; do
+        extra=(); [ $options = ls4 ] && extra=(--plant-ls-iterations 4 --linalg-elementwise)
+        teleop_step_at "$PWD/.old_s35" before_${options}_s35 "${extra[@]}"
+        teleop_step_at "$PWD" after_${options}_s35 "${extra[@]}"
+    done
+    ;;
+s35c)
+    # session 35 (item 2): mc-sam-wbc (16384 x 2 s in one chunk, float32, the MuJoCo plant) before (.old_s35) and
+    # after physics.mjx_step, each tree with its own cache, compared scenario by scenario. carry=[".whl", ".old_s35"].
+    for tag in before after; do
+        tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s35")
+        (export PYTHONPATH=/tmp/site:$tree; sweep_at_ls mc-sam-wbc 50 $tag; mv /tmp/ls_mc-sam-wbc_50 /tmp/wbc_$tag;
+         rm -rf /tmp/cache_mc-sam-wbc)
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/wbc_before /tmp/wbc_after > "$OUT/${card}_mc_sam_wbc_compare_s35.txt"
+    grep -v "largest difference 0," "$OUT/${card}_mc_sam_wbc_compare_s35.txt" | head -20
+    mv "$OUT/${card}_mc_sam_wbc_ls_s33.jsonl" "$OUT/${card}_mc_sam_wbc_s35.jsonl"  # sweep_at_ls's log, this session's runs
+    ;;
+s35b)
+    # session 35 (item 2): physics.mjx_step against mjx.step on the plant model (65536 x 200 steps, float32, free and
+    # with the wall; from inside the ranges and with one instance past a limit), then sam-robustness (48 cases x 10 s,
+    # float32) before (.old_s35) and after, compared case by case. carry=[".whl", ".old_s35"].
+    for wall in "" --wall; do
+        python3 bench/experiments/idle_solver.py --batch 65536 --steps 200 --precision float32 $wall \
+            --json "$OUT/${card}_idle_solver${wall:+_wall}_s35.json" | grep -v "^ "
+    done
+    for tag in before after; do
+        tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s35")
+        (export PYTHONPATH=/tmp/site:$tree; time robustness_at float32 50 /tmp/rob_$tag)
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/rob_before /tmp/rob_after > "$OUT/${card}_sam_robustness_compare_s35.txt"
+    grep -E "verdict|pos_drift_final|peak_force_master" "$OUT/${card}_sam_robustness_compare_s35.txt" | head
+    # item 1: what a small 1-DoF sweep imports on this host (python -X importtime, the 25 largest cumulative), and
+    # how long importing jax and starting its CUDA backend take
+    (cd /tmp && python3 -c "import time; t0 = time.perf_counter(); import jax; t1 = time.perf_counter(); jax.devices(); \
+        t2 = time.perf_counter(); print(f'import jax {t1 - t0:.2f} s, backend start {t2 - t1:.2f} s')")
+    (cd /tmp && python3 -X importtime -m tdpa_jax sweep mc-1dof-stability --out /tmp/imp_sweep --precision float32 \
+        --no-progress --no-figures --set scenarios=1000 --set chunk_size=1000 --set sim.duration=0.01 2> /tmp/imp.txt | tail -1)
+    sort -t'|' -k2 -n /tmp/imp.txt | tail -25 > "$OUT/${card}_sweep_importtime_s35.txt"; tail -12 "$OUT/${card}_sweep_importtime_s35.txt"
+    ;;
 s32)
     # session 32: mc-6dof-hug (65536 x 5 s, one chunk) before (.old_s32 = `git archive 2b276e6 tdpa_jax`) and after
     # the devices' implicit step solved by an elementwise Cholesky (no LAPACK / cuSOLVER call a step), each tree with

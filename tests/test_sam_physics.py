@@ -206,7 +206,7 @@ def test_static_press_contact_force_matches_mujoco_c():
 @pytest.mark.slow
 def test_a_shorter_line_search_steps_as_mujoco_c_does():
     """``sim.ls_iterations`` caps MJX's line search, which runs every one of its iterations on a batch: the Newton
-    solver still converges, so mjx.step at 4 line-search iterations gives MuJoCo C's mj_step at the MJCF's 50, in
+    solver still converges, so the plant's step (``physics.mjx_step``) at 4 line-search iterations gives MuJoCo C's mj_step at the MJCF's 50, in
     states where the arm's joint limits are active and (most of them) the wall and its friction too (float64)."""
     controller = plant.load_model()
     q0 = controller.key_qpos[0]
@@ -236,13 +236,45 @@ def test_a_shorter_line_search_steps_as_mujoco_c_does():
     assert all(limits >= 1 for _, limits in rows) and sum(contacts for contacts, _ in rows) >= n - 2  # most touch
     mx = mjx.put_model(short)
 
-    def step(qi, qdi, ci):
-        d = mjx.step(mx, mjx.make_data(mx).replace(qpos=qi, qvel=qdi, ctrl=ci))
+    def step(qi, qdi, ci):  # the plant's step (each batch here has active rows: MJX's solver runs)
+        d = physics.mjx_step(mx, mjx.make_data(mx).replace(qpos=qi, qvel=qdi, ctrl=ci))
         return jnp.concatenate([d.qpos, d.qvel])
 
     got = np.asarray(jax.jit(jax.vmap(step))(q, qd, ctrl))
     np.testing.assert_allclose(got, np.array(expected), rtol=0, atol=1e-10)
     assert np.abs(got[:, reference.nq:] - qd).max() > 1e-3  # the constraints changed the velocities
+
+
+def test_a_batch_without_an_active_constraint_row_skips_the_solver_and_steps_as_mjx_step(monkeypatch):
+    """``physics.mjx_step`` on a batch (the wall far, the arm inside its ranges): the same Data as ``mjx.step``
+    bit for bit, with MJX's solver replaced by one that returns NaN (so it never ran); one instance past a joint
+    limit and the batch runs it (every instance: one decision for the batch)."""
+    controller = plant.load_model()
+    q0 = controller.key_qpos[0]
+    model = physics.build_model(plant.DEFAULT_MODEL, physics.PlantOptions(wall=True), q0, 0.001)
+    mx = mjx.put_model(model)
+    nan_solve = lambda m, d: d.replace(qacc=jnp.full_like(d.qacc, jnp.nan))
+    monkeypatch.setattr(mjx, "solve", nan_solve)  # mjx.step calls the solver module, not this name
+    rng = np.random.default_rng(3)
+    n = 3
+    q = np.tile(q0, (n, 1)) + 0.01 * rng.standard_normal((n, model.nq))
+    qd = 0.05 * rng.standard_normal((n, model.nv))
+    ctrl = rng.uniform(*model.actuator_ctrlrange.T, size=(n, model.nu))
+    start = lambda qi, qdi, ci: mjx.make_data(mx).replace(qpos=qi, qvel=qdi, ctrl=ci)
+    plant_step = jax.jit(jax.vmap(lambda *x: physics.mjx_step(mx, start(*x))))
+    reference = jax.jit(jax.vmap(lambda *x: mjx.step(mx, start(*x))))
+
+    got, expected = plant_step(q, qd, ctrl), reference(q, qd, ctrl)
+    assert not np.any(np.asarray(expected._impl.efc_J))  # every row inactive
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(expected)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.all(np.isfinite(np.asarray(got.qacc)))
+
+    joint = 8
+    q[1, joint] = model.jnt_range[joint, 1] + 0.03  # instance 1 past its upper end
+    got = plant_step(q, qd, ctrl)
+    assert np.all(np.isfinite(np.asarray(reference(q, qd, ctrl).qacc)))
+    assert np.all(np.isnan(np.asarray(got.qacc)))
 
 
 def test_a_model_without_the_arms_torque_limits_is_refused(tmp_path):

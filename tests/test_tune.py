@@ -188,6 +188,18 @@ def test_bad_tuning_input_is_named(change, message):
         tune.parse_tune(raw, ROOT)
 
 
+def test_reverse_mode_on_the_mujoco_plant_is_refused_before_anything_compiles():
+    """MuJoCo's constraint solver (a while loop in every step of the MuJoCo plant) has no reverse mode: the
+    config is refused naming optimizer.gradient, not traced into JAX's error; forward mode is accepted."""
+    raw = tomllib.loads((ROOT / "tdpa_jax" / "studies" / "tune" / "tune-sam-teleop.toml").read_text())
+    for part in ("train", "holdout"):
+        raw[part]["sim"] = {**raw[part]["sim"], "plant": "mujoco"}
+    for gradient in ("forward", "auto"):
+        tune.parse_tune({**raw, "optimizer": {**raw.get("optimizer", {}), "gradient": gradient}}, ROOT)
+    with pytest.raises(config.StudyError, match=r"field 'optimizer.gradient': reverse mode .*MuJoCo"):
+        tune.parse_tune({**raw, "optimizer": {**raw.get("optimizer", {}), "gradient": "reverse"}}, ROOT)
+
+
 @pytest.mark.slow
 def test_cli_tune_runs_and_names_bad_input(tmp_path):
     text = (ROOT / "tdpa_jax" / "studies" / "tune" / "tune-1dof-wall.toml").read_text()

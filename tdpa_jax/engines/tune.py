@@ -211,6 +211,11 @@ def parse_tune(raw: dict, base_dir: Path | None = None, quick: bool = False):
     if schedules and spec.optimizer.training_seeds > 1:
         raise StudyError(f"field 'optimizer.training_seeds': {spec.optimizer.training_seeds} runs, but "
                          f"'tune.{schedules[0]}' is a schedule (an array of parameters with no median): allowed 1")
+    if getattr(train.sim, "plant", None) == "mujoco" and \
+            resolved_gradient_mode(spec.optimizer.gradient, parameter_count(spec)) == "reverse":
+        raise StudyError("field 'optimizer.gradient': reverse mode cannot differentiate MuJoCo's constraint solver (a "
+                         "while loop in every step of train.sim.plant = 'mujoco'); allowed: 'forward', or 'auto' with at "
+                         f"most {FORWARD_MODE_MAX_GAINS} tuned parameters (or train.sim.plant = 'controller-model')")
     if not support.rotation:
         for key in ("rot_drift_rms", "rot_drift_final"):
             if getattr(spec.objective, key):
@@ -299,6 +304,11 @@ def constrain(theta: dict):
     return out
 
 
+def parameter_count(spec) -> int:
+    """The tuned parameters' count: one a constant gain, a schedule's every knot."""
+    return sum(int(np.size(v)) for v in to_unconstrained(spec.tune).values())
+
+
 def resolved_gradient_mode(mode: str, n_gains: int) -> str:
     """"forward" or "reverse" for ``optimizer.gradient`` = mode with n_gains tuned gains."""
     if mode not in ("auto", "forward", "reverse"):
@@ -368,8 +378,7 @@ class Problem:
         kind = train.study_kind()
         self.spec, self.kind, support = spec, kind, kind.tune
         self.train_sweep, self.holdout_sweep = train, holdout
-        n_parameters = sum(int(np.size(v)) for v in to_unconstrained(spec.tune).values())
-        self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, n_parameters)
+        self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, parameter_count(spec))
         programs = [kind.sweep.program(sweep, sweep_study(sweep)) for sweep in (train, holdout)]
         self.train_params, self.holdout_params = (self._params(sw, pr) for sw, pr in zip((train, holdout), programs))
         exact, held_out = (support.configure(program.loop, tuple(spec.tune)) for program in programs)
@@ -387,7 +396,7 @@ class Problem:
         def one_on(loop, segment=0, unroll=1):
             return lambda theta, prm: support.objective(loop, prm, constrain(theta), weights, segment, unroll)
 
-        gradient = gradient_fn(one_on(training, training_segment, training_unroll), self.gradient_mode, n_parameters)
+        gradient = gradient_fn(one_on(training, training_segment, training_unroll), self.gradient_mode, parameter_count(spec))
         self.groups = (group, group) if group else self.lapack_groups(gradient)  # (evaluations, gradient)
 
         def batch_loss(theta, params, loop, batch):

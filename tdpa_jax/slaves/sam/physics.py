@@ -36,11 +36,12 @@ stiffness and damping act explicitly, stable while dt sqrt(N k / m) << 2 (the no
 ``implicitfast`` would also treat the tendon damping implicitly, but gives up the exact correspondence with
 the controller-model plant.
 
-Differentiability: without constraint rows (no contact, no joint friction) ``mjx.step`` is a plain
-JAX function of the state and the parameters: forward and reverse mode work. With contact or friction
-the constraint solver iterates in a ``lax.while_loop``: forward mode (``jax.jvp``, which ``tdpa-jax tune``
-uses for up to three gains) works, reverse mode does not; the gradient is that of the active-set at
-each step (finite, but not smooth where a contact starts or ends).
+Differentiability: the plant model always has constraint rows (the arm's seven joint limits; the wall's
+contact and the joint friction add more), so MuJoCo's constraint solver, a ``lax.while_loop``, is in every
+step: forward mode (``jax.jvp``, which ``tdpa-jax tune`` uses for up to three gains) works, reverse mode
+does not; the derivative is that of the active set at each step (finite, but not smooth where a contact
+starts or ends). The step is ``mjx_step``: ``mjx.step`` with the solver skipped for a batch in which no
+row is active.
 """
 from __future__ import annotations
 
@@ -355,8 +356,54 @@ def tool_contact_wrench(mx, d, h: Handles):
     return total
 
 
+@jax.custom_batching.custom_vmap
+def _constraint_solve(mx, d):
+    """``mjx.solve``: qacc, qfrc_constraint and the rows' forces from the constraint rows (one instance)."""
+    return mjx.solve(mx, d)
+
+
+def _idle_solve(mx, d):
+    """What ``mjx.solve`` returns where every constraint row is inactive (MJX zeroes an inactive row's
+    Jacobian): no constraint force, qacc = qacc_smooth (the solver's start, where its gradient is zero)."""
+    return d.tree_replace({"qacc": d.qacc_smooth, "qfrc_constraint": jnp.zeros_like(d.qfrc_constraint),
+                           "_impl.efc_force": jnp.zeros_like(d._impl.efc_force)})
+
+
+@_constraint_solve.def_vmap
+def _batch_solve(axis_size, in_batched, mx, d):
+    """A batch runs the solver only if some instance has an active row (one ``lax.cond`` for the batch: a
+    per-instance cond under ``vmap`` is a select, which runs the solver everywhere)."""
+    axes = jax.tree.map(lambda batched: 0 if batched else None, in_batched)
+    solve, idle = (jax.vmap(f, in_axes=tuple(axes)) for f in (mjx.solve, _idle_solve))
+    out = jax.lax.cond(jnp.any(d._impl.efc_J != 0), solve, idle, mx, d)
+    return out, jax.tree.map(lambda _: True, out)
+
+
+def mjx_step(mx, d):
+    """``mjx.step`` of the plant (MJX's forward stages, then its Euler integrator), except that a batch in
+    which no instance has an active constraint row (the arm inside its joint ranges, the tool off the
+    wall, no joint friction) skips MuJoCo's constraint solver, whose answer there is qacc_smooth: the same
+    Data bit for bit (tests/test_sam_physics.py; on a GPU XLA may fuse around the branch differently, so
+    float32 results can move by rounding), the step 1.9-2.0x faster on an H100 at 65536 states where no row
+    is active and no slower where one is (bench/RESULTS.md, session 35). MJX builds every row a model can
+    have in every step and runs the solver's set-up (three cost evaluations and a factorisation) even when
+    none is active. Differentiable in forward mode as ``mjx.step`` is (reverse mode, which the
+    solver's while loop never had, neither)."""
+    if mx.opt.integrator != mjx.IntegratorType.EULER:
+        raise ValueError("physics.mjx_step: the plant model integrates with MuJoCo's Euler (build_model)")
+    d = mjx.fwd_position(mx, d)
+    d = mjx.sensor_pos(mx, d)
+    d = mjx.fwd_velocity(mx, d)
+    d = mjx.sensor_vel(mx, d)
+    d = mjx.fwd_actuation(mx, d)
+    d = mjx.fwd_acceleration(mx, d)
+    d = _constraint_solve(mx, d) if d._impl.efc_J.size else d.replace(qacc=d.qacc_smooth)
+    d = mjx.sensor_acc(mx, d)
+    return mjx.euler(mx, d)
+
+
 def step(mx, h: Handles, state: PhysicsState, tau, J_platform, B_pinv):
-    """One ``mjx.step`` with the controller's generalized forces ``tau`` (13,) realised by the actuators.
+    """One ``mjx_step`` with the controller's generalized forces ``tau`` (13,) realised by the actuators.
 
     The suspension force the controller knows (``state.suspension_force``) is subtracted first; the
     base part becomes thrusts u = B^+ F_b (4.11) with J_platform^T F_b = tau_1-6, the arm part the
@@ -367,7 +414,7 @@ def step(mx, h: Handles, state: PhysicsState, tau, J_platform, B_pinv):
     arm = command[N_BASE:]
     ctrl = jnp.zeros(mx.nu, d.qpos.dtype).at[jnp.array(h.arm)].set(arm).at[jnp.array(h.rotors)].set(u)
     qd = d.qvel
-    d = mjx.step(mx, d.replace(ctrl=ctrl))
+    d = mjx_step(mx, d.replace(ctrl=ctrl))
     # fwd_actuation ran at the step's start state: actuator_force is what acted during the step
     force = d.actuator_force
     lo, hi = mx.actuator_ctrlrange[:, 0], mx.actuator_ctrlrange[:, 1]
