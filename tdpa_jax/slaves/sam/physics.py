@@ -388,7 +388,9 @@ def mjx_step(mx, d):
     is active and no slower where one is (bench/RESULTS.md, session 35). MJX builds every row a model can
     have in every step and runs the solver's set-up (three cost evaluations and a factorisation) even when
     none is active. Differentiable in forward mode as ``mjx.step`` is (reverse mode, which the
-    solver's while loop never had, neither)."""
+    solver's while loop never had, neither). Written for the plant models ``build_model`` makes, which
+    have no capstan tendon friction: MJX's refresh of its reference tensions is left out on the idle
+    branch (the test compares every leaf of Data with ``mjx.step``'s on such a model)."""
     if mx.opt.integrator != mjx.IntegratorType.EULER:
         raise ValueError("physics.mjx_step: the plant model integrates with MuJoCo's Euler (build_model)")
     d = mjx.fwd_position(mx, d)
