@@ -27,6 +27,7 @@
 #   run(command="bash bench/gpu_kinds.sh s35", carry=[".whl", ".old_s35"])  # session 35: the MuJoCo-plant teleop step before/after the idle-solver skip (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s35b", carry=[".whl", ".old_s35"])  # session 35: physics.mjx_step against mjx.step, sam-robustness before/after (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s35c", carry=[".whl", ".old_s35"])  # session 35: mc-sam-wbc before/after the idle-solver skip (~3 min)
+#   run(command="bash bench/gpu_kinds.sh s35d", carry=[".whl", ".old_s35"])  # session 35: mc-sam-teleop before/after the idle-solver skip (~3 min)
 #   run(command="bash bench/gpu_kinds.sh s34", carry=[".whl"])  # session 34: sam-robustness in float64 / float32 at ls 50 / 4 (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s34c", carry=[".whl"])  # session 34: the line search as a while loop (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s34b", carry=[".whl"])  # session 34: sam-robustness's metrics in float64 and float32 (~3 min)
@@ -143,6 +144,21 @@ teleop_step_at() {
     (cd /tmp && PYTHONPATH=/tmp/site:$tree python3 "$root/bench/bench_wbc.py" --loop teleop --plants mujoco \
         --batches 65536 --steps 200 --precision float32 "$@" --json "$OUT/${card}_teleop_mujoco_$tag.json" | tail -1)
 }
+# sweep_before_after SWEEP: SWEEP (16384 x 2 s in one chunk, float32, sweep_at_ls at the MJCF's ls) from .old_s35
+#   and from this tree, each with its own cache, into /tmp/<SWEEP>_{before,after}; compared scenario by scenario
+#   into $OUT/<card>_<SWEEP>_compare_s35.txt, the timings in $OUT/<card>_<SWEEP>_s35.jsonl
+sweep_before_after() {
+    local name=$1 tag tree
+    for tag in before after; do
+        tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s35")
+        (export PYTHONPATH=/tmp/site:$tree; sweep_at_ls $name 50 $tag; rm -rf /tmp/${name}_$tag;
+         mv /tmp/ls_${name}_50 /tmp/${name}_$tag; rm -rf /tmp/cache_$name)
+    done
+    python3 bench/experiments/compare_sweeps.py /tmp/${name}_before /tmp/${name}_after \
+        > "$OUT/${card}_${name//-/_}_compare_s35.txt"
+    grep -v "largest difference 0," "$OUT/${card}_${name//-/_}_compare_s35.txt" | head -20
+    mv "$OUT/${card}_${name//-/_}_ls_s33.jsonl" "$OUT/${card}_${name//-/_}_s35.jsonl"  # sweep_at_ls's log, these runs
+}
 case "$1" in
 s35)
     # session 35 (item 2): the MuJoCo-plant teleop step before (.old_s35 = `git archive b130782 tdpa_jax`) and after
@@ -156,15 +172,13 @@ s35)
     ;;
 s35c)
     # session 35 (item 2): mc-sam-wbc (16384 x 2 s in one chunk, float32, the MuJoCo plant) before (.old_s35) and
-    # after physics.mjx_step, each tree with its own cache, compared scenario by scenario. carry=[".whl", ".old_s35"].
-    for tag in before after; do
-        tree=$([ $tag = after ] && echo "$PWD" || echo "$PWD/.old_s35")
-        (export PYTHONPATH=/tmp/site:$tree; sweep_at_ls mc-sam-wbc 50 $tag; mv /tmp/ls_mc-sam-wbc_50 /tmp/wbc_$tag;
-         rm -rf /tmp/cache_mc-sam-wbc)
-    done
-    python3 bench/experiments/compare_sweeps.py /tmp/wbc_before /tmp/wbc_after > "$OUT/${card}_mc_sam_wbc_compare_s35.txt"
-    grep -v "largest difference 0," "$OUT/${card}_mc_sam_wbc_compare_s35.txt" | head -20
-    mv "$OUT/${card}_mc_sam_wbc_ls_s33.jsonl" "$OUT/${card}_mc_sam_wbc_s35.jsonl"  # sweep_at_ls's log, this session's runs
+    # after physics.mjx_step, compared scenario by scenario. carry=[".whl", ".old_s35"].
+    sweep_before_after mc-sam-wbc
+    ;;
+s35d)
+    # session 35 (item 2): the same for mc-sam-teleop (the MuJoCo plant with the wall: contact phases).
+    # carry=[".whl", ".old_s35"].
+    sweep_before_after mc-sam-teleop
     ;;
 s35b)
     # session 35 (item 2): physics.mjx_step against mjx.step on the plant model (65536 x 200 steps, float32, free and
