@@ -378,7 +378,8 @@ class Problem:
         kind = train.study_kind()
         self.spec, self.kind, support = spec, kind, kind.tune
         self.train_sweep, self.holdout_sweep = train, holdout
-        self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, parameter_count(spec))
+        n_parameters = parameter_count(spec)
+        self.gradient_mode = resolved_gradient_mode(spec.optimizer.gradient, n_parameters)
         programs = [kind.sweep.program(sweep, sweep_study(sweep)) for sweep in (train, holdout)]
         self.train_params, self.holdout_params = (self._params(sw, pr) for sw, pr in zip((train, holdout), programs))
         exact, held_out = (support.configure(program.loop, tuple(spec.tune)) for program in programs)
@@ -396,7 +397,7 @@ class Problem:
         def one_on(loop, segment=0, unroll=1):
             return lambda theta, prm: support.objective(loop, prm, constrain(theta), weights, segment, unroll)
 
-        gradient = gradient_fn(one_on(training, training_segment, training_unroll), self.gradient_mode, parameter_count(spec))
+        gradient = gradient_fn(one_on(training, training_segment, training_unroll), self.gradient_mode, n_parameters)
         self.groups = (group, group) if group else self.lapack_groups(gradient)  # (evaluations, gradient)
 
         def batch_loss(theta, params, loop, batch):
