@@ -24,6 +24,8 @@
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s36b", carry=[".whl", ".old_s36"])  # session 36: the plant's solves elementwise, before/after (~8 min)
+#   run(command="bash bench/gpu_kinds.sh s36", carry=[".whl"])  # session 36: whole_body's candidates in the controller-model teleop step (~9 min)
 #   run(command="bash bench/gpu_kinds.sh s35", carry=[".whl", ".old_s35"])  # session 35: the MuJoCo-plant teleop step before/after the idle-solver skip (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s35b", carry=[".whl", ".old_s35"])  # session 35: physics.mjx_step against mjx.step, sam-robustness before/after (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s35c", carry=[".whl", ".old_s35"])  # session 35: mc-sam-wbc before/after the idle-solver skip (~3 min)
@@ -160,6 +162,50 @@ sweep_before_after() {
     mv "$OUT/${card}_${name//-/_}_ls_s33.jsonl" "$OUT/${card}_${name//-/_}_s35.jsonl"  # sweep_at_ls's log, these runs
 }
 case "$1" in
+s36b)
+    # session 36 (item 2): the teleop step before (.old_s36 = `git archive d8b6c0c tdpa_jax`) and after the
+    # controller-model plant's two solves (M + dt D, the platform's base block) as elementwise work off the CPU
+    # (products.solve_off_cpu), interleaved twice: the controller-model plant with the unrolled factorisations,
+    # then the MuJoCo plant with the defaults (its thrust allocation has the base-block solve). carry=[".whl", ".old_s36"].
+    root=$PWD
+    for run in 1 2; do
+        for tag in before after; do
+            tree=$([ $tag = after ] && echo "$root" || echo "$root/.old_s36")
+            (cd /tmp && PYTHONPATH=/tmp/site:$tree python3 "$root/bench/bench_wbc.py" --loop teleop --plants controller-model \
+                --batches 65536 --steps 200 --precision float32 --linalg-elementwise --json /tmp/s36b_cm_${tag}_$run.json \
+                | grep "^batch" | sed "s/^/cm $tag $run: /")
+        done
+    done
+    for tag in before after; do
+        tree=$([ $tag = after ] && echo "$root" || echo "$root/.old_s36")
+        teleop_step_at "$tree" ${tag}_s36b | cut -c1-100
+    done
+    python3 -c "import json, glob; [print(json.dumps({'file': f, **json.load(open(f))})) for f in sorted(glob.glob('/tmp/s36b_cm_*.json'))]" \
+        > "$OUT/${card}_teleop_cm_solves_s36b.jsonl"
+    ;;
+s36)
+    # session 36 (item 2): the controller-model teleop step (bench_wbc.py, 65536 x 200 steps, float32) with
+    # whole_body's candidates of bench/experiments/whole_body_variants.py (chain: the products as multiply-add
+    # chains; chain64: chains up to 64 terms; lean: gravity from the Jacobians, Z as rows), with the unrolled
+    # factorisations (u) and the library ones (l); then whole_body alone (bench_wbc_parts.py) as it is and chained.
+    # All into one file, $OUT/<card>_teleop_cm_variants_s36.jsonl. carry=[".whl"].
+    root=$PWD
+    for spec in none:u chain:u chain,lean:u chain64,lean:u none:l chain:l; do
+        variants=${spec%:*}; extra=(); [ ${spec#*:} = u ] && extra=(--linalg-elementwise)
+        tag=${variants//,/+}_${spec#*:}
+        (cd /tmp && python3 "$root/bench/experiments/whole_body_variants.py" $variants "$root/bench/bench_wbc.py" \
+            --loop teleop --plants controller-model --batches 65536 --steps 200 --precision float32 "${extra[@]}" \
+            --json /tmp/s36_$tag.json | grep "^batch" | sed "s/^/$tag: /")
+        python3 -c "import json; d=json.load(open('/tmp/s36_$tag.json')); d['variant']='$tag'; print(json.dumps(d))" \
+            >> "$OUT/${card}_teleop_cm_variants_s36.jsonl"
+    done
+    for variants in none chain; do
+        (cd /tmp && python3 "$root/bench/experiments/whole_body_variants.py" $variants "$root/bench/bench_wbc_parts.py" \
+            --batch 65536 --parts whole_body --linalg-elementwise --json /tmp/s36_parts_$variants.json | grep "of mjx.step" | sed "s/^/$variants: /")
+        python3 -c "import json; d=json.load(open('/tmp/s36_parts_$variants.json')); print(json.dumps({'variant': 'parts_$variants', **d} if isinstance(d, dict) else {'variant': 'parts_$variants', 'rows': d}))" \
+            >> "$OUT/${card}_teleop_cm_variants_s36.jsonl"
+    done
+    ;;
 s35)
     # session 35 (item 2): the MuJoCo-plant teleop step before (.old_s35 = `git archive b130782 tdpa_jax`) and after
     # physics.mjx_step (MuJoCo's solver skipped for a batch with no active constraint row), with the library

@@ -160,3 +160,50 @@ def test_the_platform_switch_rewrites_only_the_non_cpu_branch(linalg):
     assert {"dot_general", "cholesky", "triangular_solve"} <= as_written
     assert "dot_general" not in rewritten
     assert bool({"cholesky", "triangular_solve"} & rewritten) is not linalg
+
+
+@pytest.mark.parametrize("n", [1, 2, 6, 13])
+@pytest.mark.parametrize("rhs", ["vector", "matrix"])
+def test_elementwise_lu_solve_pivots_as_lapack_and_solves(n, rhs):
+    """``lu_solve_elementwise``: the solution of a general system, where the leading entry is 0 (no solve without a
+    row exchange) or far smaller than one below it, with no factorisation call."""
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=(8, n, n))
+    if n > 1:
+        a[:4, 0, 0] = 0.0  # a row exchange needed
+        a[4:, 0, 0] = 1e-9  # pivoting needed for accuracy: without it the error is ~1e-7
+        a[4:, 1:, 1:] += 2 * np.eye(n - 1)
+    b = rng.normal(size=(8, n) if rhs == "vector" else (8, n, 3))
+    got = jax.vmap(products.lu_solve_elementwise)(jnp.asarray(a), jnp.asarray(b))
+    expected = jax.vmap(jnp.linalg.solve)(jnp.asarray(a), jnp.asarray(b))
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-11)
+    assert not {"lu", "cholesky", "triangular_solve"} & names(jax.make_jaxpr(products.lu_solve_elementwise)(a[0], b[0]).jaxpr)
+
+
+def test_elementwise_lu_solve_has_the_solves_derivatives():
+    rng = np.random.default_rng(3)
+    a, b = jnp.asarray(rng.normal(size=(5, 5)) + 3 * np.eye(5)), jnp.asarray(rng.normal(size=5))
+    da, db = jnp.asarray(rng.normal(size=(5, 5))), jnp.asarray(rng.normal(size=5))
+    _, got = jax.jvp(products.lu_solve_elementwise, (a, b), (da, db))
+    _, expected = jax.jvp(jnp.linalg.solve, (a, b), (da, db))
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-12)
+    loss = lambda solve: lambda a: jnp.sum(jnp.sin(solve(a, b)))
+    np.testing.assert_allclose(jax.grad(loss(products.lu_solve_elementwise))(a), jax.grad(loss(jnp.linalg.solve))(a),
+                               rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("positive_definite", [False, True])
+def test_solve_off_cpu_keeps_lapack_on_the_cpu_and_solves_elementwise_elsewhere(positive_definite):
+    """``solve_off_cpu``: the CPU branch is ``jnp.linalg.solve`` as it was (the same bits), the other branch an
+    elementwise solve (no factorisation primitive) with the same solution."""
+    rng = np.random.default_rng(17)
+    _, A = spd_with_garbage_above(rng, (6, 6))
+    A, b = jnp.asarray(A), jnp.asarray(rng.normal(size=6))
+    np.testing.assert_array_equal(products.solve_off_cpu(A, b, positive_definite), jnp.linalg.solve(A, b))
+    switched = jax.make_jaxpr(lambda A, b: products.solve_off_cpu(A, b, positive_definite))(A, b).jaxpr
+    (cond,) = [e for e in switched.eqns if e.primitive.name == "cond"]
+    branches = sorted((names(br.jaxpr) for br in cond.params["branches"]), key=lambda n: "lu" in n)
+    elementwise_branch, cpu_branch = branches
+    assert "lu" in cpu_branch and not {"lu", "cholesky", "triangular_solve"} & elementwise_branch
+    elementwise = products.spd_solve_elementwise if positive_definite else products.lu_solve_elementwise
+    np.testing.assert_allclose(elementwise(A, b), jnp.linalg.solve(A, b), rtol=1e-12, atol=1e-13)

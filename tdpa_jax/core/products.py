@@ -111,6 +111,48 @@ def spd_solve_elementwise(a, b):
     return x[..., 0] if vector else x
 
 
+def lu_solve_elementwise(a, b):
+    """x with a x = b for a general nonsingular ``a`` (..., n, n) and ``b`` (..., n) or (..., n, k): Gaussian
+    elimination with partial pivoting (LAPACK's ``getrf`` choice: the first row of largest magnitude in the pivot
+    column) and back substitution (``triangular_solve_elementwise``), for a small static n. The pivot search and
+    the row swap are selects over the rows, so under vmap it is elementwise work over the batch (a batched
+    ``jnp.linalg.solve`` on a GPU is cuSOLVER's LU, pivot and substitution kernels, which fuse with nothing)."""
+    vector = b.ndim == a.ndim - 1
+    x = b[..., None] if vector else b
+    n = a.shape[-1]
+    index = np.arange(n)
+    A = a
+    for j in range(n):
+        best, pivot_row = jnp.abs(A[..., j, j]), jnp.full(A.shape[:-2], j)
+        for i in range(j + 1, n):  # strictly larger: the first of equal magnitudes, as getrf
+            larger = jnp.abs(A[..., i, j]) > best
+            best, pivot_row = jnp.where(larger, jnp.abs(A[..., i, j]), best), jnp.where(larger, i, pivot_row)
+        is_pivot = index == pivot_row[..., None]  # (..., n)
+        swapped = lambda m: _swap_rows(m, j, is_pivot)  # noqa: E731
+        A, x = swapped(A), swapped(x)
+        factors = jnp.where(index > j, A[..., :, j] / A[..., j, j, None], 0.0)
+        A = A - factors[..., :, None] * A[..., j, None, :]
+        x = x - factors[..., :, None] * x[..., j, None, :]
+    x = triangular_solve_elementwise(A, x, left_side=True, lower=False)
+    return x[..., 0] if vector else x
+
+
+def _swap_rows(m, j, is_pivot):
+    """``m`` (..., n, k) with row j and the row ``is_pivot`` marks (one-hot (..., n)) exchanged, as selects."""
+    pivot = sum(jnp.where(is_pivot[..., i, None], m[..., i, :], 0.0) for i in range(m.shape[-2]))
+    row_j = m[..., j, :]
+    rows = is_pivot[..., :, None]
+    return jnp.where((np.arange(m.shape[-2]) == j)[:, None], pivot[..., None, :], jnp.where(rows, row_j[..., None, :], m))
+
+
+def solve_off_cpu(a, b, positive_definite: bool = False):
+    """``jnp.linalg.solve(a, b)`` where the program is lowered for a CPU (its program unchanged), elsewhere (GPU)
+    as elementwise work: ``spd_solve_elementwise`` for a symmetric positive definite ``a``
+    (``positive_definite``), else ``lu_solve_elementwise``."""
+    elementwise = spd_solve_elementwise if positive_definite else lu_solve_elementwise
+    return jax.lax.platform_dependent(a, b, cpu=jnp.linalg.solve, default=elementwise)
+
+
 def _dot_rule(invals, params):
     return [dot_as_product(*invals, **params)]
 

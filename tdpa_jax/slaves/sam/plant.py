@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from ...core import products
 from . import rigid_tree
 
 # package data (pyproject's package-data): found in a wheel or any install, not only in the source tree
@@ -185,8 +186,9 @@ def semi_implicit_euler(M, bias, damping, q, qd, tau, dt):
     """One step of MuJoCo's Euler integrator for hinge/slide joints, from the controller's M and bias.
 
     qdd = (M + dt D)^-1 (tau - bias - D qd) (damping D implicit), qd+ = qd + dt qdd, q+ = q + dt qd+.
-    Returns (q+, qd+, qdd).
+    Returns (q+, qd+, qdd). M + dt D is symmetric positive definite: off the CPU it is solved by an elementwise
+    Cholesky (``products.solve_off_cpu``; on the CPU by LAPACK as before).
     """
-    qdd = jnp.linalg.solve(M + dt * jnp.diag(damping), tau - bias - damping * qd)
+    qdd = products.solve_off_cpu(M + dt * jnp.diag(damping), tau - bias - damping * qd, positive_definite=True)
     qd_next = qd + dt * qdd
     return q + dt * qd_next, qd_next, qdd

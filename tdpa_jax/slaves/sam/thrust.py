@@ -17,6 +17,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from ...core import products
+
 
 class AllocationError(ValueError):
     """The octarotor geometry does not give a rank-6 allocation matrix (or is out of range)."""
@@ -58,8 +60,9 @@ def allocation_matrix(geometry: OctarotorGeometry = OctarotorGeometry()) -> np.n
 
 
 def base_wrench(J_platform, tau):
-    """The platform-frame wrench F_b with J_platform^T F_b = tau on the six base coordinates."""
-    return jnp.linalg.solve(J_platform[:, :6].T, tau[:6])
+    """The platform-frame wrench F_b with J_platform^T F_b = tau on the six base coordinates (off the CPU an
+    elementwise LU, ``products.solve_off_cpu``)."""
+    return products.solve_off_cpu(J_platform[:, :6].T, tau[:6])
 
 
 def thrusts(B_pinv, F_b):
