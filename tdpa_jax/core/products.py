@@ -21,6 +21,8 @@ nothing (a quarter of ``wbc.whole_body``'s time on an H100, bench/RESULTS.md ses
 elementwise work over the batch like the products. Measured (session 30): the controller-model teleop step
 1.14x faster on an H200 and 1.07x on an H100, its compile 6-12 s longer, so ``wbc.whole_body`` uses them only
 when asked (``unrolled_factorisations``, the SAM kinds' ``sim.factorisations = "unrolled"``).
+``solve_off_cpu(a, b)`` is ``jnp.linalg.solve`` on the CPU and an elementwise Cholesky or pivoted LU elsewhere:
+the SAM plant's two small solves a step (session 36: the controller-model teleop step 1.015x on an H200).
 """
 import jax
 import jax.numpy as jnp
