@@ -24,6 +24,7 @@
 #   run(command="bash bench/gpu_kinds.sh profile29", carry=[".whl"])  # session 29: whole_body profiled, as the main computes it and with the factorisations unrolled
 #   (columns29, session 30's first call: the case as at 9068337, its entry-by-entry run skipped; now core.products)
 #   run(command="bash bench/gpu_kinds.sh s32", carry=[".whl", ".old_s32"])  # session 32: the devices' step without LAPACK, a warm sweep's cache load (~5 min)
+#   run(command="bash bench/gpu_kinds.sh s36c", carry=[".whl"])  # session 36: the slave's step rewritten too (~5 min)
 #   run(command="bash bench/gpu_kinds.sh s36b", carry=[".whl", ".old_s36"])  # session 36: the plant's solves elementwise, before/after (~8 min)
 #   run(command="bash bench/gpu_kinds.sh s36", carry=[".whl"])  # session 36: whole_body's candidates in the controller-model teleop step (~9 min)
 #   run(command="bash bench/gpu_kinds.sh s35", carry=[".whl", ".old_s35"])  # session 35: the MuJoCo-plant teleop step before/after the idle-solver skip (~8 min)
@@ -159,6 +160,17 @@ sweep_before_after() {
     mv "$OUT/${card}_${name//-/_}_ls_s33.jsonl" "$OUT/${card}_${name//-/_}_s35.jsonl"  # sweep_at_ls's log, these runs
 }
 case "$1" in
+s36c)
+    # session 36 (item 2): the slave's step rewritten like whole_body (whole_body_variants.py's "slave") against
+    # the tree as it is, the controller-model teleop step with the unrolled factorisations, alternated twice,
+    # into $OUT/s36c_{none,slave}.json (bench/results/NVIDIA_H200_teleop_cm_slave_products_*_s36c.json). carry=[".whl"].
+    root=$PWD
+    for variants in none slave none slave; do
+        (cd /tmp && python3 "$root/bench/experiments/whole_body_variants.py" $variants "$root/bench/bench_wbc.py" \
+            --loop teleop --plants controller-model --batches 65536 --steps 200 --precision float32 --linalg-elementwise \
+            --json "$OUT/s36c_$variants.json" | grep "^batch" | sed "s/^/$variants: /")
+    done
+    ;;
 s36b)
     # session 36 (item 2): the teleop step before (.old_s36 = `git archive d8b6c0c tdpa_jax`) and after the
     # controller-model plant's two solves (M + dt D, the platform's base block) as elementwise work off the CPU

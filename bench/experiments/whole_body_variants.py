@@ -14,7 +14,8 @@ library in this process only, then a bench script run as it is (session 36):
 
     python3 bench/experiments/whole_body_variants.py VARIANTS SCRIPT [ARGS...]
 
-VARIANTS: "none", or a comma-separated subset of chain (or chainN: chains of at most N terms, default 16),lean. SCRIPT runs as __main__ with ARGS (e.g.
+VARIANTS: "none", or a comma-separated subset of chain (or chainN: chains of at most N terms, default 16), lean,
+slave (``SamSlave.advance``, the torques, allocation and plant step, through ``dots_as_products_off_cpu(linalg=True)``). SCRIPT runs as __main__ with ARGS (e.g.
 bench/bench_wbc.py --loop teleop --plants controller-model ...). ``--check`` instead of SCRIPT: the variants'
 whole_body terms (their GPU branch, evaluated on this machine) against the library's program at 64 states,
 float64, each term's largest difference relative to its scale.
@@ -130,7 +131,6 @@ def apply(variants):
 
 def check():
     """Each variant's GPU-branch whole_body against the library's CPU program, float64, 64 states."""
-    from mujoco import mjx
     model = plant.load_model(plant.DEFAULT_MODEL)
     mx, sites = plant.put(model)
     rng = np.random.default_rng(0)
